@@ -1,0 +1,1 @@
+//! fxtrack: a MAVLink offboard flight controller (skeleton).

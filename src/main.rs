@@ -1,0 +1,2 @@
+//! fxtrack command-line entry point.
+fn main() {}
