@@ -1,1 +1,47 @@
-//! fxtrack: a MAVLink offboard flight controller (skeleton).
+//! fxtrack: a MAVLink offboard flight controller that flies a quadrotor along a reference
+//! trajectory with an adaptive fixed-time disturbance observer (AFXDO) and a critic-only
+//! adaptive dynamic programming correction (Gao & Liu), streaming acceleration setpoints to
+//! PX4 (OFFBOARD) or ArduPilot (GUIDED).
+//!
+//! # Layout
+//!
+//! - [`control`]: the pure, deterministic control core: feedforward, observers, critic
+//!   bases and learners, the PX4-style PID baseline, output limits. No IO, no clock, no
+//!   allocation per step.
+//! - [`trajectory`]: reference trajectories (`paper`, `hover`, `circle`, `figure8`, `csv`)
+//!   giving `p_d`, `v_d`, `a_d`.
+//! - [`sim`]: the paper's plant (eq. 47-49) integrated with RK4, the offline closed-loop
+//!   runner behind `fxtrack sim`, and the metrics every report uses.
+//! - [`config`]: TOML configuration files, with errors that name the file, key and line.
+//! - [`params`]: the parameter table (ids, types, ranges, units), the validated gains
+//!   snapshot it produces, persistence, and the sans-IO parameter protocol server.
+//! - [`link`]: the MAVLink boundary. `link::messages` holds fxtrack's own message types;
+//!   `link::codec` is the only module that sees generated MAVLink types; `link::transport`
+//!   owns the sockets and serial ports.
+//! - [`vehicle`]: the sans-IO vehicle state machine (PX4 and ArduPilot modes, arming,
+//!   offboard entry), fed with events and time, returning actions.
+//! - [`supervisor`]: pure failsafe decisions (stale or invalid estimates, mode changes,
+//!   controller errors).
+//! - [`pilot`]: the sans-IO flight session that ties vehicle, supervisor, controller and
+//!   trajectory together: `handle_*` for inbound events, `poll_*` for outbound ones.
+//! - [`service`]: the thin tokio shell that moves bytes and ticks the pilot.
+//! - [`flightlog`]: the flight log (CSV with one schema for simulation and flight, plus a
+//!   JSON sidecar).
+//! - [`report`]: PNG/SVG figures and markdown/HTML summaries of a log.
+//! - [`sitl`]: finds or bootstraps the Python environment of the SITL stub and launches it.
+//! - [`cli`]: the command-line interface behind the `fxtrack` binary.
+
+pub mod cli;
+pub mod config;
+pub mod control;
+pub mod flightlog;
+pub mod link;
+pub mod params;
+pub mod pilot;
+pub mod report;
+pub mod service;
+pub mod sim;
+pub mod sitl;
+pub mod supervisor;
+pub mod trajectory;
+pub mod vehicle;

@@ -1,2 +1,3 @@
-//! fxtrack command-line entry point.
+//! The `fxtrack` binary: a thin shell over [`fxtrack::cli`].
+
 fn main() {}

@@ -1,0 +1,414 @@
+//! fxtrack's own MAVLink-level message types.
+//!
+//! Everything above the codec speaks these types, never the generated `mavlink` crate types:
+//! units are SI and `f64` where they feed the control core, enums are closed where fxtrack
+//! acts on them and keep the raw value otherwise. MAVLink ids used below are common.xml
+//! values.
+
+use crate::control::types::Vec3;
+
+/// Which link a frame came from or goes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum LinkId {
+    /// The link to the vehicle (autopilot); the only one that commands it.
+    Vehicle,
+    /// fxtrack's own optional ground-station link (`--gcs`).
+    Gcs,
+}
+
+/// The header of a received frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Header {
+    /// Sender's system id (MAVLink 2.1 allows 32-bit ids; fxtrack only talks to ids <= 255).
+    pub system_id: u32,
+    /// Sender's component id.
+    pub component_id: u8,
+    /// Sender's sequence number (for loss statistics).
+    pub sequence: u8,
+    /// True for MAVLink 2 frames that carried a signature the transport verified.
+    pub signed: bool,
+    /// True for MAVLink 1 frames.
+    pub v1: bool,
+}
+
+/// Who a message is addressed to (`target_system`, `target_component`); 0 means all.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Target {
+    /// Target system id, 0 = broadcast.
+    pub system: u8,
+    /// Target component id, 0 = all components.
+    pub component: u8,
+}
+
+impl Target {
+    /// True if a message with this target is for component `component` of `system`.
+    pub fn includes(self, system: u8, component: u8) -> bool {
+        (self.system == 0 || self.system == system)
+            && (self.component == 0 || self.component == component)
+    }
+}
+
+/// The autopilot family named in a heartbeat (`MAV_AUTOPILOT`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AutopilotKind {
+    /// `MAV_AUTOPILOT_PX4` (12).
+    Px4,
+    /// `MAV_AUTOPILOT_ARDUPILOTMEGA` (3).
+    ArduPilot,
+    /// `MAV_AUTOPILOT_INVALID` (8): not an autopilot (a GCS, a companion, a camera...).
+    Invalid,
+    /// Any other value.
+    Other(u8),
+}
+
+/// A received HEARTBEAT (0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Heartbeat {
+    /// Autopilot family.
+    pub autopilot: AutopilotKind,
+    /// `MAV_TYPE` as its raw value (2 = quadrotor, 6 = GCS, 18 = onboard controller).
+    pub mav_type: u8,
+    /// Autopilot-specific mode (PX4: `main << 16 | sub << 24`; ArduPilot: mode number).
+    pub custom_mode: u32,
+    /// `MAV_MODE_FLAG_SAFETY_ARMED` was set.
+    pub armed: bool,
+    /// Raw `base_mode` bits (never used to infer the mode).
+    pub base_mode: u8,
+    /// Raw `MAV_STATE`.
+    pub system_status: u8,
+}
+
+/// Where an estimate came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EstimateSource {
+    /// LOCAL_POSITION_NED (32).
+    LocalPositionNed,
+    /// ODOMETRY (331), velocity rotated from body FRD into NED by the codec.
+    Odometry,
+}
+
+/// A state estimate in the vehicle's local NED frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Vehicle time of the sample, microseconds since the autopilot booted.
+    pub time_us: u64,
+    /// Position, m, NED.
+    pub p: Vec3,
+    /// Velocity, m/s, NED.
+    pub v: Vec3,
+    /// The message it came from.
+    pub source: EstimateSource,
+}
+
+/// `MAV_RESULT` of a COMMAND_ACK.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandResult {
+    /// 0
+    Accepted,
+    /// 1
+    TemporarilyRejected,
+    /// 2
+    Denied,
+    /// 3
+    Unsupported,
+    /// 4
+    Failed,
+    /// 5
+    InProgress,
+    /// 6
+    Cancelled,
+    /// Any other value.
+    Other(u8),
+}
+
+/// A received COMMAND_ACK (77).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CommandAck {
+    /// `MAV_CMD` id the ack is for.
+    pub command: u16,
+    /// Result.
+    pub result: CommandResult,
+}
+
+/// A COMMAND_LONG (76), sent or received.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandLong {
+    /// Addressee.
+    pub target: Target,
+    /// `MAV_CMD` id.
+    pub command: u16,
+    /// Confirmation counter (0 on first transmission, incremented on each retry).
+    pub confirmation: u8,
+    /// param1..param7.
+    pub params: [f32; 7],
+}
+
+/// MAVLink command ids fxtrack sends.
+pub mod cmd {
+    /// MAV_CMD_NAV_TAKEOFF: param7 = altitude (m).
+    pub const NAV_TAKEOFF: u16 = 22;
+    /// MAV_CMD_NAV_LAND.
+    pub const NAV_LAND: u16 = 21;
+    /// MAV_CMD_DO_SET_MODE: param1 = 1 (custom), param2 = main/custom mode, param3 = sub mode.
+    pub const DO_SET_MODE: u16 = 176;
+    /// MAV_CMD_COMPONENT_ARM_DISARM: param1 = 1 arm, 0 disarm.
+    pub const COMPONENT_ARM_DISARM: u16 = 400;
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: param1 = message id, param2 = interval (us).
+    pub const SET_MESSAGE_INTERVAL: u16 = 511;
+    /// MAV_CMD_REQUEST_MESSAGE: param1 = message id.
+    pub const REQUEST_MESSAGE: u16 = 512;
+}
+
+/// A parameter id: at most 16 bytes, NUL-padded, no terminator when exactly 16 long.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ParamId(pub [u8; 16]);
+
+impl ParamId {
+    /// Builds an id; `None` if `name` is longer than 16 bytes or not ASCII (never truncates).
+    pub fn new(name: &str) -> Option<Self> {
+        if name.len() > 16 || !name.is_ascii() {
+            return None;
+        }
+        let mut bytes = [0u8; 16];
+        bytes[..name.len()].copy_from_slice(name.as_bytes());
+        Some(Self(bytes))
+    }
+
+    /// The id as text, up to the first NUL; `None` if it is not valid UTF-8.
+    pub fn as_str(&self) -> Option<&str> {
+        let end = self.0.iter().position(|&b| b == 0).unwrap_or(16);
+        std::str::from_utf8(&self.0[..end]).ok()
+    }
+}
+
+/// `MAV_PARAM_TYPE`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamType {
+    /// 1
+    Uint8,
+    /// 2
+    Int8,
+    /// 3
+    Uint16,
+    /// 4
+    Int16,
+    /// 5
+    Uint32,
+    /// 6
+    Int32,
+    /// 9
+    Real32,
+    /// Any other value (UINT64, INT64, REAL64 or unknown).
+    Other(u8),
+}
+
+/// A parameter-protocol request addressed to some component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRequest {
+    /// PARAM_REQUEST_LIST (21).
+    List {
+        /// Addressee.
+        target: Target,
+    },
+    /// PARAM_REQUEST_READ (20) by id (`param_index == -1`).
+    ReadById {
+        /// Addressee.
+        target: Target,
+        /// Parameter id.
+        id: ParamId,
+    },
+    /// PARAM_REQUEST_READ (20) by index (`param_index >= 0`; the id is ignored).
+    ReadByIndex {
+        /// Addressee.
+        target: Target,
+        /// Parameter index.
+        index: u16,
+    },
+    /// PARAM_SET (23).
+    Set {
+        /// Addressee.
+        target: Target,
+        /// Parameter id.
+        id: ParamId,
+        /// The value as sent: a float, or an integer encoded per the vehicle's convention.
+        value: f32,
+        /// Declared type.
+        ty: ParamType,
+    },
+}
+
+impl ParamRequest {
+    /// The addressee of the request.
+    pub fn target(&self) -> Target {
+        match *self {
+            ParamRequest::List { target }
+            | ParamRequest::ReadById { target, .. }
+            | ParamRequest::ReadByIndex { target, .. }
+            | ParamRequest::Set { target, .. } => target,
+        }
+    }
+}
+
+/// A PARAM_VALUE (22) to send.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamValue {
+    /// Parameter id.
+    pub id: ParamId,
+    /// Value on the wire (already encoded for integer types).
+    pub value: f32,
+    /// Type.
+    pub ty: ParamType,
+    /// Total number of parameters of the component.
+    pub count: u16,
+    /// Index of this parameter.
+    pub index: u16,
+}
+
+/// `MAV_SEVERITY`, 0 (emergency) .. 7 (debug).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Severity {
+    /// 0
+    Emergency,
+    /// 1
+    Alert,
+    /// 2
+    Critical,
+    /// 3
+    Error,
+    /// 4
+    Warning,
+    /// 5
+    Notice,
+    /// 6
+    Info,
+    /// 7
+    Debug,
+}
+
+/// A STATUSTEXT (253); the codec truncates `text` at 50 bytes on a character boundary.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StatusText {
+    /// Severity.
+    pub severity: Severity,
+    /// Text, ASCII preferred.
+    pub text: String,
+}
+
+/// A SETUP_SIGNING (256) request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SetupSigning {
+    /// Addressee.
+    pub target: Target,
+    /// The new 32-byte secret key.
+    pub secret_key: [u8; 32],
+    /// Initial timestamp, 10 us units since 2015-01-01 00:00 UTC.
+    pub initial_timestamp: u64,
+}
+
+/// A message fxtrack understands, decoded from a received frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inbound {
+    /// HEARTBEAT.
+    Heartbeat(Heartbeat),
+    /// LOCAL_POSITION_NED or ODOMETRY.
+    Estimate(Estimate),
+    /// COMMAND_ACK.
+    CommandAck(CommandAck),
+    /// COMMAND_LONG addressed to someone.
+    Command(CommandLong),
+    /// PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET.
+    Param(ParamRequest),
+    /// PARAM_VALUE from another component (for example the autopilot's own parameters).
+    ParamValue(ParamValue),
+    /// STATUSTEXT.
+    StatusText(StatusText),
+    /// SETUP_SIGNING.
+    SetupSigning(SetupSigning),
+    /// A valid message fxtrack does not act on; only its id is kept.
+    Other {
+        /// MAVLink message id.
+        message_id: u32,
+    },
+}
+
+/// A received, decoded frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Received {
+    /// Which link it arrived on.
+    pub link: LinkId,
+    /// Its header.
+    pub header: Header,
+    /// Its content.
+    pub message: Inbound,
+}
+
+/// An acceleration-only SET_POSITION_TARGET_LOCAL_NED (84), type mask 0x0C3F (0x083F with
+/// yaw), frame MAV_FRAME_LOCAL_NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AccelSetpoint {
+    /// Addressee (the vehicle's system and autopilot component).
+    pub target: Target,
+    /// Vehicle time of the estimate this setpoint answers, ms since boot.
+    pub time_boot_ms: u32,
+    /// Kinematic acceleration in local NED, m/s^2 (the autopilot adds gravity).
+    pub accel: Vec3,
+    /// Yaw setpoint, rad; `None` ignores yaw.
+    pub yaw: Option<f32>,
+}
+
+/// Named values for live telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NamedValue {
+    /// Vehicle time, ms since boot.
+    pub time_boot_ms: u32,
+    /// Name, at most 10 ASCII bytes (longer names are rejected by the codec).
+    pub name: &'static str,
+    /// Value.
+    pub value: f32,
+}
+
+/// A DEBUG_VECT (250).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DebugVect {
+    /// Vehicle time, us since boot.
+    pub time_usec: u64,
+    /// Name, at most 10 ASCII bytes.
+    pub name: &'static str,
+    /// Values.
+    pub value: [f32; 3],
+}
+
+/// fxtrack's own HEARTBEAT: type ONBOARD_CONTROLLER (18), autopilot INVALID (8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CompanionHeartbeat {
+    /// `MAV_STATE` raw value (3 standby, 4 active, 5 critical).
+    pub system_status: u8,
+}
+
+/// A message fxtrack sends.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outbound {
+    /// fxtrack's HEARTBEAT.
+    Heartbeat(CompanionHeartbeat),
+    /// An acceleration setpoint.
+    Setpoint(AccelSetpoint),
+    /// A COMMAND_LONG.
+    Command(CommandLong),
+    /// A PARAM_VALUE.
+    ParamValue(ParamValue),
+    /// A STATUSTEXT.
+    StatusText(StatusText),
+    /// A NAMED_VALUE_FLOAT (251).
+    NamedValue(NamedValue),
+    /// A DEBUG_VECT (250).
+    DebugVect(DebugVect),
+}
+
+/// A message to send and where to send it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transmit {
+    /// The link; `None` sends on every link (telemetry, heartbeats, parameter echoes).
+    pub link: Option<LinkId>,
+    /// The message.
+    pub message: Outbound,
+}

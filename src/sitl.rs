@@ -1,0 +1,1 @@
+//! (placeholder: sitl, being written)
