@@ -1,0 +1,320 @@
+//! Run metrics with one definition everywhere (spec "Metrics"): `sim --json`, flight
+//! summaries and `fxtrack report` all compute them here from [`LogRecord`]s.
+//!
+//! Metrics are accumulated in one pass ([`MetricsAccumulator`]), so a one-hour run needs
+//! no stored history. Integrals use the left rectangle rule over the logged samples:
+//! `int f dt ~ sum_k f(t_k) (t_{k+1} - t_k)`, the rule the control step itself uses
+//! (the command of step `k` holds until step `k+1`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::types::{Vec3, Vec6};
+use crate::flightlog::record::LogRecord;
+
+/// How metrics are computed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MetricOptions {
+    /// Diagonal of `Q` in `J`.
+    pub q: Vec6,
+    /// Diagonal of `R` in `J`.
+    pub r: Vec3,
+    /// Band of the position settle time, m.
+    pub pos_band: f64,
+    /// Band of the velocity settle time, m/s.
+    pub vel_band: f64,
+    /// Fraction of `max |Delta|` per channel that bands the disturbance-estimate settle.
+    pub delta_band_fraction: f64,
+    /// A signal that enters its band in the last `tail` seconds counts as never settled.
+    pub tail: f64,
+    /// `J_10` integrates over `[0, partial_horizon]`.
+    pub partial_horizon: f64,
+    /// RMS errors are taken over this window of `t` (whole run when `None`).
+    pub rms_window: Option<(f64, f64)>,
+    /// Observer exponents `(alpha, beta)` for the theoretical settling time.
+    pub exponents: (f64, f64),
+}
+
+impl Default for MetricOptions {
+    fn default() -> Self {
+        Self {
+            q: Vec6::repeat(1.0),
+            r: Vec3::repeat(1.0),
+            pos_band: 0.1,
+            vel_band: 0.1,
+            delta_band_fraction: 0.05,
+            tail: 2.0,
+            partial_horizon: 10.0,
+            rms_window: None,
+            exponents: (2.0, 5.0 / 11.0),
+        }
+    }
+}
+
+/// The metrics of one run (field names are the `--json` keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Settle time of `Delta - Delta^` per velocity channel, s (`None` = never or unknown).
+    pub settle_delta: [Option<f64>; 3],
+    /// Settle time of the position error per axis, s.
+    pub settle_pos: [Option<f64>; 3],
+    /// Settle time of the velocity error per axis, s.
+    pub settle_vel: [Option<f64>; 3],
+    /// Position error at the last sample, m.
+    pub e_p_final: [f64; 3],
+    /// `J = int (e'Qe + v_q'R v_q) dt` over the run.
+    #[serde(rename = "J")]
+    pub j: f64,
+    /// `J` over `[0, partial_horizon]`.
+    #[serde(rename = "J_10")]
+    pub j_10: f64,
+    /// The `e'Qe` part of `J`.
+    #[serde(rename = "J_e")]
+    pub j_e: f64,
+    /// The `v_q'R v_q` part of `J`.
+    #[serde(rename = "J_v")]
+    pub j_v: f64,
+    /// RMS of `|e_p|` over the RMS window, m.
+    pub rms_pos: f64,
+    /// RMS of `|e_v|` over the RMS window, m/s.
+    pub rms_vel: f64,
+    /// Peak `|u|` per channel, m/s^2.
+    pub u_peak: [f64; 3],
+    /// RMS of `u` per channel, m/s^2.
+    pub u_rms: [f64; 3],
+    /// Control energy `int |u|^2 dt`.
+    pub energy: f64,
+    /// Critic weights at the last sample.
+    #[serde(rename = "W_final")]
+    pub w_final: Vec<f64>,
+    /// The paper's theoretical settling time `2 (1/(1-beta) + 1/(alpha-1))`, s.
+    pub theoretical_settle: f64,
+    /// Duration covered by the samples, s.
+    pub duration: f64,
+    /// Number of samples.
+    pub samples: usize,
+}
+
+/// The paper's theoretical settling time (eq. 16 with unit gain, both stages `T1 + T2`).
+pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
+    2.0 * (1.0 / (1.0 - beta) + 1.0 / (alpha - 1.0))
+}
+
+/// Tracks the settle time of one signal against a band fixed at the end of the run.
+///
+/// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
+/// or above any threshold is the newest kept sample at or above it. The stack stays short
+/// for signals that decay.
+#[derive(Debug, Clone, Default)]
+struct SettleTracker {
+    /// `(t, |signal|, t of the next sample)`, values strictly decreasing bottom to top.
+    stack: Vec<(f64, f64)>,
+    /// Times of samples, to know the sample after an out-of-band one.
+    last_t: Option<f64>,
+    /// For each stack entry, the time of the sample that followed it.
+    next_t: Vec<Option<f64>>,
+}
+
+impl SettleTracker {
+    fn push(&mut self, t: f64, magnitude: f64) {
+        // The sample before this one now has a successor.
+        if let Some(slot) = self.next_t.last_mut() {
+            if slot.is_none() && self.last_t.is_some() {
+                *slot = Some(t);
+            }
+        }
+        let m = if magnitude.is_nan() {
+            f64::INFINITY
+        } else {
+            magnitude
+        };
+        while let Some(&(_, v)) = self.stack.last() {
+            if v <= m {
+                self.stack.pop();
+                self.next_t.pop();
+            } else {
+                break;
+            }
+        }
+        self.stack.push((t, m));
+        self.next_t.push(None);
+        self.last_t = Some(t);
+    }
+
+    /// Settle time against `band`, from a run that started at `t0` and ended at `t_end`.
+    fn settle(&self, band: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
+        let last_out = self
+            .stack
+            .iter()
+            .zip(&self.next_t)
+            .rev()
+            .find(|((_, v), _)| *v >= band);
+        let settle = match last_out {
+            None => t0,
+            Some((_, None)) => return None, // out of band at the last sample
+            Some((_, Some(next))) => *next,
+        };
+        if settle > t_end - tail {
+            None
+        } else {
+            Some(settle - t0)
+        }
+    }
+}
+
+/// Accumulates [`Metrics`] one record at a time.
+#[derive(Debug, Clone)]
+pub struct MetricsAccumulator {
+    opts: MetricOptions,
+    prev: Option<LogRecord>,
+    t0: Option<f64>,
+    settle_delta: [SettleTracker; 3],
+    delta_max: [f64; 3],
+    delta_known: bool,
+    settle_pos: [SettleTracker; 3],
+    settle_vel: [SettleTracker; 3],
+    j_e: f64,
+    j_v: f64,
+    j_10: f64,
+    sum_ep2: f64,
+    sum_ev2: f64,
+    rms_time: f64,
+    u_peak: [f64; 3],
+    u_sq_time: [f64; 3],
+    time: f64,
+    samples: usize,
+}
+
+impl MetricsAccumulator {
+    /// A new accumulator.
+    pub fn new(opts: MetricOptions) -> Self {
+        Self {
+            opts,
+            prev: None,
+            t0: None,
+            settle_delta: Default::default(),
+            delta_max: [0.0; 3],
+            delta_known: false,
+            settle_pos: Default::default(),
+            settle_vel: Default::default(),
+            j_e: 0.0,
+            j_v: 0.0,
+            j_10: 0.0,
+            sum_ep2: 0.0,
+            sum_ev2: 0.0,
+            rms_time: 0.0,
+            u_peak: [0.0; 3],
+            u_sq_time: [0.0; 3],
+            time: 0.0,
+            samples: 0,
+        }
+    }
+
+    /// Adds the next record (records must come in time order).
+    pub fn push(&mut self, rec: &LogRecord) {
+        let t = rec.t;
+        self.t0.get_or_insert(t);
+        if let Some(prev) = self.prev.take() {
+            self.integrate(&prev, (t - prev.t).max(0.0));
+        }
+        let e = rec.output.e;
+        for i in 0..3 {
+            self.settle_pos[i].push(t, e[i].abs());
+            self.settle_vel[i].push(t, e[i + 3].abs());
+            self.u_peak[i] = self.u_peak[i].max(rec.output.u[i].abs());
+        }
+        if let Some(delta) = rec.delta_true {
+            self.delta_known = true;
+            for i in 0..3 {
+                self.delta_max[i] = self.delta_max[i].max(delta[i].abs());
+                self.settle_delta[i].push(t, (delta[i] - rec.output.delta_hat[i]).abs());
+            }
+        }
+        self.samples += 1;
+        self.prev = Some(rec.clone());
+    }
+
+    /// Left-rectangle integration of the sample `rec` over `dt`.
+    fn integrate(&mut self, rec: &LogRecord, dt: f64) {
+        let o = &rec.output;
+        let ce: f64 = (0..6).map(|i| self.opts.q[i] * o.e[i] * o.e[i]).sum();
+        let cv: f64 = (0..3).map(|i| self.opts.r[i] * o.v_q[i] * o.v_q[i]).sum();
+        self.j_e += ce * dt;
+        self.j_v += cv * dt;
+        let t0 = self.t0.unwrap_or(rec.t);
+        let horizon_end = t0 + self.opts.partial_horizon;
+        let covered = (horizon_end.min(rec.t + dt) - rec.t).clamp(0.0, dt);
+        self.j_10 += (ce + cv) * covered;
+        let in_window = match self.opts.rms_window {
+            None => true,
+            Some((a, b)) => rec.t - t0 >= a && rec.t - t0 < b,
+        };
+        if in_window {
+            self.sum_ep2 += o.e.fixed_rows::<3>(0).norm_squared() * dt;
+            self.sum_ev2 += o.e.fixed_rows::<3>(3).norm_squared() * dt;
+            self.rms_time += dt;
+        }
+        for i in 0..3 {
+            self.u_sq_time[i] += o.u[i] * o.u[i] * dt;
+        }
+        self.time += dt;
+    }
+
+    /// The metrics of everything pushed so far.
+    pub fn finish(&self) -> Metrics {
+        let t0 = self.t0.unwrap_or(0.0);
+        let last = self.prev.as_ref();
+        let t_end = last.map_or(t0, |r| r.t);
+        let tail = self.opts.tail;
+        let settle3 = |trackers: &[SettleTracker; 3], bands: [f64; 3]| -> [Option<f64>; 3] {
+            std::array::from_fn(|i| trackers[i].settle(bands[i], t0, t_end, tail))
+        };
+        let settle_delta = if self.delta_known {
+            settle3(
+                &self.settle_delta,
+                self.delta_max.map(|m| self.opts.delta_band_fraction * m),
+            )
+        } else {
+            [None; 3]
+        };
+        let rms = |sum: f64| {
+            if self.rms_time > 0.0 {
+                (sum / self.rms_time).sqrt()
+            } else {
+                0.0
+            }
+        };
+        let (alpha, beta) = self.opts.exponents;
+        Metrics {
+            settle_delta,
+            settle_pos: settle3(&self.settle_pos, [self.opts.pos_band; 3]),
+            settle_vel: settle3(&self.settle_vel, [self.opts.vel_band; 3]),
+            e_p_final: last.map_or([0.0; 3], |r| [r.output.e[0], r.output.e[1], r.output.e[2]]),
+            j: self.j_e + self.j_v,
+            j_10: self.j_10,
+            j_e: self.j_e,
+            j_v: self.j_v,
+            rms_pos: rms(self.sum_ep2),
+            rms_vel: rms(self.sum_ev2),
+            u_peak: self.u_peak,
+            u_rms: self.u_sq_time.map(|s| {
+                if self.time > 0.0 {
+                    (s / self.time).sqrt()
+                } else {
+                    0.0
+                }
+            }),
+            energy: self.u_sq_time.iter().sum(),
+            w_final: last.map_or_else(Vec::new, |r| r.output.w.as_slice().to_vec()),
+            theoretical_settle: theoretical_settle(alpha, beta),
+            duration: t_end - t0,
+            samples: self.samples,
+        }
+    }
+}
+
+/// Metrics of a whole series of records.
+pub fn compute(records: &[LogRecord], opts: MetricOptions) -> Metrics {
+    let mut acc = MetricsAccumulator::new(opts);
+    records.iter().for_each(|r| acc.push(r));
+    acc.finish()
+}
