@@ -364,9 +364,16 @@ impl ControllerConfig {
                 structure: Feedforward::Pd,
                 ..paper.feedforward
             },
+            // Tuned for 30-250 Hz estimate rates (see the README's tuning notes): at 50 Hz
+            // the exact-sign law chatters by (k2 + lambda2) dt per step, so k2 is halved
+            // (still above the paper disturbance's rate of change, 3.5 m/s^3), a thin
+            // boundary layer removes most of the remaining chatter, and the gains are
+            // bounded because their printed growth (mu > 0) lets lambda1 h~ widen the
+            // estimation error over time.
             observer: ObserverGains {
-                eps: 0.05,
-                lambda_max: Some(5.0),
+                k2: 5.0,
+                eps: 0.003,
+                lambda_max: Some(0.1),
                 ..paper.observer
             },
             critic: CriticGains {
@@ -458,8 +465,8 @@ impl ControllerConfig {
         check(
             "observer.beta",
             o.beta,
-            o.beta > 0.0 && o.beta < 1.0,
-            "must be in (0, 1)",
+            o.beta > 0.0 && o.beta < 0.5,
+            "must be in (0, 1/2): the gain laws use |e~|^(1 - 2 beta)",
         )?;
         for (f, v) in [
             ("observer.k1", o.k1),

@@ -1,5 +1,26 @@
 //! The pure, deterministic control core (spec `control.md`): one call per control step,
 //! no IO, no clock, no allocation per step.
+//!
+//! - [`controller`]: the [`Controller`] that composes the parts below, transactional on error.
+//! - [`feedforward`]: `u_f` and the known drift.
+//! - [`observer`]: AFXDO, FIDO, ESO (one file each behind [`observer::DisturbanceObserver`]).
+//! - [`basis`]: Gaussian and quadratic critic bases behind [`basis::Basis`].
+//! - [`learner`]: the filtered critic (VLR/FRL) and the actor-critic ADP2 behind
+//!   [`learner::LearningLaw`].
+//! - [`pid`]: the PX4-style PID cascade baseline.
+//! - [`limits`]: output limits on the kinematic acceleration.
+//! - [`riccati`]: Lyapunov and Riccati solutions of the nominal error system.
+//! - [`config`], [`types`]: the typed configuration and the signals.
 
+pub mod basis;
 pub mod config;
+pub mod controller;
+pub mod feedforward;
+pub mod learner;
+pub mod limits;
+pub mod observer;
+pub mod pid;
+pub mod riccati;
 pub mod types;
+
+pub use controller::{Controller, ControllerError, Reinitialised, StepError};

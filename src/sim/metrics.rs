@@ -106,10 +106,8 @@ pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
 /// for signals that decay.
 #[derive(Debug, Clone, Default)]
 struct SettleTracker {
-    /// `(t, |signal|, t of the next sample)`, values strictly decreasing bottom to top.
+    /// `(t, |signal|)` of the kept samples, values strictly decreasing bottom to top.
     stack: Vec<(f64, f64)>,
-    /// Times of samples, to know the sample after an out-of-band one.
-    last_t: Option<f64>,
     /// For each stack entry, the time of the sample that followed it.
     next_t: Vec<Option<f64>>,
 }
@@ -117,10 +115,10 @@ struct SettleTracker {
 impl SettleTracker {
     fn push(&mut self, t: f64, magnitude: f64) {
         // The sample before this one now has a successor.
-        if let Some(slot) = self.next_t.last_mut() {
-            if slot.is_none() && self.last_t.is_some() {
-                *slot = Some(t);
-            }
+        if let Some(slot) = self.next_t.last_mut()
+            && slot.is_none()
+        {
+            *slot = Some(t);
         }
         let m = if magnitude.is_nan() {
             f64::INFINITY
@@ -137,7 +135,6 @@ impl SettleTracker {
         }
         self.stack.push((t, m));
         self.next_t.push(None);
-        self.last_t = Some(t);
     }
 
     /// Settle time against `band`, from a run that started at `t0` and ended at `t_end`.
@@ -317,4 +314,100 @@ pub fn compute(records: &[LogRecord], opts: MetricOptions) -> Metrics {
     let mut acc = MetricsAccumulator::new(opts);
     records.iter().for_each(|r| acc.push(r));
     acc.finish()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::types::{Reference, StateEstimate, StepOutput, Weights};
+
+    fn record(t: f64, ep_x: f64, delta: Option<f64>, dhat: f64) -> LogRecord {
+        let mut e = Vec6::zeros();
+        e[0] = ep_x;
+        LogRecord {
+            t,
+            reference: Reference::hold(Vec3::zeros()),
+            state: StateEstimate {
+                p: Vec3::zeros(),
+                v: Vec3::zeros(),
+            },
+            output: StepOutput {
+                u: Vec3::new(1.0, 0.0, 0.0),
+                u_unlimited: Vec3::zeros(),
+                limited: false,
+                e,
+                delta_hat: Vec3::new(dhat, 0.0, 0.0),
+                lambda1: Vec6::zeros(),
+                lambda2: Vec6::zeros(),
+                u_f: Vec3::zeros(),
+                u_q: Vec3::zeros(),
+                v_q: Vec3::zeros(),
+                w: Weights::default(),
+                value: 0.0,
+                cost: 0.0,
+                cost_e: 0.0,
+                cost_v: 0.0,
+            },
+            vehicle_time: None,
+            delta_true: delta.map(|d| Vec3::new(d, 0.0, 0.0)),
+            p_true: None,
+            phase: String::new(),
+            supervisor: String::new(),
+        }
+    }
+
+    #[test]
+    fn settle_time_follows_the_definition() {
+        // |e| = 1 until t = 3, then 0.05: settles at the first sample after the last
+        // out-of-band one. A late excursion makes it never settle.
+        let recs: Vec<_> = (0..=100)
+            .map(|k| {
+                let t = k as f64 * 0.1;
+                record(t, if t < 3.0 { 1.0 } else { 0.05 }, None, 0.0)
+            })
+            .collect();
+        let m = compute(&recs, MetricOptions::default());
+        assert!((m.settle_pos[0].expect("settles") - 3.0).abs() < 1e-9);
+        assert_eq!(m.settle_pos[1], Some(0.0));
+        let mut late = recs.clone();
+        late[95].output.e[0] = 1.0; // t = 9.5, inside the last 2 s
+        assert_eq!(compute(&late, MetricOptions::default()).settle_pos[0], None);
+        late[95].output.e[0] = 0.05;
+        late[100].output.e[0] = 1.0; // out of band at the end
+        assert_eq!(compute(&late, MetricOptions::default()).settle_pos[0], None);
+        let mut mid = recs;
+        mid[60].output.e[0] = -0.5; // t = 6.0
+        assert!(
+            (compute(&mid, MetricOptions::default()).settle_pos[0].expect("settles") - 6.1).abs()
+                < 1e-9
+        );
+    }
+
+    #[test]
+    fn integrals_use_the_left_rule_and_delta_band_scales() {
+        let recs: Vec<_> = (0..=10)
+            .map(|k| {
+                record(
+                    k as f64,
+                    2.0,
+                    Some(if k == 0 { 4.0 } else { 1.0 }),
+                    if k < 4 { 0.0 } else { 1.0 },
+                )
+            })
+            .collect();
+        let m = compute(
+            &recs,
+            MetricOptions {
+                tail: 0.0,
+                ..MetricOptions::default()
+            },
+        );
+        // e'Qe = 4 over 10 s.
+        assert!((m.j - 40.0).abs() < 1e-12 && (m.j_10 - 40.0).abs() < 1e-12);
+        assert!((m.energy - 10.0).abs() < 1e-12 && (m.rms_pos - 2.0).abs() < 1e-12);
+        // Band 5 % of max |Delta| = 0.2; error 1 until k = 3, 0 from k = 4.
+        assert_eq!(m.settle_delta[0], Some(4.0));
+        assert_eq!(m.samples, 11);
+        assert!((m.theoretical_settle - 17.0 / 3.0).abs() < 1e-12);
+    }
 }

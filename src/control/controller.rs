@@ -1,0 +1,398 @@
+//! The controller: one call per control step, composing feedforward, observer, learner and
+//! limits (or the PID baseline), transactional on error.
+//!
+//! Contract of [`Controller::step`]:
+//! - inputs: the measured state, the reference at the same time and `dt` since the previous
+//!   step (SI units, in the frame of [`PlantModel`](super::config::PlantModel));
+//! - output: the limited command `u` (eq. 48's input: `u = u_f + u_q`, eq. 12) and every
+//!   internal signal worth logging;
+//! - a non-finite input, an invalid `dt`, or a step that would produce a non-finite value
+//!   returns an error and leaves the controller exactly as it was;
+//! - no allocation, no IO, no clock: identical inputs give bit-identical outputs.
+
+use super::config::{ConfigError, ControllerConfig, LawKind};
+use super::feedforward::{drift, error, feedforward, up};
+use super::learner::{AnyLearner, BuildError, LearnError};
+use super::limits::Limiter;
+use super::observer::{DisturbanceObserver, Observer};
+use super::pid::Pid;
+use super::types::{Engagement, StepInput, StepOutput, Vec3, Vec6, Weights};
+
+/// Why a step was refused. The controller state is unchanged after any of these.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum StepError {
+    /// A state or reference component is NaN or infinite.
+    #[error("non-finite {what} in the step input")]
+    NonFiniteInput {
+        /// Which input.
+        what: &'static str,
+    },
+    /// `dt` is not finite, not positive, or larger than `dt_max`.
+    #[error("invalid step dt = {dt} s (must be in (0, {max}] s)")]
+    InvalidDt {
+        /// The offending `dt`.
+        dt: f64,
+        /// The configured maximum.
+        max: f64,
+    },
+    /// The step would have produced a non-finite signal (numerical breakdown).
+    #[error("the control step produced a non-finite {what}")]
+    NonFiniteOutput {
+        /// Which signal.
+        what: &'static str,
+    },
+    /// The critic update failed.
+    #[error(transparent)]
+    Learner(#[from] LearnError),
+}
+
+/// Why a controller could not be built or reconfigured.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControllerError {
+    /// A configuration value is out of range.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The learner could not be built.
+    #[error(transparent)]
+    Build(#[from] BuildError),
+    /// A structural change (law, observer, learner, basis, feedforward structure) was asked
+    /// for while the controller is flying the vehicle.
+    #[error("{what} can only change while fxtrack is not in control")]
+    StructuralWhileEngaged {
+        /// What was asked to change.
+        what: &'static str,
+    },
+}
+
+/// What a configuration update re-initialised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Reinitialised {
+    /// The law changed (ADP <-> PID): everything restarted.
+    pub law: bool,
+    /// The observer restarted (kind changed).
+    pub observer: bool,
+    /// The learner restarted (learner, basis, its shape or the feedforward structure changed).
+    pub learner: bool,
+}
+
+// Inline on purpose: boxing the large variant would make the per-step transactional copy
+// allocate.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+enum Law {
+    Adp {
+        observer: Observer,
+        learner: AnyLearner,
+    },
+    Pid(Pid),
+}
+
+#[derive(Debug, Clone)]
+struct State {
+    law: Law,
+    limiter: Limiter,
+    cost_e: f64,
+    cost_v: f64,
+    /// Cost rate of the previous engaged step, integrated over the next `dt` (left rule).
+    last_rate: Option<(f64, f64)>,
+}
+
+/// Internal magnitudes for boundedness checks in long runs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Diagnostics {
+    /// Largest absolute entry of the critic filter `M`.
+    pub m_max: f64,
+    /// Largest absolute entry of the critic filter `N`.
+    pub n_max: f64,
+}
+
+/// The control law of the spec, ready to step.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    state: State,
+}
+
+fn build_law(cfg: &ControllerConfig) -> Result<Law, BuildError> {
+    Ok(match cfg.law {
+        LawKind::Adp => Law::Adp {
+            observer: Observer::new(&cfg.observer),
+            learner: AnyLearner::new(cfg)?,
+        },
+        LawKind::Pid => Law::Pid(Pid::default()),
+    })
+}
+
+fn finite3(v: &Vec3) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+fn finite6(v: &Vec6) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+impl Controller {
+    /// Validates the configuration and builds a fresh controller.
+    pub fn new(cfg: ControllerConfig) -> Result<Self, ControllerError> {
+        cfg.validate()?;
+        Ok(Self {
+            state: State {
+                law: build_law(&cfg)?,
+                limiter: Limiter::default(),
+                cost_e: 0.0,
+                cost_v: 0.0,
+                last_rate: None,
+            },
+            cfg,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// Restarts every internal state (observer, learner, integrators, cost).
+    pub fn reset(&mut self) -> Result<(), ControllerError> {
+        *self = Self::new(self.cfg)?;
+        Ok(())
+    }
+
+    /// Filter magnitudes of the critic.
+    pub fn diagnostics(&self) -> Diagnostics {
+        match &self.state.law {
+            Law::Adp { learner, .. } => {
+                let (m_max, n_max) = learner.filter_magnitudes();
+                Diagnostics { m_max, n_max }
+            }
+            Law::Pid(_) => Diagnostics::default(),
+        }
+    }
+
+    /// Applies a new configuration, effective at the next step.
+    ///
+    /// Gains change in place: observer and learner state survive, so the output moves only
+    /// by what the new gain itself implies (bumpless). A structural change re-initialises
+    /// the affected part deliberately (observer kind: the observer; learner, basis, Gaussian
+    /// shape or feedforward structure: the learner; law: everything), and is refused while
+    /// `engagement` is `Engaged`. `warm_start` and `dhat0` only act at initialisation.
+    pub fn update_config(
+        &mut self,
+        new: ControllerConfig,
+        engagement: Engagement,
+    ) -> Result<Reinitialised, ControllerError> {
+        new.validate()?;
+        let old = &self.cfg;
+        let law = new.law != old.law;
+        let observer = new.observer.kind != old.observer.kind;
+        let learner = new.critic.learner != old.critic.learner
+            || new.critic.basis != old.critic.basis
+            || new.critic.gauss_width != old.critic.gauss_width
+            || new.critic.gauss_span != old.critic.gauss_span
+            || new.feedforward.structure != old.feedforward.structure;
+        if engagement == Engagement::Engaged {
+            let what = if law {
+                Some("the control law")
+            } else if observer && new.law == LawKind::Adp {
+                Some("the observer")
+            } else if learner && new.law == LawKind::Adp {
+                Some("the learner, basis or feedforward structure")
+            } else {
+                None
+            };
+            if let Some(what) = what {
+                return Err(ControllerError::StructuralWhileEngaged { what });
+            }
+        }
+        let mut re = Reinitialised::default();
+        if law {
+            self.state.law = build_law(&new)?;
+            re.law = true;
+        } else if let Law::Adp {
+            observer: obs,
+            learner: lrn,
+        } = &mut self.state.law
+        {
+            if learner {
+                *lrn = AnyLearner::new(&new)?;
+                re.learner = true;
+            }
+            if observer {
+                *obs = Observer::new(&new.observer);
+                re.observer = true;
+            }
+        }
+        self.cfg = new;
+        Ok(re)
+    }
+
+    /// One control step (see the module contract).
+    pub fn step(&mut self, input: &StepInput) -> Result<StepOutput, StepError> {
+        let x = &input.state;
+        let r = &input.reference;
+        for (what, ok) in [
+            ("position", finite3(&x.p)),
+            ("velocity", finite3(&x.v)),
+            ("reference position", finite3(&r.p)),
+            ("reference velocity", finite3(&r.v)),
+            ("reference acceleration", finite3(&r.a)),
+        ] {
+            if !ok {
+                return Err(StepError::NonFiniteInput { what });
+            }
+        }
+        let dt = input.dt;
+        if !(dt.is_finite() && dt > 0.0 && dt <= self.cfg.dt_max) {
+            return Err(StepError::InvalidDt {
+                dt,
+                max: self.cfg.dt_max,
+            });
+        }
+        let cfg = &self.cfg;
+        let mut next = self.state.clone();
+        let e = error(x, r);
+        let f0_v = drift(&cfg.model, x);
+        let up = up(&cfg.model);
+
+        let (u_raw, mut out) = match &mut next.law {
+            Law::Adp { observer, learner } => {
+                let obs = observer.update(&e, dt, input.engagement, &cfg.observer);
+                let learn = learner.step(&e, dt, input.engagement, cfg)?;
+                let delta_hat = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
+                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
+                let u_q = learn.v_q - delta_hat;
+                let u = u_f + u_q;
+                (
+                    u,
+                    partial_output(
+                        e,
+                        delta_hat,
+                        obs.lambda1,
+                        obs.lambda2,
+                        u_f,
+                        u_q,
+                        learn.v_q,
+                        learn.w,
+                        learn.value,
+                    ),
+                )
+            }
+            Law::Pid(pid) => {
+                let a = pid.step(x, r, dt, input.engagement, &cfg.pid);
+                let u = a - f0_v;
+                let zero6 = Vec6::zeros();
+                (
+                    u,
+                    partial_output(
+                        e,
+                        Vec3::zeros(),
+                        zero6,
+                        zero6,
+                        u,
+                        Vec3::zeros(),
+                        Vec3::zeros(),
+                        Weights::default(),
+                        0.0,
+                    ),
+                )
+            }
+        };
+
+        // Limits act on the kinematic acceleration u + f0_v.
+        let (a, limited) =
+            next.limiter
+                .apply(u_raw + f0_v, &up, cfg.model.gravity, dt, &cfg.limits);
+        let u = a - f0_v;
+        if let Law::Pid(pid) = &mut next.law
+            && limited
+        {
+            pid.limited(&(u_raw - u));
+        }
+
+        for (what, ok) in [
+            ("command", finite3(&u) && finite3(&u_raw)),
+            ("disturbance estimate", finite3(&out.delta_hat)),
+            (
+                "observer gain",
+                finite6(&out.lambda1) && finite6(&out.lambda2),
+            ),
+            ("critic correction", finite3(&out.v_q)),
+            (
+                "critic weights",
+                out.w.as_slice().iter().all(|w| w.is_finite()) && out.value.is_finite(),
+            ),
+        ] {
+            if !ok {
+                return Err(StepError::NonFiniteOutput { what });
+            }
+        }
+
+        // The observer propagates with the command actually applied.
+        if let Law::Adp { observer, .. } = &mut next.law {
+            let known = Vec6::new(
+                e[3],
+                e[4],
+                e[5],
+                f0_v[0] + u[0] - r.a[0],
+                f0_v[1] + u[1] - r.a[1],
+                f0_v[2] + u[2] - r.a[2],
+            );
+            observer.set_known_dynamics(&known);
+        }
+
+        // Running cost (eq. 17), left rectangle rule like the metrics.
+        let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * e[i] * e[i]).sum();
+        let rate_v: f64 = (0..3)
+            .map(|i| cfg.critic.r[i] * out.v_q[i] * out.v_q[i])
+            .sum();
+        if input.engagement == Engagement::Engaged {
+            if let Some((ce, cv)) = next.last_rate {
+                next.cost_e += ce * dt;
+                next.cost_v += cv * dt;
+            }
+            next.last_rate = Some((rate_e, rate_v));
+        } else {
+            next.last_rate = None;
+        }
+
+        out.u = u;
+        out.u_unlimited = u_raw;
+        out.limited = limited;
+        out.cost_e = next.cost_e;
+        out.cost_v = next.cost_v;
+        out.cost = next.cost_e + next.cost_v;
+        self.state = next;
+        Ok(out)
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn partial_output(
+    e: Vec6,
+    delta_hat: Vec3,
+    lambda1: Vec6,
+    lambda2: Vec6,
+    u_f: Vec3,
+    u_q: Vec3,
+    v_q: Vec3,
+    w: Weights,
+    value: f64,
+) -> StepOutput {
+    StepOutput {
+        u: Vec3::zeros(),
+        u_unlimited: Vec3::zeros(),
+        limited: false,
+        e,
+        delta_hat,
+        lambda1,
+        lambda2,
+        u_f,
+        u_q,
+        v_q,
+        w,
+        value,
+        cost: 0.0,
+        cost_e: 0.0,
+        cost_v: 0.0,
+    }
+}

@@ -1,0 +1,230 @@
+//! Critic learners (spec "Critic-only ADP" and the ADP2 baseline): a basis, a learning law,
+//! and the policy `v_q = -1/2 R^-1 g' grad_sigma(e)' W` (eq. 26) they produce.
+//!
+//! A learner step evaluates the basis once, computes the regressor
+//! `Phi = grad_sigma(e) e'_model` and target `Psi = e'Qe + v_q'R v_q` with the policy of the
+//! current weights, lets the law update the weights, and returns the policy of the updated
+//! weights (the paper's Table 3 order: update, then compute `v_q`).
+
+mod adp2;
+mod critic;
+
+pub use adp2::ActorCritic;
+pub use critic::FilteredCritic;
+
+use nalgebra::{SMatrix, SVector};
+
+use super::basis::{Basis, Gaussian, Quadratic};
+use super::config::{BasisKind, ControllerConfig, CriticGains, Feedforward, LearnerKind};
+use super::riccati;
+use super::types::{Engagement, MAX_BASIS, Vec3, Vec6, Weights};
+
+/// What a learning law reports when an update cannot be computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum LearnError {
+    /// The weight update's linear system could not be factorised.
+    #[error("critic update is singular")]
+    Singular,
+}
+
+/// A weight-update law over `P` basis functions.
+pub trait LearningLaw<const P: usize>: Clone + std::fmt::Debug {
+    /// The weights that drive the policy.
+    fn policy_weights(&self) -> &SVector<f64, P>;
+    /// The critic's weights (the value function `V^ = W' sigma`).
+    fn critic_weights(&self) -> &SVector<f64, P>;
+    /// One update with regressor `phi`, target `psi`, error norm squared `e2`, over `dt`.
+    fn learn(
+        &mut self,
+        phi: &SVector<f64, P>,
+        psi: f64,
+        e2: f64,
+        dt: f64,
+        gains: &CriticGains,
+    ) -> Result<(), LearnError>;
+}
+
+/// The result of a learner step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LearnStep {
+    /// The optimal correction `v_q`.
+    pub v_q: Vec3,
+    /// Critic weights after the update.
+    pub w: Weights,
+    /// Critic value `V^ = W' sigma(e)`.
+    pub value: f64,
+}
+
+/// A basis plus a learning law.
+#[derive(Debug, Clone)]
+pub struct Learner<B, L, const P: usize> {
+    basis: B,
+    law: L,
+}
+
+/// The nominal error model `e'_model` the regressor uses (eq. 27-28 for `literal`,
+/// `A e + g v_q` for `pd`).
+fn model_derivative(e: &Vec6, v_q: &Vec3, structure: Feedforward, kp: &Vec3, kv: &Vec3) -> Vec6 {
+    let mut d = Vec6::zeros();
+    for i in 0..3 {
+        d[i] = match structure {
+            Feedforward::Pd => e[i + 3],
+            Feedforward::Literal => -kp[i] * e[i],
+        };
+        let pd_term = match structure {
+            Feedforward::Pd => -kp[i] * e[i],
+            Feedforward::Literal => 0.0,
+        };
+        d[i + 3] = pd_term - kv[i] * e[i + 3] + v_q[i];
+    }
+    d
+}
+
+/// `v_q = -1/2 R^-1 g' grad_sigma' W`: `g'` picks the velocity rows of `grad_sigma' W`.
+fn policy<const P: usize>(grad: &SMatrix<f64, P, 6>, w: &SVector<f64, P>, r: &Vec3) -> Vec3 {
+    let gw = grad.tr_mul(w);
+    Vec3::new(
+        -0.5 * gw[3] / r[0],
+        -0.5 * gw[4] / r[1],
+        -0.5 * gw[5] / r[2],
+    )
+}
+
+fn weights_of<const P: usize>(w: &SVector<f64, P>) -> Weights {
+    let mut out = Weights {
+        values: [0.0; MAX_BASIS],
+        len: P.min(MAX_BASIS),
+    };
+    out.values[..out.len].copy_from_slice(&w.as_slice()[..out.len]);
+    out
+}
+
+impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
+    /// One learner step at error `e`.
+    pub fn step(
+        &mut self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+    ) -> Result<LearnStep, LearnError> {
+        let c = &cfg.critic;
+        let ff = &cfg.feedforward;
+        let (sigma, grad) = self.basis.eval(e);
+        if engagement == Engagement::Engaged {
+            let v_q = policy(&grad, self.law.policy_weights(), &c.r);
+            let e_dot = model_derivative(e, &v_q, ff.structure, &ff.kp, &ff.kv);
+            let phi = grad * e_dot;
+            let psi = e.component_mul(e).dot(&c.q) + v_q.component_mul(&v_q).dot(&c.r);
+            self.law.learn(&phi, psi, e.norm_squared(), dt, c)?;
+        }
+        Ok(LearnStep {
+            v_q: policy(&grad, self.law.policy_weights(), &c.r),
+            w: weights_of(self.law.critic_weights()),
+            value: self.law.critic_weights().dot(&sigma),
+        })
+    }
+}
+
+/// The learner selected by the configuration (static dispatch, no allocation).
+// Inline on purpose: boxing would make the controller's per-step transactional copy allocate.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum AnyLearner {
+    /// No learning: `v_q = 0`.
+    None,
+    /// Gaussian basis, filtered critic (VLR or FRL).
+    GaussianCritic(Learner<Gaussian, FilteredCritic<15>, 15>),
+    /// Gaussian basis, actor-critic (ADP2).
+    GaussianActorCritic(Learner<Gaussian, ActorCritic<15>, 15>),
+    /// Quadratic basis, filtered critic (VLR or FRL).
+    QuadraticCritic(Learner<Quadratic, FilteredCritic<21>, 21>),
+    /// Quadratic basis, actor-critic (ADP2).
+    QuadraticActorCritic(Learner<Quadratic, ActorCritic<21>, 21>),
+}
+
+/// Why a learner could not be built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BuildError {
+    /// The Riccati warm start could not be solved.
+    #[error("Riccati warm start failed: {0}")]
+    Riccati(#[from] riccati::RiccatiError),
+}
+
+/// The warm-start weights of the quadratic basis: `V* = e'Pe` of the nominal error system.
+pub fn riccati_weights(cfg: &ControllerConfig) -> Result<SVector<f64, 21>, riccati::RiccatiError> {
+    let ff = &cfg.feedforward;
+    let a = riccati::error_dynamics(&ff.kp, &ff.kv, ff.structure == Feedforward::Pd);
+    let p = riccati::care(&a, &cfg.critic.q, &cfg.critic.r)?;
+    Ok(Quadratic::weights_of(&p))
+}
+
+impl AnyLearner {
+    /// A fresh learner for the configuration. `W(0) = 0`, or the Riccati solution with the
+    /// quadratic basis and `warm_start` (the Gaussian basis always starts at 0).
+    pub fn new(cfg: &ControllerConfig) -> Result<Self, BuildError> {
+        let c = &cfg.critic;
+        let gaussian = || Gaussian::new(c.gauss_width, c.gauss_span);
+        let w21 = if c.warm_start {
+            riccati_weights(cfg)?
+        } else {
+            SVector::zeros()
+        };
+        Ok(match (c.learner, c.basis) {
+            (LearnerKind::None, _) => AnyLearner::None,
+            (LearnerKind::Vlr | LearnerKind::Frl, BasisKind::Gaussian) => {
+                AnyLearner::GaussianCritic(Learner {
+                    basis: gaussian(),
+                    law: FilteredCritic::new(SVector::zeros()),
+                })
+            }
+            (LearnerKind::Adp2, BasisKind::Gaussian) => AnyLearner::GaussianActorCritic(Learner {
+                basis: gaussian(),
+                law: ActorCritic::new(SVector::zeros()),
+            }),
+            (LearnerKind::Vlr | LearnerKind::Frl, BasisKind::Quadratic) => {
+                AnyLearner::QuadraticCritic(Learner {
+                    basis: Quadratic,
+                    law: FilteredCritic::new(w21),
+                })
+            }
+            (LearnerKind::Adp2, BasisKind::Quadratic) => {
+                AnyLearner::QuadraticActorCritic(Learner {
+                    basis: Quadratic,
+                    law: ActorCritic::new(w21),
+                })
+            }
+        })
+    }
+
+    /// One step; `LearnerKind::None` returns `v_q = 0`.
+    pub fn step(
+        &mut self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+    ) -> Result<LearnStep, LearnError> {
+        match self {
+            AnyLearner::None => Ok(LearnStep {
+                v_q: Vec3::zeros(),
+                w: Weights::default(),
+                value: 0.0,
+            }),
+            AnyLearner::GaussianCritic(l) => l.step(e, dt, engagement, cfg),
+            AnyLearner::GaussianActorCritic(l) => l.step(e, dt, engagement, cfg),
+            AnyLearner::QuadraticCritic(l) => l.step(e, dt, engagement, cfg),
+            AnyLearner::QuadraticActorCritic(l) => l.step(e, dt, engagement, cfg),
+        }
+    }
+
+    /// Largest entry of the filter matrix `M` and vector `N` (0 for laws without them), to
+    /// check boundedness in long runs.
+    pub fn filter_magnitudes(&self) -> (f64, f64) {
+        match self {
+            AnyLearner::GaussianCritic(l) => l.law.filter_magnitudes(),
+            AnyLearner::QuadraticCritic(l) => l.law.filter_magnitudes(),
+            _ => (0.0, 0.0),
+        }
+    }
+}
