@@ -19,6 +19,8 @@
 
 use std::fmt;
 
+use toml::de::DeValue;
+
 use crate::control::config::{BasisKind, Feedforward, LawKind, LearnerKind, ObserverKind};
 use crate::pilot::EndAction;
 
@@ -237,6 +239,82 @@ impl ParamDef {
     /// The name of the configuration key within its section (`k1` for `observer.k1`).
     pub fn name(&self) -> &'static str {
         self.key.split_once('.').map_or(self.key, |(_, n)| n)
+    }
+}
+
+/// Why a TOML value does not fit a parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TomlValueError {
+    /// The TOML type does not match the parameter's type.
+    WrongType {
+        /// What the parameter takes, in words.
+        expected: &'static str,
+        /// The TOML type found.
+        found: &'static str,
+    },
+    /// A string that is not one of the enum's names.
+    UnknownName(String),
+    /// The right type, but outside the parameter's range.
+    Value(ValueError),
+}
+
+impl fmt::Display for TomlValueError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TomlValueError::WrongType { expected, found } => {
+                write!(f, "must be {expected}, found {found}")
+            }
+            TomlValueError::UnknownName(name) => write!(f, "\"{name}\" is not a known value"),
+            TomlValueError::Value(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for TomlValueError {}
+
+impl ParamDef {
+    /// What a TOML value for this parameter must be, in words.
+    pub fn expected(&self) -> &'static str {
+        match self.kind {
+            ParamKind::Real => "a number",
+            ParamKind::Int => "an integer",
+            ParamKind::Bool => "true or false",
+            ParamKind::Enum(_) => "a string",
+        }
+    }
+
+    /// Reads and checks a TOML value: a float or integer for reals, an integer for
+    /// integers, a boolean, or one of the names (as a string) for enums.
+    pub fn from_toml(&self, value: &DeValue<'_>) -> Result<f64, TomlValueError> {
+        let wrong = || TomlValueError::WrongType {
+            expected: self.expected(),
+            found: value.type_str(),
+        };
+        let v = match (self.kind, value) {
+            (ParamKind::Real, DeValue::Float(f)) => {
+                // Parsing text the TOML parser accepted as a float cannot fail except for
+                // `nan`/`inf` spellings Rust shares; keep NaN so the check reports it.
+                f.as_str().parse::<f64>().unwrap_or(f64::NAN)
+            }
+            (ParamKind::Real | ParamKind::Int, DeValue::Integer(i)) => {
+                match i64::from_str_radix(i.as_str(), i.radix()) {
+                    Ok(n) => n as f64,
+                    // Beyond i64 and so beyond every range: keep the magnitude for the
+                    // message when it is decimal.
+                    Err(_) if i.radix() == 10 => i.as_str().parse().unwrap_or(f64::INFINITY),
+                    Err(_) => f64::INFINITY,
+                }
+            }
+            (ParamKind::Bool, DeValue::Boolean(b)) => flag(*b),
+            (ParamKind::Enum(names), DeValue::String(s)) => names
+                .iter()
+                .position(|n| *n == s.as_ref())
+                .map(|i| i as f64)
+                .ok_or_else(|| TomlValueError::UnknownName(s.to_string()))?,
+            _ => return Err(wrong()),
+        };
+        self.check(v).map_err(TomlValueError::Value)?;
+        Ok(v)
     }
 }
 
