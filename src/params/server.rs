@@ -137,6 +137,9 @@ impl Change {
     }
 }
 
+// Pending parameters are tracked in 128-bit sets.
+const _: () = assert!(COUNT <= 128);
+
 /// A set of table indices.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 struct IndexSet(u128);
@@ -204,9 +207,7 @@ impl ParamServer {
     /// vehicle: then only broadcast requests match) holding validated `settings`.
     pub fn new(settings: Settings, system_id: u8, component_id: u8) -> Self {
         // The table test checks every id fits a ParamId; the fallback is never used.
-        let ids = std::array::from_fn(|i| {
-            ParamId::new(PARAMS[i].id).unwrap_or(ParamId([0; 16]))
-        });
+        let ids = std::array::from_fn(|i| ParamId::new(PARAMS[i].id).unwrap_or(ParamId([0; 16])));
         Self {
             settings,
             system_id,
@@ -786,7 +787,11 @@ mod tests {
     fn set_is_applied_and_echoed_on_every_link() {
         let mut s = server();
         let change = s
-            .handle_request(LinkId::Gcs, &set(12.5, ParamType::Real32, "FXT_OBS_K1"), true)
+            .handle_request(
+                LinkId::Gcs,
+                &set(12.5, ParamType::Real32, "FXT_OBS_K1"),
+                true,
+            )
             .expect("accepted");
         assert_eq!(change.id(), "FXT_OBS_K1");
         assert_eq!(change.value, 12.5);
@@ -801,7 +806,11 @@ mod tests {
 
         // Tilt in degrees echoes what was sent.
         let change = s
-            .handle_request(LinkId::Gcs, &set(33.3, ParamType::Real32, "FXT_LIM_TILT"), true)
+            .handle_request(
+                LinkId::Gcs,
+                &set(33.3, ParamType::Real32, "FXT_LIM_TILT"),
+                true,
+            )
             .expect("accepted");
         assert_eq!(
             change.settings.controller.limits.tilt_max,
@@ -817,15 +826,23 @@ mod tests {
         // The listed f32 of 5/11 written back keeps the exact default.
         let beta = (5.0f64 / 11.0) as f32;
         assert!(
-            s.handle_request(LinkId::Gcs, &set(beta, ParamType::Real32, "FXT_OBS_BETA"), true)
-                .is_none()
+            s.handle_request(
+                LinkId::Gcs,
+                &set(beta, ParamType::Real32, "FXT_OBS_BETA"),
+                true
+            )
+            .is_none()
         );
         assert_eq!(s.settings().controller.observer.beta, 5.0 / 11.0);
         // Structural but unchanged: fine even in control.
         let enc = IntEncoding::BytewisePx4.encode(1);
         assert!(
-            s.handle_request(LinkId::Gcs, &set(enc, ParamType::Int32, "FXT_ADP_BASIS"), true)
-                .is_none()
+            s.handle_request(
+                LinkId::Gcs,
+                &set(enc, ParamType::Int32, "FXT_ADP_BASIS"),
+                true
+            )
+            .is_none()
         );
         let out = drain(&mut s, Duration::ZERO);
         assert!(texts(&out).is_empty());
@@ -895,7 +912,11 @@ mod tests {
         );
         assert_rejected(
             &mut s,
-            set(IntEncoding::BytewisePx4.encode(7), ParamType::Int32, "FXT_OBS_KIND"),
+            set(
+                IntEncoding::BytewisePx4.encode(7),
+                ParamType::Int32,
+                "FXT_OBS_KIND",
+            ),
             false,
             "7 is not 0..3",
         );
@@ -914,7 +935,11 @@ mod tests {
         let mut s = ParamServer::new(literal, SYS, COMP);
         assert_rejected(
             &mut s,
-            set(IntEncoding::BytewisePx4.encode(1), ParamType::Int32, "FXT_FF_STRUCT"),
+            set(
+                IntEncoding::BytewisePx4.encode(1),
+                ParamType::Int32,
+                "FXT_FF_STRUCT",
+            ),
             false,
             "FXT_FF_KP_XY must be > 0 for pd",
         );
@@ -944,7 +969,11 @@ mod tests {
     #[test]
     fn structural_changes_wait_until_not_in_control() {
         let mut s = server();
-        let gaussian = set(IntEncoding::BytewisePx4.encode(0), ParamType::Int32, "FXT_ADP_BASIS");
+        let gaussian = set(
+            IntEncoding::BytewisePx4.encode(0),
+            ParamType::Int32,
+            "FXT_ADP_BASIS",
+        );
         assert_rejected(&mut s, gaussian, true, "structural, stop control first");
         let change = s
             .handle_request(LinkId::Gcs, &gaussian, false)
@@ -955,8 +984,12 @@ mod tests {
         );
         // Non-structural gains change in flight.
         assert!(
-            s.handle_request(LinkId::Gcs, &set(3.0, ParamType::Real32, "FXT_OBS_K2"), true)
-                .is_some()
+            s.handle_request(
+                LinkId::Gcs,
+                &set(3.0, ParamType::Real32, "FXT_OBS_K2"),
+                true
+            )
+            .is_some()
         );
     }
 
@@ -1122,7 +1155,11 @@ mod tests {
         s.handle_request(LinkId::Gcs, &ParamRequest::List { target: US }, false);
         let t = s.poll_transmit(Duration::ZERO).expect("first list item");
         assert!(matches!(t.message, Outbound::ParamValue(v) if v.index == 0));
-        s.handle_request(LinkId::Gcs, &set(20.0, ParamType::Real32, "FXT_OBS_K1"), false);
+        s.handle_request(
+            LinkId::Gcs,
+            &set(20.0, ParamType::Real32, "FXT_OBS_K1"),
+            false,
+        );
         let t = s.poll_transmit(Duration::ZERO).expect("echo");
         assert_eq!(t.link, None);
         assert!(
@@ -1134,7 +1171,11 @@ mod tests {
     fn warnings_are_bounded() {
         let mut s = server();
         for _ in 0..100 {
-            s.handle_request(LinkId::Gcs, &set(5000.0, ParamType::Real32, "FXT_OBS_K1"), false);
+            s.handle_request(
+                LinkId::Gcs,
+                &set(5000.0, ParamType::Real32, "FXT_OBS_K1"),
+                false,
+            );
         }
         let out = drain(&mut s, Duration::ZERO);
         assert_eq!(texts(&out).len(), STATUS_QUEUE);

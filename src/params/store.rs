@@ -320,7 +320,10 @@ fn parse(text: &str) -> Result<BTreeMap<usize, f64>, (Option<usize>, String)> {
 /// The 1-based line of byte `offset` in `text`.
 pub(crate) fn line_of(text: &str, offset: usize) -> usize {
     let end = offset.min(text.len());
-    1 + text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count()
+    1 + text.as_bytes()[..end]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
 }
 
 /// Renames a corrupt file to `<name>.corrupt-<unix_secs>`, adding `-1`, `-2`... to avoid an
@@ -485,7 +488,10 @@ pub(crate) mod tests {
         }
         // Set back to the configuration's value: the override goes away.
         settings.set(idx("FXT_RETRY_N"), 8.0).expect("valid");
-        loaded.store.record(&base, idx("FXT_RETRY_N"), 8.0).expect("saved");
+        loaded
+            .store
+            .record(&base, idx("FXT_RETRY_N"), 8.0)
+            .expect("saved");
 
         let again = ParamStore::load(&path, &base).expect("reload");
         assert!(again.warning.is_none());
@@ -534,10 +540,22 @@ pub(crate) mod tests {
 
     #[test]
     fn corrupt_files_are_reported_and_kept_aside() {
-        assert_corrupt(b"FXT_OBS_K1 = 12.0\nFXT_OBS_K2 = [\n", "corrupt parameter file", Some(2));
-        assert_corrupt(b"FXT_OBS_K1 = 12.0\nFXT_NOPE = 1.0\n", "unknown parameter `FXT_NOPE`", Some(2));
+        assert_corrupt(
+            b"FXT_OBS_K1 = 12.0\nFXT_OBS_K2 = [\n",
+            "corrupt parameter file",
+            Some(2),
+        );
+        assert_corrupt(
+            b"FXT_OBS_K1 = 12.0\nFXT_NOPE = 1.0\n",
+            "unknown parameter `FXT_NOPE`",
+            Some(2),
+        );
         assert_corrupt(b"FXT_OBS_K1 = 5000.0\n", "5000 > max 1000", Some(1));
-        assert_corrupt(b"FXT_ARM = 1.5\n", "must be true or false, found float", Some(1));
+        assert_corrupt(
+            b"FXT_ARM = 1.5\n",
+            "must be true or false, found float",
+            Some(1),
+        );
         assert_corrupt(b"FXT_OBS_K1 = 12.", "truncated", Some(1));
         assert_corrupt(b"", "empty", None);
         assert_corrupt(b"FXT_OBS_K1 = \xff\n", "UTF-8", None);
@@ -565,7 +583,11 @@ pub(crate) mod tests {
         }
         assert_eq!(
             dir.names(),
-            ["p.toml.corrupt-42", "p.toml.corrupt-42-1", "p.toml.corrupt-42-2"]
+            [
+                "p.toml.corrupt-42",
+                "p.toml.corrupt-42-1",
+                "p.toml.corrupt-42-2"
+            ]
         );
         assert_eq!(
             fs::read_to_string(dir.file("p.toml.corrupt-42")).expect("first"),
@@ -625,7 +647,10 @@ pub(crate) mod tests {
         store.set(idx("FXT_OBS_K2"), 3.0).expect("valid");
         store.save().expect("save");
         let reread = ParamStore::open(&path).expect("open");
-        assert_eq!(reread.overrides().collect::<Vec<_>>(), [(idx("FXT_OBS_K2"), 3.0)]);
+        assert_eq!(
+            reread.overrides().collect::<Vec<_>>(),
+            [(idx("FXT_OBS_K2"), 3.0)]
+        );
         assert!(store.set(idx("FXT_OBS_K2"), f64::NAN).is_err());
     }
 }

@@ -122,7 +122,12 @@ impl fmt::Display for ValueError {
             ValueError::BelowMin(v, min) => write!(f, "{} < min {}", fmt_num(v), fmt_num(min)),
             ValueError::AboveMax(v, max) => write!(f, "{} > max {}", fmt_num(v), fmt_num(max)),
             ValueError::NotAnOption(v, names) => {
-                write!(f, "{} is not 0..{}", fmt_num(v), names.len().saturating_sub(1))
+                write!(
+                    f,
+                    "{} is not 0..{}",
+                    fmt_num(v),
+                    names.len().saturating_sub(1)
+                )
             }
             ValueError::NotABool(v) => write!(f, "{} is not 0 or 1", fmt_num(v)),
         }
@@ -793,11 +798,7 @@ pub static PARAMS: [ParamDef; 70] = [
         structural: false,
         read: |s| s.controller.observer.lambda_max.unwrap_or(LAMBDA_UNBOUNDED),
         write: |s, v| {
-            s.controller.observer.lambda_max = if v == LAMBDA_UNBOUNDED {
-                None
-            } else {
-                Some(v)
-            }
+            s.controller.observer.lambda_max = if v == LAMBDA_UNBOUNDED { None } else { Some(v) }
         },
     },
     real!(
@@ -1416,15 +1417,18 @@ mod tests {
             );
             assert!(ids.insert(def.id), "duplicate id {}", def.id);
             assert!(keys.insert(def.key), "duplicate key {}", def.key);
-            assert_eq!(def.key.split('.').count(), 2, "{} is not section.name", def.key);
+            assert_eq!(
+                def.key.split('.').count(),
+                2,
+                "{} is not section.name",
+                def.key
+            );
             assert!(
                 crate::link::messages::ParamId::new(def.id).is_some(),
                 "{} is not a ParamId",
                 def.id
             );
         }
-        // The protocol server tracks pending parameters in a 128-bit set.
-        assert!(COUNT <= 128);
     }
 
     #[test]
@@ -1540,7 +1544,10 @@ mod tests {
         let (_, arm) = by_id("FXT_ARM").expect("arm");
         assert_eq!(arm.parse_text("on"), Some(1.0));
         assert_eq!(arm.parse_text("false"), Some(0.0));
-        assert_eq!(lookup("fxt_obs_k1").map(|(i, _)| i), lookup("observer.k1").map(|(i, _)| i));
+        assert_eq!(
+            lookup("fxt_obs_k1").map(|(i, _)| i),
+            lookup("observer.k1").map(|(i, _)| i)
+        );
     }
 
     #[test]
