@@ -212,14 +212,21 @@ impl ParamStore {
 
     /// `base` with every override written over it, validated.
     pub fn apply(&self, base: &Settings) -> Result<Settings, SettingsError> {
+        let s = self.overlay(base);
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// `base` with every override written over it, not validated as a whole (each override
+    /// passed its own check); for showing values.
+    pub fn overlay(&self, base: &Settings) -> Settings {
         let mut s = *base;
         for (&i, &v) in &self.overrides {
             if let Some(def) = PARAMS.get(i) {
                 (def.write)(&mut s, v);
             }
         }
-        s.validate()?;
-        Ok(s)
+        s
     }
 
     /// Sets an override after checking the parameter's type and range (not saved).

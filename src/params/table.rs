@@ -1550,6 +1550,29 @@ mod tests {
         );
     }
 
+    /// The README's parameter section is the generated reference, byte for byte. After a
+    /// table change, regenerate it with `FXTRACK_BLESS=1 cargo test readme` (or
+    /// `fxtrack params export --format markdown`).
+    #[test]
+    fn readme_reference_matches_the_table() {
+        const BEGIN: &str = "<!-- BEGIN PARAMS -->\n";
+        const END: &str = "<!-- END PARAMS -->";
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+        let readme = std::fs::read_to_string(&path).expect("README.md");
+        let start = readme.find(BEGIN).expect("BEGIN marker") + BEGIN.len();
+        let end = readme[start..].find(END).expect("END marker") + start;
+        let generated = reference_markdown();
+        if std::env::var_os("FXTRACK_BLESS").is_some() {
+            let updated = format!("{}{generated}{}", &readme[..start], &readme[end..]);
+            std::fs::write(&path, updated).expect("write README.md");
+            return;
+        }
+        assert!(
+            readme[start..end] == generated,
+            "README.md parameter reference is out of date; run FXTRACK_BLESS=1 cargo test readme"
+        );
+    }
+
     #[test]
     fn numbers_print_for_people() {
         assert_eq!(fmt_num(45.000000000000014), "45");
