@@ -46,7 +46,7 @@ use toml::de::{DeTable, DeValue};
 
 use crate::control::config::Scheme;
 use crate::params::table::{self, PARAMS, ParamKind, TomlValueError};
-use crate::params::{Preset, Settings};
+use crate::params::{Preset, Settings, SettingsError};
 
 /// A loaded configuration file.
 #[derive(Debug, Clone, PartialEq)]
@@ -536,9 +536,9 @@ impl Parser<'_> {
         cfg.settings.validate().map_err(|e| {
             let key = e.param().map_or_else(
                 || match &e {
-                    crate::params::SettingsError::Controller(c) => c.field.to_owned(),
-                    crate::params::SettingsError::Flight { key, .. } => (*key).to_owned(),
-                    crate::params::SettingsError::Value { .. } => String::new(),
+                    SettingsError::Controller(c) => c.field.to_owned(),
+                    SettingsError::Flight { key, .. } => (*key).to_owned(),
+                    SettingsError::Value { .. } | SettingsError::NoSuchParam(_) => String::new(),
                 },
                 |d| d.key.to_owned(),
             );
@@ -552,11 +552,11 @@ impl Parser<'_> {
                 },
                 key,
                 message: match &e {
-                    crate::params::SettingsError::Controller(c) => {
+                    SettingsError::Controller(c) => {
                         format!("{} is invalid: {}", table::fmt_num(c.value), c.reason)
                     }
-                    crate::params::SettingsError::Flight { reason, .. } => (*reason).to_owned(),
-                    crate::params::SettingsError::Value { .. } => e.to_string(),
+                    SettingsError::Flight { reason, .. } => (*reason).to_owned(),
+                    SettingsError::Value { .. } | SettingsError::NoSuchParam(_) => e.to_string(),
                 },
             })
         })?;
@@ -1219,6 +1219,41 @@ mod tests {
             let text = format!("preset = \"{preset}\"\n{}", documented_toml(&s));
             let cfg = parse(&text, Path::new("export.toml")).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(cfg.settings, s);
+        }
+    }
+
+    proptest::proptest! {
+        /// Any text is either a configuration or an error naming the file; never a panic.
+        #[test]
+        fn any_text_parses_or_errs(text in "(\\PC|\n|=|\\[|\\]|\"|\\.){0,200}") {
+            if let Err(e) = parse(&text, Path::new("any.toml")) {
+                proptest::prop_assert!(e.to_string().starts_with("any.toml"));
+            }
+        }
+
+        /// Single keys of the table with arbitrary numbers: accepted exactly when in range
+        /// (or refused by the whole-settings validation, naming some key).
+        #[test]
+        fn numbers_are_range_checked(i in 0..PARAMS.len(), v in -2000.0f64..2000.0) {
+            let def = &PARAMS[i];
+            if def.kind == ParamKind::Real {
+                let text = format!("[{}]\n{} = {v:?}\n", def.section(), def.name());
+                match parse(&text, Path::new("n.toml")) {
+                    Ok(cfg) => {
+                        proptest::prop_assert!(def.check(v).is_ok());
+                        let back = (def.read)(&cfg.settings);
+                        proptest::prop_assert!((back - v).abs() <= 1e-9 * v.abs().max(1.0));
+                    }
+                    Err(e) => {
+                        let combined = matches!(e.kind(), ConfigErrorKind::Invalid { .. });
+                        proptest::prop_assert!(def.check(v).is_err() || combined, "{}", e);
+                        if !combined {
+                            proptest::prop_assert_eq!(e.key(), Some(def.key));
+                            proptest::prop_assert_eq!(e.line(), Some(2));
+                        }
+                    }
+                }
+            }
         }
     }
 

@@ -155,11 +155,9 @@ pub fn run(
             next.validate()
                 .map_err(|error| ParamsError::Invalid { id: def.id, error })?;
             let old = (def.read)(&current);
-            store.set(index, v).map_err(|e| ParamsError::Rejected {
-                id: def.id,
-                reason: e.to_string(),
-                allowed: def.allowed(),
-            })?;
+            store
+                .set(index, v)
+                .map_err(|error| ParamsError::Invalid { id: def.id, error })?;
             store.save()?;
             writeln!(
                 out,

@@ -1183,6 +1183,103 @@ mod tests {
         assert_eq!(s.dropped_warnings(), 100 - STATUS_QUEUE as u64);
     }
 
+    mod props {
+        use proptest::prelude::*;
+
+        use super::*;
+
+        fn target() -> impl Strategy<Value = Target> {
+            (
+                prop_oneof![Just(0u8), Just(SYS), any::<u8>()],
+                prop_oneof![Just(0u8), Just(COMP), any::<u8>()],
+            )
+                .prop_map(|(system, component)| Target { system, component })
+        }
+
+        fn param_id() -> impl Strategy<Value = ParamId> {
+            prop_oneof![
+                (0..COUNT).prop_map(|i| ParamId::new(PARAMS[i].id).expect("id")),
+                any::<[u8; 16]>().prop_map(ParamId),
+            ]
+        }
+
+        fn param_type() -> impl Strategy<Value = ParamType> {
+            prop_oneof![
+                Just(ParamType::Real32),
+                Just(ParamType::Int32),
+                any::<u8>().prop_map(ParamType::Other),
+                Just(ParamType::Uint8),
+            ]
+        }
+
+        fn request() -> impl Strategy<Value = ParamRequest> {
+            prop_oneof![
+                target().prop_map(|target| ParamRequest::List { target }),
+                (target(), param_id())
+                    .prop_map(|(target, id)| ParamRequest::ReadById { target, id }),
+                (target(), any::<u16>())
+                    .prop_map(|(target, index)| ParamRequest::ReadByIndex { target, index }),
+                (
+                    target(),
+                    param_id(),
+                    any::<u32>(),
+                    -2.0f32..2000.0,
+                    any::<bool>(),
+                    param_type()
+                )
+                    .prop_map(|(target, id, bits, plain, raw, ty)| {
+                        ParamRequest::Set {
+                            target,
+                            id,
+                            value: if raw { f32::from_bits(bits) } else { plain },
+                            ty,
+                        }
+                    }),
+            ]
+        }
+
+        proptest! {
+            /// Whatever arrives: no panic, the settings stay valid, a change is what the
+            /// server now holds, and the output is bounded by the table size and the queue.
+            #[test]
+            fn any_request_stream_keeps_the_server_sane(
+                steps in proptest::collection::vec(
+                    (request(), any::<bool>(), any::<bool>(), 0u64..5_000),
+                    1..200,
+                ),
+            ) {
+                let mut s = server();
+                let mut now = Duration::ZERO;
+                for (req, gcs, in_control, dt_us) in steps {
+                    let link = if gcs { LinkId::Gcs } else { LinkId::Vehicle };
+                    let before = *s.settings();
+                    if let Some(change) = s.handle_request(link, &req, in_control) {
+                        prop_assert_eq!(&change.settings, s.settings());
+                        prop_assert!(change.settings.validate().is_ok());
+                        if in_control {
+                            prop_assert!(!PARAMS[change.index].structural);
+                        }
+                        let changed: Vec<usize> = before.differences(s.settings()).collect();
+                        prop_assert!(changed.iter().all(|&i| i == change.index));
+                    } else {
+                        prop_assert_eq!(&before, s.settings());
+                    }
+                    prop_assert!(s.status.len() <= STATUS_QUEUE);
+                    now += Duration::from_micros(dt_us);
+                    let mut n = 0;
+                    while s.poll_transmit(now).is_some() {
+                        n += 1;
+                    }
+                    prop_assert!(n <= Pacing::default().burst as usize);
+                }
+                // Bounded backlog: at most two full lists, reads and announcements per
+                // parameter, and the warning queue.
+                let left = drain(&mut s, now).len();
+                prop_assert!(left <= 2 * COUNT + 3 * COUNT + STATUS_QUEUE, "{}", left);
+            }
+        }
+    }
+
     #[test]
     fn replaced_settings_are_announced() {
         let mut s = server();

@@ -67,6 +67,9 @@ pub enum SettingsError {
     /// The controller refuses the combination.
     #[error("{0}")]
     Controller(ConfigError),
+    /// A table index past the table (a caller's mistake).
+    #[error("no parameter with index {0}")]
+    NoSuchParam(usize),
     /// The flight settings contradict each other or the controller.
     #[error("{key}: {reason}")]
     Flight {
@@ -84,6 +87,7 @@ impl SettingsError {
     pub fn index(&self) -> Option<usize> {
         let field = match self {
             SettingsError::Value { index, .. } => return Some(*index),
+            SettingsError::NoSuchParam(_) => return None,
             SettingsError::Controller(e) => e.field,
             SettingsError::Flight { key, .. } => key,
         };
@@ -102,6 +106,7 @@ impl SettingsError {
     pub fn reason(&self) -> String {
         match self {
             SettingsError::Value { error, .. } => error.to_string(),
+            SettingsError::NoSuchParam(_) => self.to_string(),
             SettingsError::Controller(e) => e.reason.to_owned(),
             SettingsError::Flight { reason, .. } => (*reason).to_owned(),
         }
@@ -188,14 +193,7 @@ impl Settings {
     /// Writes one parameter after checking its type and range, then validates the result;
     /// `self` is unchanged on error.
     pub fn set(&mut self, index: usize, value: f64) -> Result<(), SettingsError> {
-        let Some(def) = PARAMS.get(index) else {
-            // Callers index from the table; an index past it is a caller bug, reported as
-            // the first parameter rather than a panic.
-            return Err(SettingsError::Value {
-                index: 0,
-                error: ValueError::NotFinite,
-            });
-        };
+        let def = PARAMS.get(index).ok_or(SettingsError::NoSuchParam(index))?;
         def.check(value)
             .map_err(|error| SettingsError::Value { index, error })?;
         let mut next = *self;
@@ -383,6 +381,10 @@ mod tests {
         assert!(s.set(k1, 2000.0).is_err());
         let (down, _) = table::by_id("FXT_LIM_A_DOWN").expect("down");
         assert!(s.set(down, 15.0).is_err());
+        assert_eq!(
+            s.set(PARAMS.len(), 1.0),
+            Err(SettingsError::NoSuchParam(PARAMS.len()))
+        );
         assert_eq!(s, before);
         assert_eq!(s.differences(&Settings::flight()).collect::<Vec<_>>(), [k1]);
     }

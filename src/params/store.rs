@@ -48,7 +48,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use toml::de::{DeTable, DeValue};
 
 use super::settings::{Settings, SettingsError};
-use super::table::{self, PARAMS, ValueError};
+use super::table::{self, PARAMS};
 
 /// The parameter file and the overrides it holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -230,9 +230,10 @@ impl ParamStore {
     }
 
     /// Sets an override after checking the parameter's type and range (not saved).
-    pub fn set(&mut self, index: usize, value: f64) -> Result<(), ValueError> {
-        let def = PARAMS.get(index).ok_or(ValueError::NotFinite)?;
-        def.check(value)?;
+    pub fn set(&mut self, index: usize, value: f64) -> Result<(), SettingsError> {
+        let def = PARAMS.get(index).ok_or(SettingsError::NoSuchParam(index))?;
+        def.check(value)
+            .map_err(|error| SettingsError::Value { index, error })?;
         self.overrides.insert(index, value);
         Ok(())
     }
@@ -659,5 +660,6 @@ pub(crate) mod tests {
             [(idx("FXT_OBS_K2"), 3.0)]
         );
         assert!(store.set(idx("FXT_OBS_K2"), f64::NAN).is_err());
+        assert!(store.set(PARAMS.len(), 1.0).is_err());
     }
 }
