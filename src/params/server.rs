@@ -32,9 +32,9 @@
 //! - Types: REAL32 for reals; INT32 for integers, booleans and enums, encoded by the
 //!   vehicle's convention ([`IntEncoding`]).
 //! - Pacing: at most [`Pacing::burst`] messages at once, then one per [`Pacing::interval`]
-//!   (default 4, then one per 2 ms: a full list of 70 takes about 0.13 s and stays under
-//!   20 kB/s, which a 921600-baud companion link or UDP carries easily; use about 10 ms on a
-//!   57600-baud radio). Replies to READ and SET go before announcements, warnings and list
+//!   (default 4, then one per 2 ms: a full list of 70 takes about 0.13 s at 500 messages/s,
+//!   about 19 kB/s of 37-byte PARAM_VALUE frames (25 kB/s signed), which UDP or a
+//!   921600-baud companion link carries easily; use about 10 ms on a 57600-baud radio). Replies to READ and SET go before announcements, warnings and list
 //!   items.
 //! - Bounded state: pending reads and announcements are sets over the table (a repeated
 //!   request is sent once), lists are one cursor per link, warnings a queue of
@@ -431,7 +431,8 @@ impl ParamServer {
     }
 
     /// Replaces the settings (a configuration reload) after validating them, and announces
-    /// every parameter whose value changed; returns how many.
+    /// every parameter whose value changed; returns how many. Structural parameters are not
+    /// guarded here: the caller decides whether a reload may change them while in control.
     pub fn replace_settings(&mut self, settings: Settings) -> Result<usize, SettingsError> {
         settings.validate()?;
         let mut n = 0;

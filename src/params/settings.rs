@@ -57,7 +57,7 @@ impl Preset {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SettingsError {
     /// One parameter's value is outside its type or range.
-    #[error("{} ({}): {error}; allowed {}", PARAMS[*index].id, PARAMS[*index].key, PARAMS[*index].allowed())]
+    #[error("{}: {error}; allowed {}", describe(*index), PARAMS.get(*index).map(ParamDef::allowed).unwrap_or_default())]
     Value {
         /// Table index of the parameter.
         index: usize,
@@ -78,6 +78,14 @@ pub enum SettingsError {
         /// Why.
         reason: &'static str,
     },
+}
+
+/// `ID (key)` of a table index, for messages.
+fn describe(index: usize) -> String {
+    PARAMS.get(index).map_or_else(
+        || format!("parameter #{index}"),
+        |d| format!("{} ({})", d.id, d.key),
+    )
 }
 
 impl SettingsError {
