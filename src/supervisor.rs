@@ -1,1 +1,372 @@
-//! (placeholder: supervisor, being written)
+//! The pure supervisor: decides which estimates the controller may use and when a failsafe
+//! must stop the setpoint stream.
+//!
+//! Rules (each counted in [`SupervisorCounts`]):
+//! - a non-finite estimate, one beyond the plausible position or speed, or one whose
+//!   position jumps more than `max_jump` from where the last valid estimate predicted, is
+//!   rejected; `invalid_limit` rejections in a row trip the failsafe (a real EKF reset
+//!   therefore ends offboard control rather than yanking the vehicle);
+//! - an estimate stamped earlier than the last valid one is rejected (time going
+//!   backwards, e.g. an autopilot restart) and counts as invalid; one with the same stamp
+//!   is a duplicate and is ignored without counting against the vehicle;
+//! - `dt` is the difference of the vehicle's stamps, clamped to `[dt_min, dt_max]` (a gap
+//!   is counted when clamped down);
+//! - while monitoring (fxtrack streams setpoints), no valid estimate for `stale_timeout`
+//!   (local clock) trips the failsafe;
+//! - a controller error trips the failsafe at once.
+
+use std::time::Duration;
+
+use crate::control::types::Vec3;
+use crate::link::messages::Estimate;
+use crate::pilot::FlightSettings;
+
+/// Why an estimate was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// A NaN or infinite component.
+    NonFinite,
+    /// Position or speed beyond the plausible bounds.
+    Implausible,
+    /// Position jumped further than `max_jump` from the prediction.
+    Jump,
+    /// Stamped before the last valid estimate.
+    TimeBackwards,
+    /// Same stamp as the last valid estimate.
+    Duplicate,
+}
+
+/// The supervisor's verdict on one estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Use it, with this controller `dt` (s).
+    Accept {
+        /// Clamped step since the previous valid estimate, s.
+        dt: f64,
+    },
+    /// Do not use it.
+    Reject(Rejection),
+}
+
+/// Why the failsafe tripped.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Trip {
+    /// No valid estimate for longer than `stale_timeout`.
+    Stale,
+    /// Too many invalid estimates in a row.
+    InvalidEstimates(u32),
+    /// The controller refused a step.
+    ControllerError(String),
+}
+
+impl std::fmt::Display for Trip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Trip::Stale => write!(f, "estimates stale"),
+            Trip::InvalidEstimates(n) => write!(f, "{n} invalid estimates in a row"),
+            Trip::ControllerError(e) => write!(f, "controller error: {e}"),
+        }
+    }
+}
+
+/// Counters for the run summary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct SupervisorCounts {
+    /// Estimates accepted.
+    pub accepted: u64,
+    /// Rejected for NaN/inf.
+    pub non_finite: u64,
+    /// Rejected as implausible.
+    pub implausible: u64,
+    /// Rejected as a jump.
+    pub jumps: u64,
+    /// Rejected for time going backwards.
+    pub time_backwards: u64,
+    /// Ignored duplicates.
+    pub duplicates: u64,
+    /// Steps whose `dt` was clamped down (a gap in the stream).
+    pub gaps: u64,
+    /// Steps whose `dt` was clamped up (stamps too close).
+    pub short_steps: u64,
+}
+
+/// Supervisor state for logs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Health {
+    /// Estimates valid and fresh.
+    Ok,
+    /// The last estimate was rejected.
+    Invalid,
+    /// The failsafe tripped.
+    Tripped,
+}
+
+/// The supervisor.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    settings: FlightSettings,
+    last: Option<(Duration, u64, Vec3, Vec3)>,
+    invalid_run: u32,
+    monitoring_since: Option<Duration>,
+    counts: SupervisorCounts,
+    health: Health,
+    pending_trip: Option<Trip>,
+}
+
+impl Supervisor {
+    /// A supervisor with the flight settings.
+    pub fn new(settings: FlightSettings) -> Self {
+        Self {
+            settings,
+            last: None,
+            invalid_run: 0,
+            monitoring_since: None,
+            counts: SupervisorCounts::default(),
+            health: Health::Ok,
+            pending_trip: None,
+        }
+    }
+
+    /// Updates the settings (live parameter changes).
+    pub fn set_settings(&mut self, settings: FlightSettings) {
+        self.settings = settings;
+    }
+
+    /// Counters so far.
+    pub fn counts(&self) -> SupervisorCounts {
+        self.counts
+    }
+
+    /// State name for logs.
+    pub fn health_name(&self) -> &'static str {
+        match self.health {
+            Health::Ok => "ok",
+            Health::Invalid => "invalid",
+            Health::Tripped => "failsafe",
+        }
+    }
+
+    /// Forgets the last estimate (after a vehicle restart).
+    pub fn reset_reference(&mut self) {
+        self.last = None;
+        self.invalid_run = 0;
+    }
+
+    /// Starts (`true`) or stops watching for stale estimates; starting counts from `now`.
+    pub fn set_monitoring(&mut self, now: Duration, on: bool) {
+        match (on, self.monitoring_since) {
+            (true, None) => self.monitoring_since = Some(now),
+            (false, _) => self.monitoring_since = None,
+            _ => {}
+        }
+    }
+
+    fn reject(&mut self, r: Rejection) -> Verdict {
+        match r {
+            Rejection::NonFinite => self.counts.non_finite += 1,
+            Rejection::Implausible => self.counts.implausible += 1,
+            Rejection::Jump => self.counts.jumps += 1,
+            Rejection::TimeBackwards => self.counts.time_backwards += 1,
+            Rejection::Duplicate => {
+                self.counts.duplicates += 1;
+                return Verdict::Reject(r);
+            }
+        }
+        self.health = Health::Invalid;
+        self.invalid_run += 1;
+        if self.invalid_run >= self.settings.invalid_limit.max(1) && self.monitoring_since.is_some()
+        {
+            self.trip(Trip::InvalidEstimates(self.invalid_run));
+        }
+        Verdict::Reject(r)
+    }
+
+    fn trip(&mut self, trip: Trip) {
+        if self.health != Health::Tripped {
+            self.health = Health::Tripped;
+            self.pending_trip = Some(trip);
+        }
+    }
+
+    /// Judges an estimate that arrived at `now`.
+    pub fn check(&mut self, now: Duration, est: &Estimate) -> Verdict {
+        let finite = est.p.iter().chain(est.v.iter()).all(|x| x.is_finite());
+        if !finite {
+            return self.reject(Rejection::NonFinite);
+        }
+        if est.p.norm() > self.settings.max_position || est.v.norm() > self.settings.max_speed {
+            return self.reject(Rejection::Implausible);
+        }
+        let nominal = 1.0 / self.settings.estimate_rate.max(1.0);
+        let dt = match self.last {
+            None => nominal,
+            Some((_, t_prev, p_prev, v_prev)) => {
+                if est.time_us == t_prev {
+                    return self.reject(Rejection::Duplicate);
+                }
+                if est.time_us < t_prev {
+                    return self.reject(Rejection::TimeBackwards);
+                }
+                let raw = (est.time_us - t_prev) as f64 * 1e-6;
+                let predicted = p_prev + v_prev * raw.min(self.settings.dt_max);
+                if (est.p - predicted).norm() > self.settings.max_jump {
+                    return self.reject(Rejection::Jump);
+                }
+                if raw > self.settings.dt_max {
+                    self.counts.gaps += 1;
+                } else if raw < self.settings.dt_min {
+                    self.counts.short_steps += 1;
+                }
+                raw.clamp(self.settings.dt_min, self.settings.dt_max)
+            }
+        };
+        self.last = Some((now, est.time_us, est.p, est.v));
+        self.invalid_run = 0;
+        self.counts.accepted += 1;
+        if self.health == Health::Invalid {
+            self.health = Health::Ok;
+        }
+        Verdict::Accept { dt }
+    }
+
+    /// Reports a controller error: the failsafe trips at once.
+    pub fn controller_error(&mut self, error: &str) {
+        self.trip(Trip::ControllerError(error.to_string()));
+    }
+
+    /// Checks the staleness timer at `now`.
+    pub fn handle_timeout(&mut self, now: Duration) {
+        if let Some(since) = self.monitoring_since {
+            let last = self.last.map_or(since, |(arrival, ..)| arrival.max(since));
+            if now.saturating_sub(last)
+                > Duration::from_secs_f64(self.settings.stale_timeout.max(0.0))
+            {
+                self.trip(Trip::Stale);
+            }
+        }
+    }
+
+    /// When the staleness timer next needs checking.
+    pub fn poll_timeout(&self) -> Option<Duration> {
+        let since = self.monitoring_since?;
+        if self.health == Health::Tripped {
+            return None;
+        }
+        let last = self.last.map_or(since, |(arrival, ..)| arrival.max(since));
+        Some(
+            last + Duration::from_secs_f64(self.settings.stale_timeout.max(0.0))
+                + Duration::from_micros(1),
+        )
+    }
+
+    /// A failsafe trip to act on (reported once).
+    pub fn poll_trip(&mut self) -> Option<Trip> {
+        self.pending_trip.take()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::messages::EstimateSource;
+
+    fn est(t_ms: u64, x: f64, vx: f64) -> Estimate {
+        Estimate {
+            time_us: t_ms * 1000,
+            p: Vec3::new(x, 0.0, -10.0),
+            v: Vec3::new(vx, 0.0, 0.0),
+            source: EstimateSource::LocalPositionNed,
+        }
+    }
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    #[test]
+    fn dt_from_vehicle_stamps_clamped() {
+        let mut s = Supervisor::new(FlightSettings::default());
+        assert_eq!(
+            s.check(ms(0), &est(1000, 0.0, 0.0)),
+            Verdict::Accept { dt: 0.02 }
+        );
+        assert_eq!(
+            s.check(ms(20), &est(1020, 0.0, 0.0)),
+            Verdict::Accept { dt: 0.02 }
+        );
+        // A 0.5 s gap is clamped to dt_max and counted.
+        assert_eq!(
+            s.check(ms(520), &est(1520, 0.0, 0.0)),
+            Verdict::Accept { dt: 0.1 }
+        );
+        assert_eq!(s.counts().gaps, 1);
+        // Duplicate and backwards stamps.
+        assert_eq!(
+            s.check(ms(530), &est(1520, 0.0, 0.0)),
+            Verdict::Reject(Rejection::Duplicate)
+        );
+        assert_eq!(
+            s.check(ms(540), &est(1500, 0.0, 0.0)),
+            Verdict::Reject(Rejection::TimeBackwards)
+        );
+        assert_eq!(s.counts().duplicates, 1);
+        assert_eq!(s.counts().time_backwards, 1);
+    }
+
+    #[test]
+    fn each_bad_estimate_is_rejected_and_counted() {
+        let mut s = Supervisor::new(FlightSettings::default());
+        s.check(ms(0), &est(0, 0.0, 1.0));
+        let mut nan = est(20, f64::NAN, 1.0);
+        assert_eq!(s.check(ms(20), &nan), Verdict::Reject(Rejection::NonFinite));
+        nan.p.x = f64::INFINITY;
+        assert_eq!(s.check(ms(20), &nan), Verdict::Reject(Rejection::NonFinite));
+        assert_eq!(
+            s.check(ms(20), &est(20, 1e30, 1.0)),
+            Verdict::Reject(Rejection::Implausible)
+        );
+        assert_eq!(
+            s.check(ms(20), &est(20, 0.0, 1e3)),
+            Verdict::Reject(Rejection::Implausible)
+        );
+        assert_eq!(
+            s.check(ms(20), &est(20, 50.0, 1.0)),
+            Verdict::Reject(Rejection::Jump)
+        );
+        // Moving as predicted is fine.
+        assert!(matches!(
+            s.check(ms(20), &est(20, 0.02, 1.0)),
+            Verdict::Accept { .. }
+        ));
+        assert_eq!(s.health_name(), "ok");
+    }
+
+    #[test]
+    fn invalid_run_trips_only_while_monitoring() {
+        let mut s = Supervisor::new(FlightSettings::default());
+        s.check(ms(0), &est(0, 0.0, 0.0));
+        for k in 1..10 {
+            s.check(ms(k * 20), &est(k * 20, f64::NAN, 0.0));
+        }
+        assert_eq!(s.poll_trip(), None, "not in control: nothing to fail safe");
+        s.set_monitoring(ms(200), true);
+        for k in 10..14 {
+            s.check(ms(k * 20), &est(k * 20, f64::NAN, 0.0));
+        }
+        assert_eq!(s.poll_trip(), Some(Trip::InvalidEstimates(13)));
+        assert_eq!(s.poll_trip(), None, "reported once");
+    }
+
+    #[test]
+    fn stale_estimates_trip_after_the_timeout() {
+        let mut s = Supervisor::new(FlightSettings::default());
+        s.set_monitoring(ms(0), true);
+        s.check(ms(100), &est(100, 0.0, 0.0));
+        assert_eq!(s.poll_timeout(), Some(ms(300) + Duration::from_micros(1)));
+        s.handle_timeout(ms(300));
+        assert_eq!(s.poll_trip(), None);
+        s.handle_timeout(ms(301));
+        assert_eq!(s.poll_trip(), Some(Trip::Stale));
+        assert_eq!(s.health_name(), "failsafe");
+    }
+}

@@ -1,1 +1,889 @@
-//! (placeholder: vehicle, being written)
+//! The sans-IO vehicle state machine: what PX4 and ArduPilot expect from an offboard
+//! companion, fed with events and time, returning commands to send.
+//!
+//! Phases: wait for the autopilot -> wait for estimates -> stream hold setpoints for at
+//! least `prestream` s -> request OFFBOARD (PX4) / GUIDED (ArduPilot) with retries and
+//! exponential backoff, confirmed from the heartbeat (never from the ACK alone) -> arm if
+//! asked -> take off if landed (ArduPilot: NAV_TAKEOFF; PX4: the pilot climbs in
+//! OFFBOARD) -> track -> end with Hold or Land. Once the vehicle has been in
+//! OFFBOARD/GUIDED, any heartbeat showing another mode (pilot, ground station, failsafe)
+//! or a disarm releases it: fxtrack stops commanding at once and never requests the mode
+//! again by itself.
+//!
+//! Time is an argument (`now`, a monotonic duration from an arbitrary origin); nothing here
+//! reads a clock or touches a socket.
+
+use std::time::Duration;
+
+use crate::link::messages::{
+    AutopilotKind, CommandAck, CommandLong, CommandResult, Heartbeat, Target, cmd,
+};
+use crate::pilot::{EndAction, FlightSettings};
+
+/// The autopilot family fxtrack is talking to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Autopilot {
+    /// PX4: `custom_mode = main << 16 | sub << 24`.
+    Px4,
+    /// ArduPilot Copter: `custom_mode` is the mode number.
+    ArduPilot,
+}
+
+/// PX4 main modes.
+mod px4 {
+    pub const MAIN_POSCTL: u32 = 3;
+    pub const MAIN_AUTO: u32 = 4;
+    pub const MAIN_OFFBOARD: u32 = 6;
+    pub const SUB_LOITER: u32 = 3;
+    pub const SUB_LAND: u32 = 6;
+}
+
+/// ArduPilot Copter mode numbers.
+mod ardupilot {
+    pub const GUIDED: u32 = 4;
+    pub const LOITER: u32 = 5;
+    pub const LAND: u32 = 9;
+}
+
+/// A mode fxtrack asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModeRequest {
+    /// PX4 OFFBOARD / ArduPilot GUIDED.
+    Offboard,
+    /// PX4 AUTO.LOITER (Hold) / ArduPilot LOITER.
+    Hold,
+    /// PX4 AUTO.LAND / ArduPilot LAND.
+    Land,
+}
+
+impl Autopilot {
+    /// The family named in a heartbeat, if fxtrack can fly it.
+    pub fn from_heartbeat(hb: &Heartbeat) -> Option<Self> {
+        match hb.autopilot {
+            AutopilotKind::Px4 => Some(Autopilot::Px4),
+            AutopilotKind::ArduPilot => Some(Autopilot::ArduPilot),
+            _ => None,
+        }
+    }
+
+    /// DO_SET_MODE parameters `(param2, param3)` for a mode.
+    fn mode_params(self, mode: ModeRequest) -> (f32, f32) {
+        match (self, mode) {
+            (Autopilot::Px4, ModeRequest::Offboard) => (px4::MAIN_OFFBOARD as f32, 0.0),
+            (Autopilot::Px4, ModeRequest::Hold) => (px4::MAIN_AUTO as f32, px4::SUB_LOITER as f32),
+            (Autopilot::Px4, ModeRequest::Land) => (px4::MAIN_AUTO as f32, px4::SUB_LAND as f32),
+            (Autopilot::ArduPilot, ModeRequest::Offboard) => (ardupilot::GUIDED as f32, 0.0),
+            (Autopilot::ArduPilot, ModeRequest::Hold) => (ardupilot::LOITER as f32, 0.0),
+            (Autopilot::ArduPilot, ModeRequest::Land) => (ardupilot::LAND as f32, 0.0),
+        }
+    }
+
+    /// Whether `custom_mode` is the mode asked for.
+    pub fn is_mode(self, custom_mode: u32, mode: ModeRequest) -> bool {
+        match self {
+            Autopilot::Px4 => {
+                let main = (custom_mode >> 16) & 0xff;
+                let sub = (custom_mode >> 24) & 0xff;
+                match mode {
+                    ModeRequest::Offboard => main == px4::MAIN_OFFBOARD,
+                    ModeRequest::Hold => main == px4::MAIN_AUTO && sub == px4::SUB_LOITER,
+                    ModeRequest::Land => main == px4::MAIN_AUTO && sub == px4::SUB_LAND,
+                }
+            }
+            Autopilot::ArduPilot => {
+                let (want, _) = self.mode_params(mode);
+                custom_mode == want as u32
+            }
+        }
+    }
+
+    /// A readable name of `custom_mode`, for logs and status texts.
+    pub fn mode_name(self, custom_mode: u32) -> String {
+        match self {
+            Autopilot::Px4 => {
+                let main = (custom_mode >> 16) & 0xff;
+                let sub = (custom_mode >> 24) & 0xff;
+                match (main, sub) {
+                    (1, _) => "MANUAL".into(),
+                    (2, _) => "ALTCTL".into(),
+                    (px4::MAIN_POSCTL, _) => "POSCTL".into(),
+                    (px4::MAIN_AUTO, 2) => "TAKEOFF".into(),
+                    (px4::MAIN_AUTO, px4::SUB_LOITER) => "HOLD".into(),
+                    (px4::MAIN_AUTO, 5) => "RTL".into(),
+                    (px4::MAIN_AUTO, px4::SUB_LAND) => "LAND".into(),
+                    (px4::MAIN_OFFBOARD, _) => "OFFBOARD".into(),
+                    (7, _) => "STABILIZED".into(),
+                    _ => format!("PX4({main}.{sub})"),
+                }
+            }
+            Autopilot::ArduPilot => match custom_mode {
+                0 => "STABILIZE".into(),
+                2 => "ALT_HOLD".into(),
+                ardupilot::GUIDED => "GUIDED".into(),
+                ardupilot::LOITER => "LOITER".into(),
+                6 => "RTL".into(),
+                ardupilot::LAND => "LAND".into(),
+                17 => "BRAKE".into(),
+                m => format!("MODE({m})"),
+            },
+        }
+    }
+}
+
+/// Where the engagement sequence is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// No autopilot heartbeat yet.
+    WaitVehicle,
+    /// Vehicle known; waiting for valid estimates.
+    WaitEstimate,
+    /// Streaming hold setpoints before asking for the mode.
+    Prestream,
+    /// Asking for OFFBOARD/GUIDED (retrying with backoff) while streaming hold setpoints.
+    RequestMode,
+    /// In OFFBOARD/GUIDED, arming.
+    Arming,
+    /// Taking off (ArduPilot NAV_TAKEOFF: no setpoints stream meanwhile; PX4: the pilot climbs).
+    Takeoff,
+    /// Flying the trajectory.
+    Tracking,
+    /// Trajectory done: asking for Hold or Land while still streaming.
+    Ending,
+    /// Finished normally; no longer commanding.
+    Done,
+    /// The vehicle left OFFBOARD/GUIDED (or disarmed) on its own: never commanded again.
+    Released,
+    /// A failsafe stopped the stream; Hold was commanded. No automatic re-engage.
+    Failsafe,
+    /// The mode request was refused every time.
+    GaveUp,
+}
+
+impl Phase {
+    /// Short lowercase name for logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::WaitVehicle => "wait_vehicle",
+            Phase::WaitEstimate => "wait_estimate",
+            Phase::Prestream => "prestream",
+            Phase::RequestMode => "request_mode",
+            Phase::Arming => "arming",
+            Phase::Takeoff => "takeoff",
+            Phase::Tracking => "tracking",
+            Phase::Ending => "ending",
+            Phase::Done => "done",
+            Phase::Released => "released",
+            Phase::Failsafe => "failsafe",
+            Phase::GaveUp => "gave_up",
+        }
+    }
+
+    /// Whether fxtrack streams setpoints in this phase.
+    pub fn streams(self) -> bool {
+        matches!(
+            self,
+            Phase::Prestream | Phase::RequestMode | Phase::Arming | Phase::Tracking | Phase::Ending
+        )
+    }
+
+    /// Whether the vehicle flies fxtrack's setpoints in this phase (the controller adapts).
+    pub fn in_control(self) -> bool {
+        matches!(self, Phase::Tracking | Phase::Ending)
+    }
+
+    /// Whether the run is over.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            Phase::Done | Phase::Released | Phase::Failsafe | Phase::GaveUp
+        )
+    }
+}
+
+/// What the state machine wants the pilot to do, besides sending commands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VehicleEvent {
+    /// The vehicle was identified (lock the link onto its address).
+    Identified {
+        /// Autopilot family.
+        autopilot: Autopilot,
+        /// System id.
+        system_id: u8,
+        /// Component id.
+        component_id: u8,
+    },
+    /// The phase changed; `reason` says why (for STATUSTEXT and logs).
+    PhaseChanged {
+        /// Previous phase.
+        from: Phase,
+        /// New phase.
+        to: Phase,
+        /// Why.
+        reason: String,
+    },
+    /// The vehicle's mode changed.
+    ModeChanged {
+        /// Name of the new mode.
+        name: String,
+    },
+    /// The vehicle went silent (no heartbeat for `vehicle_timeout`).
+    Lost,
+    /// The vehicle came back after being lost (possibly restarted): rediscovered, not engaged.
+    Rediscovered,
+}
+
+/// A command in flight, retried with backoff until confirmed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pending {
+    command: CommandLong,
+    next_send: Duration,
+    attempts: u32,
+    delay: Duration,
+}
+
+/// How long a vehicle may stay silent before it counts as lost.
+const VEHICLE_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long an accepted mode request may wait for the heartbeat to confirm it.
+const CONFIRM_TIMEOUT: Duration = Duration::from_millis(1500);
+
+/// The vehicle state machine.
+#[derive(Debug, Clone)]
+pub struct VehicleMachine {
+    settings: FlightSettings,
+    phase: Phase,
+    autopilot: Option<Autopilot>,
+    system_id: u8,
+    component_id: u8,
+    custom_mode: Option<u32>,
+    armed: bool,
+    last_heartbeat: Option<Duration>,
+    lost: bool,
+    phase_since: Duration,
+    /// Whether OFFBOARD/GUIDED was confirmed at least once (from then on, leaving it releases).
+    entered: bool,
+    pending: Option<Pending>,
+    outbox: Vec<CommandLong>,
+    events: Vec<VehicleEvent>,
+    landed_at_start: Option<bool>,
+    tracking_done: bool,
+}
+
+impl VehicleMachine {
+    /// A machine waiting for its vehicle.
+    pub fn new(settings: FlightSettings) -> Self {
+        Self {
+            settings,
+            phase: Phase::WaitVehicle,
+            autopilot: None,
+            system_id: 0,
+            component_id: 0,
+            custom_mode: None,
+            armed: false,
+            last_heartbeat: None,
+            lost: false,
+            phase_since: Duration::ZERO,
+            entered: false,
+            pending: None,
+            outbox: Vec::new(),
+            events: Vec::new(),
+            landed_at_start: None,
+            tracking_done: false,
+        }
+    }
+
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// Time the current phase started.
+    pub fn phase_since(&self) -> Duration {
+        self.phase_since
+    }
+
+    /// The identified autopilot.
+    pub fn autopilot(&self) -> Option<Autopilot> {
+        self.autopilot
+    }
+
+    /// The vehicle's system and autopilot component ids (0 until identified).
+    pub fn vehicle_ids(&self) -> (u8, u8) {
+        (self.system_id, self.component_id)
+    }
+
+    /// The vehicle's current mode name.
+    pub fn mode_name(&self) -> Option<String> {
+        Some(self.autopilot?.mode_name(self.custom_mode?))
+    }
+
+    /// Whether the vehicle reports armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Updates the settings (live parameter changes).
+    pub fn set_settings(&mut self, settings: FlightSettings) {
+        self.settings = settings;
+    }
+
+    fn set_phase(&mut self, now: Duration, to: Phase, reason: impl Into<String>) {
+        if to == self.phase {
+            return;
+        }
+        let from = self.phase;
+        self.phase = to;
+        self.phase_since = now;
+        if !to.streams() || to.is_final() {
+            // Commands of the old phase no longer apply (a final phase queues its own).
+            self.pending = None;
+        }
+        self.events.push(VehicleEvent::PhaseChanged {
+            from,
+            to,
+            reason: reason.into(),
+        });
+    }
+
+    fn target(&self) -> Target {
+        Target {
+            system: self.system_id,
+            component: self.component_id,
+        }
+    }
+
+    fn start_command(&mut self, now: Duration, command: u16, params: [f32; 7]) {
+        let command = CommandLong {
+            target: self.target(),
+            command,
+            confirmation: 0,
+            params,
+        };
+        self.pending = Some(Pending {
+            command,
+            next_send: now,
+            attempts: 0,
+            delay: secs(self.settings.retry_initial),
+        });
+    }
+
+    fn request_mode(&mut self, now: Duration, mode: ModeRequest) {
+        if let Some(ap) = self.autopilot {
+            let (p2, p3) = ap.mode_params(mode);
+            self.start_command(now, cmd::DO_SET_MODE, [1.0, p2, p3, 0.0, 0.0, 0.0, 0.0]);
+        }
+    }
+
+    /// A heartbeat from `system_id`/`component_id` at `now`.
+    pub fn handle_heartbeat(
+        &mut self,
+        now: Duration,
+        system_id: u32,
+        component_id: u8,
+        hb: &Heartbeat,
+    ) {
+        let Some(ap) = Autopilot::from_heartbeat(hb) else {
+            return;
+        };
+        let Ok(sysid) = u8::try_from(system_id) else {
+            return;
+        };
+        // Only quadrotor-like vehicles (not a GCS or another companion that claims an autopilot).
+        if matches!(hb.mav_type, 6 | 18) {
+            return;
+        }
+        match self.autopilot {
+            None => {
+                self.autopilot = Some(ap);
+                self.system_id = sysid;
+                self.component_id = component_id;
+                self.events.push(VehicleEvent::Identified {
+                    autopilot: ap,
+                    system_id: sysid,
+                    component_id,
+                });
+                self.set_phase(
+                    now,
+                    Phase::WaitEstimate,
+                    format!("{ap:?} vehicle {sysid}/{component_id} found"),
+                );
+            }
+            Some(_) if sysid != self.system_id || component_id != self.component_id => return,
+            Some(_) => {}
+        }
+        if self.lost {
+            self.lost = false;
+            self.events.push(VehicleEvent::Rediscovered);
+        }
+        self.last_heartbeat = Some(now);
+        if self.custom_mode != Some(hb.custom_mode) {
+            self.custom_mode = Some(hb.custom_mode);
+            self.events.push(VehicleEvent::ModeChanged {
+                name: ap.mode_name(hb.custom_mode),
+            });
+        }
+        let was_armed = self.armed;
+        self.armed = hb.armed;
+        if self.landed_at_start.is_none() {
+            self.landed_at_start = Some(!hb.armed);
+        }
+        let offboard = ap.is_mode(hb.custom_mode, ModeRequest::Offboard);
+        match self.phase {
+            Phase::RequestMode if offboard => {
+                self.entered = true;
+                self.pending = None;
+                if self.settings.arm && !self.armed {
+                    self.set_phase(now, Phase::Arming, "mode confirmed; arming");
+                    self.start_command(
+                        now,
+                        cmd::COMPONENT_ARM_DISARM,
+                        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    );
+                } else if !self.armed {
+                    // Nothing to fly: a disarmed vehicle without permission to arm.
+                    self.set_phase(
+                        now,
+                        Phase::Released,
+                        "vehicle is disarmed and arming is not enabled",
+                    );
+                } else {
+                    self.set_phase(now, Phase::Tracking, "offboard control engaged");
+                }
+            }
+            Phase::Arming | Phase::Takeoff | Phase::Tracking | Phase::Ending if self.entered => {
+                let ending_ok =
+                    self.phase == Phase::Ending && self.ending_mode_reached(hb.custom_mode);
+                if ending_ok {
+                    self.set_phase(
+                        now,
+                        Phase::Done,
+                        "end of trajectory: vehicle holding or landing",
+                    );
+                } else if !offboard {
+                    let name = ap.mode_name(hb.custom_mode);
+                    self.set_phase(
+                        now,
+                        Phase::Released,
+                        format!("vehicle left offboard control (now {name}); not taking it back"),
+                    );
+                } else if self.phase == Phase::Arming && self.armed {
+                    self.pending = None;
+                    if ap == Autopilot::ArduPilot && self.landed_at_start == Some(true) {
+                        self.set_phase(now, Phase::Takeoff, "armed; taking off");
+                        let alt = self.settings.takeoff_altitude as f32;
+                        self.start_command(
+                            now,
+                            cmd::NAV_TAKEOFF,
+                            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt],
+                        );
+                    } else if self.landed_at_start == Some(true) {
+                        self.set_phase(now, Phase::Takeoff, "armed; climbing to takeoff altitude");
+                    } else {
+                        self.set_phase(now, Phase::Tracking, "armed; offboard control engaged");
+                    }
+                } else if was_armed && !self.armed && self.phase != Phase::Arming {
+                    self.set_phase(now, Phase::Released, "vehicle disarmed");
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn ending_mode_reached(&self, custom_mode: u32) -> bool {
+        let Some(ap) = self.autopilot else {
+            return false;
+        };
+        match self.settings.end_action {
+            EndAction::Hold => ap.is_mode(custom_mode, ModeRequest::Hold),
+            EndAction::Land => ap.is_mode(custom_mode, ModeRequest::Land),
+        }
+    }
+
+    /// A COMMAND_ACK from the vehicle.
+    pub fn handle_ack(&mut self, now: Duration, ack: &CommandAck) {
+        let Some(p) = &mut self.pending else { return };
+        if p.command.command != ack.command {
+            return;
+        }
+        match ack.result {
+            CommandResult::Accepted if self.phase.is_final() => {
+                // After a failsafe or stop the Hold request is fire-and-confirm-by-ack: the
+                // session is over and does not watch the mode any more.
+                self.pending = None;
+            }
+            CommandResult::Accepted | CommandResult::InProgress => {
+                // Wait for the heartbeat to confirm; retry if it does not.
+                p.next_send = p.next_send.max(now + CONFIRM_TIMEOUT);
+            }
+            CommandResult::TemporarilyRejected
+            | CommandResult::Denied
+            | CommandResult::Failed
+            | CommandResult::Other(_)
+            | CommandResult::Cancelled => {
+                // The retry is already scheduled with backoff from the last send.
+            }
+            CommandResult::Unsupported => {
+                let what = p.command.command;
+                self.pending = None;
+                if self.phase == Phase::RequestMode {
+                    self.set_phase(
+                        now,
+                        Phase::GaveUp,
+                        format!("vehicle does not support command {what}"),
+                    );
+                }
+            }
+        }
+    }
+
+    /// Estimates are flowing (`true`) or have stopped (`false`).
+    pub fn handle_estimates(&mut self, now: Duration, valid: bool) {
+        if valid && self.phase == Phase::WaitEstimate {
+            self.set_phase(
+                now,
+                Phase::Prestream,
+                "estimates valid; streaming hold setpoints",
+            );
+        }
+    }
+
+    /// The pilot reports that the takeoff altitude was reached.
+    pub fn takeoff_complete(&mut self, now: Duration) {
+        if self.phase == Phase::Takeoff {
+            self.pending = None;
+            self.set_phase(now, Phase::Tracking, "takeoff altitude reached; tracking");
+        }
+    }
+
+    /// The pilot reports that the trajectory ended.
+    pub fn trajectory_done(&mut self, now: Duration) {
+        if self.phase == Phase::Tracking && !self.tracking_done {
+            self.tracking_done = true;
+            let mode = match self.settings.end_action {
+                EndAction::Hold => ModeRequest::Hold,
+                EndAction::Land => ModeRequest::Land,
+            };
+            self.set_phase(
+                now,
+                Phase::Ending,
+                format!("end of trajectory; requesting {mode:?}"),
+            );
+            self.request_mode(now, mode);
+        }
+    }
+
+    /// The supervisor tripped: stop streaming and command Hold (only if fxtrack was
+    /// commanding the vehicle).
+    pub fn failsafe(&mut self, now: Duration, reason: &str) {
+        if self.phase.is_final() {
+            return;
+        }
+        let commanding = self.phase.streams() || self.phase == Phase::Takeoff;
+        self.set_phase(now, Phase::Failsafe, format!("failsafe: {reason}"));
+        if commanding && self.entered {
+            self.request_mode(now, ModeRequest::Hold);
+        }
+    }
+
+    /// Ctrl-C or another orderly stop: stop streaming; command Hold if in control.
+    pub fn shutdown(&mut self, now: Duration) {
+        if self.phase.is_final() {
+            return;
+        }
+        let in_control = self.entered && (self.phase.streams() || self.phase == Phase::Takeoff);
+        self.set_phase(now, Phase::Done, "stopped by the operator");
+        if in_control {
+            self.request_mode(now, ModeRequest::Hold);
+        }
+    }
+
+    /// Advances timers: mode-request retries, the prestream, vehicle loss.
+    pub fn handle_timeout(&mut self, now: Duration) {
+        if let Some(last) = self.last_heartbeat
+            && !self.lost
+            && now.saturating_sub(last) > VEHICLE_TIMEOUT
+        {
+            self.lost = true;
+            self.events.push(VehicleEvent::Lost);
+            if !self.phase.is_final()
+                && self.phase != Phase::WaitVehicle
+                && self.phase != Phase::WaitEstimate
+                && self.phase != Phase::Prestream
+            {
+                self.set_phase(now, Phase::Failsafe, "vehicle heartbeat lost");
+            }
+        }
+        if self.phase == Phase::Prestream
+            && now.saturating_sub(self.phase_since) >= secs(self.settings.prestream)
+        {
+            self.set_phase(
+                now,
+                Phase::RequestMode,
+                "hold setpoints streamed; requesting offboard",
+            );
+            self.request_mode(now, ModeRequest::Offboard);
+        }
+        let mut gave_up = None;
+        if let Some(p) = &mut self.pending
+            && now >= p.next_send
+        {
+            if p.attempts >= self.settings.retry_attempts {
+                gave_up = Some(p.command.command);
+            } else {
+                let mut c = p.command;
+                c.confirmation = p.attempts.min(255) as u8;
+                self.outbox.push(c);
+                p.attempts += 1;
+                p.next_send = now + p.delay;
+                p.delay = (p.delay * 2).min(secs(self.settings.retry_max));
+            }
+        }
+        if let Some(command) = gave_up {
+            self.pending = None;
+            if self.phase == Phase::RequestMode || self.phase == Phase::Arming {
+                self.set_phase(
+                    now,
+                    Phase::GaveUp,
+                    format!(
+                        "command {command} not confirmed after {} attempts",
+                        self.settings.retry_attempts
+                    ),
+                );
+            }
+        }
+    }
+
+    /// The next deadline the machine needs `handle_timeout` at.
+    pub fn poll_timeout(&self) -> Option<Duration> {
+        let mut t: Option<Duration> = self.pending.map(|p| p.next_send);
+        if self.phase == Phase::Prestream {
+            let due = self.phase_since + secs(self.settings.prestream);
+            t = Some(t.map_or(due, |x| x.min(due)));
+        }
+        if let (Some(last), false) = (self.last_heartbeat, self.lost) {
+            let due = last + VEHICLE_TIMEOUT + Duration::from_millis(1);
+            t = Some(t.map_or(due, |x| x.min(due)));
+        }
+        t
+    }
+
+    /// The next command to send.
+    pub fn poll_command(&mut self) -> Option<CommandLong> {
+        if self.outbox.is_empty() {
+            None
+        } else {
+            Some(self.outbox.remove(0))
+        }
+    }
+
+    /// Whether a command is still being sent or retried.
+    pub fn has_pending_command(&self) -> bool {
+        self.pending.is_some() || !self.outbox.is_empty()
+    }
+
+    /// The next event for the pilot.
+    pub fn poll_event(&mut self) -> Option<VehicleEvent> {
+        if self.events.is_empty() {
+            None
+        } else {
+            Some(self.events.remove(0))
+        }
+    }
+}
+
+fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s.clamp(0.0, 1e6))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hb(autopilot: AutopilotKind, custom_mode: u32, armed: bool) -> Heartbeat {
+        Heartbeat {
+            autopilot,
+            mav_type: 2,
+            custom_mode,
+            armed,
+            base_mode: if armed { 129 } else { 1 },
+            system_status: 4,
+        }
+    }
+
+    const HOLD: u32 = 0x0304_0000;
+    const OFFBOARD: u32 = 0x0006_0000;
+    const POSCTL: u32 = 0x0003_0000;
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    fn drain(m: &mut VehicleMachine) -> Vec<CommandLong> {
+        std::iter::from_fn(|| m.poll_command()).collect()
+    }
+
+    /// A PX4 vehicle in Hold, estimates valid, up to the first OFFBOARD request.
+    fn px4_to_request() -> VehicleMachine {
+        let mut m = VehicleMachine::new(FlightSettings::default());
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        assert_eq!(m.phase(), Phase::WaitEstimate);
+        m.handle_estimates(ms(100), true);
+        assert_eq!(m.phase(), Phase::Prestream);
+        m.handle_timeout(ms(1000));
+        assert_eq!(m.phase(), Phase::Prestream, "prestream lasts 1.2 s");
+        assert!(drain(&mut m).is_empty());
+        m.handle_timeout(ms(1300));
+        assert_eq!(m.phase(), Phase::RequestMode);
+        let sent = drain(&mut m);
+        assert_eq!(sent.len(), 1);
+        assert_eq!(sent[0].command, cmd::DO_SET_MODE);
+        assert_eq!(sent[0].params[..3], [1.0, 6.0, 0.0]);
+        m
+    }
+
+    #[test]
+    fn px4_engagement_retries_with_backoff_until_confirmed() {
+        let mut m = px4_to_request();
+        // Rejected: retried after 0.5 s, then 1 s, with the confirmation counter rising.
+        m.handle_ack(
+            ms(1310),
+            &CommandAck {
+                command: cmd::DO_SET_MODE,
+                result: CommandResult::TemporarilyRejected,
+            },
+        );
+        m.handle_timeout(ms(1700));
+        assert!(drain(&mut m).is_empty());
+        m.handle_timeout(ms(1810));
+        let retry = drain(&mut m);
+        assert_eq!(retry.len(), 1);
+        assert_eq!(retry[0].confirmation, 1);
+        m.handle_ack(
+            ms(1820),
+            &CommandAck {
+                command: cmd::DO_SET_MODE,
+                result: CommandResult::Accepted,
+            },
+        );
+        // The ACK alone does not engage.
+        assert_eq!(m.phase(), Phase::RequestMode);
+        m.handle_heartbeat(ms(1900), 1, 1, &hb(AutopilotKind::Px4, OFFBOARD, true));
+        assert_eq!(m.phase(), Phase::Tracking);
+        assert!(m.phase().in_control());
+    }
+
+    #[test]
+    fn leaving_offboard_releases_for_good() {
+        let mut m = px4_to_request();
+        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::Px4, OFFBOARD, true));
+        assert_eq!(m.phase(), Phase::Tracking);
+        m.handle_heartbeat(ms(5000), 1, 1, &hb(AutopilotKind::Px4, POSCTL, true));
+        assert_eq!(m.phase(), Phase::Released);
+        assert!(!m.phase().streams());
+        // Nothing is ever requested again, whatever happens next.
+        for t in (5000..20000).step_by(100) {
+            m.handle_timeout(ms(t));
+            m.handle_heartbeat(ms(t), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+            m.handle_estimates(ms(t), true);
+        }
+        assert!(drain(&mut m).is_empty());
+        assert_eq!(m.phase(), Phase::Released);
+    }
+
+    #[test]
+    fn heartbeat_before_the_switch_does_not_release() {
+        let mut m = px4_to_request();
+        // Still in Hold right after the request: that is not "leaving offboard".
+        m.handle_heartbeat(ms(1350), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        assert_eq!(m.phase(), Phase::RequestMode);
+    }
+
+    #[test]
+    fn gives_up_after_the_configured_attempts() {
+        let mut m = px4_to_request();
+        for t in (1300..60_000).step_by(50) {
+            m.handle_heartbeat(ms(t), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+            m.handle_timeout(ms(t));
+        }
+        assert_eq!(m.phase(), Phase::GaveUp);
+    }
+
+    #[test]
+    fn ardupilot_guided_arm_takeoff_track_end() {
+        let settings = FlightSettings {
+            arm: true,
+            ..FlightSettings::default()
+        };
+        let mut m = VehicleMachine::new(settings);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, false));
+        m.handle_estimates(ms(10), true);
+        m.handle_timeout(ms(1300));
+        let req = drain(&mut m);
+        assert_eq!(req[0].params[..2], [1.0, 4.0]);
+        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::ArduPilot, 4, false));
+        assert_eq!(m.phase(), Phase::Arming);
+        m.handle_timeout(ms(1400));
+        let arm = drain(&mut m);
+        assert_eq!(arm[0].command, cmd::COMPONENT_ARM_DISARM);
+        m.handle_heartbeat(ms(1600), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+        assert_eq!(m.phase(), Phase::Takeoff);
+        assert!(!m.phase().streams(), "no setpoints during NAV_TAKEOFF");
+        m.handle_timeout(ms(1600));
+        let takeoff = drain(&mut m);
+        assert_eq!(takeoff[0].command, cmd::NAV_TAKEOFF);
+        assert_eq!(takeoff[0].params[6], 2.5);
+        m.takeoff_complete(ms(5000));
+        m.handle_heartbeat(ms(24_900), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+        assert_eq!(m.phase(), Phase::Tracking);
+        m.trajectory_done(ms(25_000));
+        assert_eq!(m.phase(), Phase::Ending);
+        m.handle_timeout(ms(25_000));
+        assert_eq!(drain(&mut m)[0].params[..2], [1.0, 5.0], "LOITER");
+        m.handle_heartbeat(ms(25_500), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
+        assert_eq!(m.phase(), Phase::Done);
+    }
+
+    #[test]
+    fn failsafe_commands_hold_and_stops_streaming() {
+        let mut m = px4_to_request();
+        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::Px4, OFFBOARD, true));
+        m.failsafe(ms(3000), "estimates stale");
+        assert_eq!(m.phase(), Phase::Failsafe);
+        assert!(!m.phase().streams());
+        m.handle_timeout(ms(3000));
+        let sent = drain(&mut m);
+        assert_eq!(sent[0].params[..3], [1.0, 4.0, 3.0], "AUTO.LOITER");
+    }
+
+    #[test]
+    fn other_systems_and_non_autopilots_are_ignored() {
+        let mut m = VehicleMachine::new(FlightSettings::default());
+        let gcs = Heartbeat {
+            autopilot: AutopilotKind::Invalid,
+            mav_type: 6,
+            custom_mode: 0,
+            armed: false,
+            base_mode: 0,
+            system_status: 0,
+        };
+        m.handle_heartbeat(ms(0), 255, 190, &gcs);
+        assert_eq!(m.phase(), Phase::WaitVehicle);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        m.handle_heartbeat(ms(10), 2, 1, &hb(AutopilotKind::Px4, POSCTL, true));
+        assert_eq!(m.vehicle_ids(), (1, 1));
+        assert_eq!(m.mode_name().as_deref(), Some("HOLD"));
+    }
+
+    #[test]
+    fn vehicle_loss_and_rediscovery_never_re_engage() {
+        let mut m = px4_to_request();
+        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::Px4, OFFBOARD, true));
+        m.handle_timeout(ms(5000));
+        assert_eq!(m.phase(), Phase::Failsafe);
+        let events: Vec<_> = std::iter::from_fn(|| m.poll_event()).collect();
+        assert!(events.contains(&VehicleEvent::Lost));
+        m.handle_heartbeat(ms(7000), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        let events: Vec<_> = std::iter::from_fn(|| m.poll_event()).collect();
+        assert!(events.contains(&VehicleEvent::Rediscovered));
+        assert_eq!(m.phase(), Phase::Failsafe);
+    }
+}

@@ -744,7 +744,7 @@ mod tests {
         let (link, pv) = v[1];
         assert_eq!(link, Some(LinkId::Gcs));
         assert_eq!(pv.id.as_str(), Some("FXT_OBS_K2"));
-        assert_eq!(pv.value, 10.0);
+        assert_eq!(pv.value, 5.0);
         assert_eq!(usize::from(pv.count), COUNT);
     }
 

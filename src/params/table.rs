@@ -700,9 +700,9 @@ pub static PARAMS: [ParamDef; 70] = [
         "observer.beta",
         5.0 / 11.0,
         0.001,
-        0.999,
+        0.499,
         "",
-        "Exponent beta (theory: below 1/2) used while |e~| < 1 (eq. 10)",
+        "Exponent beta in (0, 1/2) used while |e~| < 1 (eq. 10); the gain laws use |e~|^(1-2 beta)",
         controller.observer.beta
     ),
     real!(
@@ -718,7 +718,7 @@ pub static PARAMS: [ParamDef; 70] = [
     real!(
         "FXT_OBS_K2",
         "observer.k2",
-        10.0,
+        5.0,
         0.0,
         1000.0,
         "",
@@ -778,7 +778,7 @@ pub static PARAMS: [ParamDef; 70] = [
     real!(
         "FXT_OBS_EPS",
         "observer.eps",
-        0.05,
+        0.003,
         0.0,
         10.0,
         "m, m/s",
@@ -789,7 +789,7 @@ pub static PARAMS: [ParamDef; 70] = [
         id: "FXT_OBS_LAM_MAX",
         key: "observer.lambda_max",
         kind: ParamKind::Real,
-        default: 5.0,
+        default: 0.1,
         min: 0.0,
         max: 1000.0,
         off: Some((LAMBDA_UNBOUNDED, "no bound")),
