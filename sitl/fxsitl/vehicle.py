@@ -1,0 +1,668 @@
+"""The stub's main loop: physics, autopilot and links tied together, lockstep or free running.
+
+One iteration = one estimate period ``step`` (1/--rate, or the offboard link's
+LOCAL_POSITION_NED interval set by SET_MESSAGE_INTERVAL):
+
+  1. read the sockets, handle due messages (commands, setpoints, parameters, forwarding);
+  2. scheduled faults (takeover, restart, NaN estimate), autopilot timeouts and failsafes;
+  3. publish HEARTBEAT (1 Hz sim), LOCAL_POSITION_NED stamped t_k and ATTITUDE;
+  4. lockstep: wait (wall time, up to --lockstep-timeout) for a SET_POSITION_TARGET_LOCAL_NED
+     received after that publication; free running: sleep until t_k+1 / --speed of wall time;
+  5. the autopilot turns its mode and setpoint into an actuator command, a truth row is
+     written, the physics advance by ``step`` with that command held.
+
+Lockstep falls back to free running before the first setpoint and after 3 consecutive misses,
+and steps whose estimate did not reach the wire (blackout, dropped, still in the delay line)
+are paced as free running too. Simulated time is kept in integer microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import select
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from .ardupilot import ArduCopter
+from .autopilot import (ACCEPTED, CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_MESSAGE,
+                        CMD_SET_MESSAGE_INTERVAL, SEV_INFO, UNSUPPORTED, Autopilot, CommandMsg,
+                        Estimate, SetpointMsg, StartState)
+from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMassParams,
+                       RigidBody, RigidBodyParams, ThrustLimits)
+from .link import Link, LinkFaults, mavlink
+from .px4 import Px4
+from .truth import EventLog, TruthWriter, clean
+
+MSG_HEARTBEAT = 0
+MSG_SET_MODE = 11
+MSG_PARAM_REQUEST_READ = 20
+MSG_PARAM_REQUEST_LIST = 21
+MSG_PARAM_SET = 23
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_COMMAND_INT = 75
+MSG_COMMAND_LONG = 76
+MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+MSG_AUTOPILOT_VERSION = 148
+STREAMED = (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE)
+
+CRASH_SPEED = 3.0          # m/s: touchdown faster than this while armed and not landing
+RESTART_SILENCE_US = 2_000_000
+MISSES_TO_FREE = 3
+MIN_INTERVAL_US = 1000
+
+EXIT_OK, EXIT_ERROR, EXIT_CRASH = 0, 1, 3
+
+
+@dataclass
+class Config:
+    """Everything the command line sets (see cli.py and README.md for units and meaning)."""
+
+    autopilot: str = "px4"
+    model: str = "pointmass"
+    lag: float = 0.05
+    mass: float | None = None
+    tilt_max_deg: float = 45.0
+    max_thrust: float = 2.0
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    pos_noise: float = 0.0
+    vel_noise: float = 0.0
+    seed: int = 1
+    drop: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    rate: float = 50.0
+    lockstep: bool = False
+    lockstep_timeout: float = 0.2
+    speed: float = 1.0
+    start: StartState = field(default_factory=lambda: StartState("airborne", (0.0, 0.0, -10.0)))
+    duration: float = 0.0
+    truth: str | None = None
+    events: str | None = None
+    connection: str = "udpout:127.0.0.1:14540"
+    gcs: str | None = "udpout:127.0.0.1:14550"
+    sysid: int = 1
+    compid: int = 1
+    takeover_at: float | None = None
+    blackout: tuple[float, float] | None = None
+    nan_estimate_at: float | None = None
+    reject_offboard: int = 0
+    restart_at: float | None = None
+    signing_key: bytes | None = None
+    allow_unsigned: bool = False
+
+
+def build_plant(cfg: Config) -> Plant:
+    """The airframe model selected by ``cfg`` at the start position."""
+    airborne = cfg.start.airborne
+    if cfg.model == "rigidbody":
+        rp = RigidBodyParams(mass=cfg.mass if cfg.mass is not None else 1.0,
+                             tilt_max=math.radians(cfg.tilt_max_deg))
+        return RigidBody(rp, cfg.disturbance, cfg.start.pos, on_ground=not airborne)
+    limits = ThrustLimits(hover=1.0 / cfg.max_thrust, max=1.0, min=0.12,
+                          tilt_max=math.radians(cfg.tilt_max_deg))
+    pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=cfg.lag,
+                         limits=limits)
+    return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne)
+
+
+def build_autopilot(cfg: Config) -> Autopilot:
+    if cfg.autopilot == "ardupilot":
+        return ArduCopter(cfg.start, cfg.reject_offboard)
+    return Px4(cfg.start, cfg.reject_offboard)
+
+
+@dataclass
+class LinkState:
+    """Per-link stream settings: interval (us, -1 disabled) and next due time per message."""
+
+    link: Link
+    interval: dict[int, int]
+    next_due: dict[int, int]
+
+
+class Vehicle:
+    """The running stub. ``run()`` returns the process exit code (0 normal, 3 crash)."""
+
+    def __init__(self, cfg: Config, clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.wall0 = clock()
+        master = random.Random(cfg.seed)
+        # Independent streams from the one seed, so unrelated traffic never shifts the noise.
+        self.noise_rng = random.Random(master.getrandbits(64))
+        seeds = [master.getrandbits(64) for _ in range(4)]
+        faults = LinkFaults(drop=cfg.drop, latency=cfg.latency_ms / 1000.0,
+                            jitter=cfg.jitter_ms / 1000.0)
+        self.default_interval_us = int(round(1e6 / cfg.rate))
+        self.links: list[LinkState] = []
+        off = Link("offboard", cfg.connection, cfg.sysid, cfg.compid, faults,
+                   random.Random(seeds[0]), random.Random(seeds[1]), cfg.signing_key,
+                   cfg.allow_unsigned, link_id=0)
+        self.offboard = self._add_link(off)
+        self.gcs: LinkState | None = None
+        if cfg.gcs:
+            gcs = Link("gcs", cfg.gcs, cfg.sysid, cfg.compid, LinkFaults(),
+                       random.Random(seeds[2]), random.Random(seeds[3]), cfg.signing_key,
+                       cfg.allow_unsigned, link_id=1)
+            self.gcs = self._add_link(gcs)
+        self.plant = build_plant(cfg)
+        self.ap = build_autopilot(cfg)
+        self.truth = TruthWriter(cfg.truth) if cfg.truth else None
+        self.events = EventLog(cfg.events)
+        # Clock and schedule (integer microseconds of simulated time).
+        self.t_us = 0
+        self.step_us = self.default_interval_us
+        self.boot_us = 0
+        self.next_hb_us = 0
+        self.silent_until_us: int | None = None
+        self.now_s = 0.0
+        self.stop = False
+        # Lockstep.
+        self.engaged = False
+        self.consecutive_misses = 0
+        self.sp_seen = False
+        self.anchor: tuple[float, float] = (self.wall0, 0.0)
+        # Faults fired.
+        self.takeover_done = cfg.takeover_at is None
+        self.restart_done = cfg.restart_at is None
+        self.nan_done = cfg.nan_estimate_at is None
+        # Counters.
+        self.stats: dict[str, int] = {"lockstep_misses": 0, "commands": 0, "forwarded": 0,
+                                      "ignored_while_rebooting": 0, "touchdowns": 0}
+        self.crashed = False
+        self.crash_speed: float | None = None
+        self.version_uid = 0x4658534954_4C0000 + cfg.sysid
+
+    def _add_link(self, link: Link) -> LinkState:
+        ls = LinkState(link, {m: self.default_interval_us for m in STREAMED},
+                       {m: 0 for m in STREAMED})
+        self.links.append(ls)
+        return ls
+
+    # -- helpers ----------------------------------------------------------------------------
+
+    @property
+    def link_port(self) -> int | None:
+        return self.offboard.link.local_port
+
+    @property
+    def gcs_port(self) -> int | None:
+        return self.gcs.link.local_port if self.gcs else None
+
+    def wall(self) -> float:
+        return self.clock() - self.wall0
+
+    def silent(self) -> bool:
+        return self.silent_until_us is not None
+
+    def time_boot_ms(self) -> int:
+        return max(0, (self.t_us - self.boot_us) // 1000)
+
+    def estimate(self) -> Estimate:
+        st = self.plant.state()
+        a = self.plant.applied_accel(self.ap.last_cmd)
+        d = self.plant.disturbance_accel()
+        return Estimate(st.pos, st.vel, (a[0] + d[0], a[1] + d[1], a[2] + d[2]), st.euler[2],
+                        st.on_ground)
+
+    def log(self, event: dict[str, Any]) -> None:
+        self.events.write(event, self.wall())
+
+    def log_now(self, kind: str, **fields: Any) -> None:
+        self.log({"t": round(self.now_s, 6), "event": kind, **fields})
+
+    # -- main loop --------------------------------------------------------------------------
+
+    def run(self) -> int:
+        cfg = self.cfg
+        duration_us = int(round(cfg.duration * 1e6)) if cfg.duration > 0 else None
+        self.anchor = (self.clock(), 0.0)
+        while True:
+            now = self.t_us / 1e6
+            self.now_s = now
+            self._io(now)
+            self._scheduled_faults(now)
+            est = self.estimate()
+            self.ap.tick(now, est)
+            self._drain_autopilot(now)
+            delivered = self._publish(now)
+            step_s = self.step_us / 1e6
+            if self.stop or (duration_us is not None and self.t_us >= duration_us):
+                cmd = self.ap.control(now, self.estimate(), step_s)
+                self._truth_row(now, cmd)
+                return EXIT_OK
+            self._wait(delivered, now, now + step_s)
+            if self.stop:
+                cmd = self.ap.control(now, self.estimate(), step_s)
+                self._truth_row(now, cmd)
+                return EXIT_OK
+            self.now_s = now
+            cmd = self.ap.control(now, self.estimate(), step_s)
+            self._drain_autopilot(now)
+            self._truth_row(now, cmd)
+            self.plant.advance(step_s, cmd)
+            self.t_us += self.step_us
+            self.plant.t = self.t_us / 1e6  # no float drift against the integer clock
+            if self._check_touchdown():
+                return EXIT_CRASH
+            # The offboard link's LOCAL_POSITION_NED interval is the estimate period.
+            iv = self.offboard.interval[MSG_LOCAL_POSITION_NED]
+            if iv > 0:
+                self.step_us = iv
+
+    def _check_touchdown(self) -> bool:
+        speed = self.plant.impact_speed
+        if speed is None:
+            return False
+        self.plant.impact_speed = None
+        self.stats["touchdowns"] += 1
+        t = self.t_us / 1e6
+        self.log({"t": round(t, 6), "event": "touchdown", "speed": round(speed, 6),
+                  "armed": self.ap.armed, "mode": self.ap.mode})
+        if speed > CRASH_SPEED and self.ap.armed and self.ap.mode != "LAND":
+            self.crashed = True
+            self.crash_speed = speed
+            self.log({"t": round(t, 6), "event": "crash", "speed": round(speed, 6),
+                      "mode": self.ap.mode})
+            return True
+        return False
+
+    def _truth_row(self, now: float, cmd: ActuatorCommand) -> None:
+        if self.truth is None:
+            return
+        st = self.plant.state()
+        self.truth.row(st, self.ap.last_accel_setpoint(), self.plant.applied_accel(cmd),
+                       self.plant.disturbance_accel(), self.ap.mode, self.ap.armed,
+                       self.ap.offboard_active(now))
+
+    # -- waiting and pacing -----------------------------------------------------------------
+
+    def _wait(self, delivered: bool, t_now: float, t_next: float) -> None:
+        """Lockstep wait for a setpoint, or pace to real time x --speed."""
+        cfg = self.cfg
+        self.sp_seen = False
+        if cfg.lockstep and self.engaged and delivered:
+            got = self._io_until(self.clock() + cfg.lockstep_timeout, stop_on_setpoint=True,
+                                 sim_span=None)
+            if got:
+                self.consecutive_misses = 0
+            else:
+                self.stats["lockstep_misses"] += 1
+                self.consecutive_misses += 1
+                self.log_now("lockstep_miss", consecutive=self.consecutive_misses,
+                             timeout=cfg.lockstep_timeout)
+                if self.consecutive_misses >= MISSES_TO_FREE:
+                    self.engaged = False
+                    self.log_now("lockstep_free", reason="misses")
+            self.anchor = (self.clock(), t_next)
+            return
+        wall_now = self.clock()
+        aw, at = self.anchor
+        target = aw + (t_next - at) / cfg.speed
+        if target < wall_now - 0.1:
+            # Fell behind (slow host): re-anchor instead of bursting to catch up.
+            self.anchor = (wall_now, t_now)
+            target = wall_now + (t_next - t_now) / cfg.speed
+        stop = cfg.lockstep and delivered
+        got = self._io_until(target, stop_on_setpoint=stop, sim_span=(t_now, t_next))
+        if got and stop:
+            self.engaged = True
+            self.consecutive_misses = 0
+            self.log_now("lockstep_engaged")
+            self.anchor = (self.clock(), t_next)
+
+    def _io_until(self, deadline: float, stop_on_setpoint: bool,
+                  sim_span: tuple[float, float] | None) -> bool:
+        """Serve the links until ``deadline`` (wall); True if stopped by a setpoint.
+
+        ``sim_span`` (free running): simulated time is interpolated across the wait so that
+        delayed datagrams come out at their due time; None (lockstep): time stands still."""
+        fds = [ls.link.fileno() for ls in self.links]
+        rlist = [fd for fd in fds if fd is not None]
+        while True:
+            if self.stop:
+                return False
+            wall = self.clock()
+            if sim_span is not None:
+                t0, t1 = sim_span
+                aw, at = self.anchor
+                self.now_s = min(t1, max(t0, at + (wall - aw) * self.cfg.speed))
+            self._io(self.now_s)
+            if stop_on_setpoint and self.sp_seen:
+                return True
+            remaining = deadline - wall
+            if remaining <= 0:
+                return False
+            timeout = remaining
+            if sim_span is not None:
+                due = [d for d in (ls.link.next_due() for ls in self.links) if d is not None]
+                if due:
+                    timeout = min(timeout, max(0.0, (min(due) - self.now_s) / self.cfg.speed))
+            timeout = min(timeout, 0.05)
+            if rlist:
+                try:
+                    select.select(rlist, [], [], timeout)
+                except InterruptedError:
+                    pass
+            else:
+                time.sleep(timeout)
+
+    # -- IO ---------------------------------------------------------------------------------
+
+    def _io(self, now: float) -> None:
+        """Read sockets, handle due inbound datagrams, flush due outbound ones."""
+        for ls in self.links:
+            seen = ls.link.poll(now)
+            if ls is self.offboard and MSG_SET_POSITION_TARGET_LOCAL_NED in seen:
+                self.sp_seen = True
+        for ls in self.links:
+            for data in ls.link.due(now):
+                if self.silent():
+                    self.stats["ignored_while_rebooting"] += 1
+                    continue
+                for msg in ls.link.parse(data):
+                    self._handle(ls, msg, now)
+        for ls in self.links:
+            ls.link.flush(now)
+
+    def _send(self, ls: LinkState, msg: Any, now: float, tag: str | None = None) -> None:
+        if self.silent():
+            return
+        ls.link.send(msg, now, tag)
+
+    def _send_all(self, msg_factory: Callable[[], Any], now: float,
+                  tag: str | None = None) -> None:
+        for ls in self.links:
+            self._send(ls, msg_factory(), now, tag)
+
+    def _handle(self, ls: LinkState, msg: Any, now: float) -> None:
+        """Route one received message: handle it, forward it, or both."""
+        sysid, compid = self.cfg.sysid, self.cfg.compid
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        ts = getattr(msg, "target_system", None)
+        tc = getattr(msg, "target_component", None)
+        if ts is None:
+            handle, forward = True, True
+        elif ts != 0 and ts != sysid:
+            handle, forward = False, True
+        elif ts == sysid and (tc is None or tc == compid):
+            handle, forward = True, False
+        elif tc is not None and tc not in (0, compid):
+            handle, forward = False, True
+        else:
+            handle, forward = True, True
+        if forward and src != (sysid, compid):
+            for other in self.links:
+                if other is not ls:
+                    other.link.send_raw(msg.get_msgbuf(), now)
+                    self.stats["forwarded"] += 1
+        if handle:
+            self._dispatch(ls, msg, now)
+
+    def _dispatch(self, ls: LinkState, msg: Any, now: float) -> None:
+        mid = msg.get_msgId()
+        if mid == MSG_SET_POSITION_TARGET_LOCAL_NED:
+            sp = SetpointMsg(msg.target_system, msg.target_component, msg.coordinate_frame,
+                             msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                             (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
+            self.ap.handle_setpoint(sp, now, self.estimate())
+            self._drain_autopilot(now)
+        elif mid in (MSG_COMMAND_LONG, MSG_COMMAND_INT):
+            if mid == MSG_COMMAND_LONG:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5,
+                          msg.param6, msg.param7)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x),
+                          float(msg.y), msg.z)
+            cmd = CommandMsg(msg.command, params, msg.get_srcSystem(), msg.get_srcComponent())
+            self._on_command(ls, cmd, now)
+        elif mid == MSG_SET_MODE:
+            result = self.ap.request_custom_mode(msg.base_mode, msg.custom_mode, now,
+                                                 self.estimate())
+            self.log_now("set_mode", base_mode=msg.base_mode, custom_mode=msg.custom_mode,
+                         result=result, source_system=msg.get_srcSystem(),
+                         source_component=msg.get_srcComponent())
+            self._drain_autopilot(now)
+        elif mid == MSG_PARAM_REQUEST_LIST:
+            for name in self.ap.params.names():
+                self._send(ls, self._param_value(name), now)
+        elif mid == MSG_PARAM_REQUEST_READ:
+            names = self.ap.params.names()
+            if msg.param_index >= 0:
+                if msg.param_index < len(names):
+                    self._send(ls, self._param_value(names[msg.param_index]), now)
+            else:
+                name = _param_name(msg.param_id)
+                if self.ap.params.index(name) is not None:
+                    self._send(ls, self._param_value(name), now)
+        elif mid == MSG_PARAM_SET:
+            self._on_param_set(msg, now)
+
+    def _on_command(self, ls: LinkState, cmd: CommandMsg, now: float) -> None:
+        self.stats["commands"] += 1
+        after: list[Any] = []
+        c, p = cmd.command, cmd.params
+        if c == CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(ls, p[0], p[1])
+        elif c == CMD_REQUEST_MESSAGE:
+            result = ACCEPTED
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid == MSG_AUTOPILOT_VERSION:
+                after.append(self._autopilot_version())
+            elif mid == MSG_HEARTBEAT:
+                after.append(self._heartbeat())
+            else:
+                result = UNSUPPORTED
+        elif c == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = ACCEPTED
+            after.append(self._autopilot_version())
+        else:
+            result = self.ap.handle_command(cmd, now, self.estimate())
+        self.log_now("command", command=c, params=list(p), source_system=cmd.source_system,
+                     source_component=cmd.source_component, result=result)
+        self._send(ls, mavlink.MAVLink_command_ack_message(
+            c, result, 0, 0, cmd.source_system, cmd.source_component), now)
+        for m in after:
+            self._send(ls, m, now)
+        self._drain_autopilot(now)
+
+    def _set_interval(self, ls: LinkState, msg_id: float, interval: float) -> int:
+        if not math.isfinite(msg_id) or int(msg_id) not in STREAMED or not math.isfinite(interval):
+            return UNSUPPORTED
+        mid = int(msg_id)
+        if interval < 0:
+            ls.interval[mid] = -1
+        elif interval == 0:
+            ls.interval[mid] = self.default_interval_us
+        else:
+            ls.interval[mid] = max(MIN_INTERVAL_US, int(interval))
+        ls.next_due[mid] = self.t_us
+        return ACCEPTED
+
+    def _on_param_set(self, msg: Any, now: float) -> None:
+        name = _param_name(msg.param_id)
+        table = self.ap.params
+        if table.index(name) is None:
+            self.log_now("param_set", name=name, accepted=False, reason="unknown")
+            return
+        value = table.decode(msg.param_value, msg.param_type)
+        ok = value is not None and table.set(name, value)
+        if ok:
+            self.ap.param_changed(name)
+        self.log_now("param_set", name=name, value=value, accepted=ok,
+                     current=table[name], source_system=msg.get_srcSystem(),
+                     source_component=msg.get_srcComponent())
+        for ls in self.links:
+            self._send(ls, self._param_value(name), now)
+
+    # -- outgoing messages ------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> Any:
+        table = self.ap.params
+        value, ptype = table.encode(name)
+        idx = table.index(name)
+        return mavlink.MAVLink_param_value_message(name.encode("ascii"), value, ptype,
+                                                   len(table), idx if idx is not None else -1)
+
+    def _heartbeat(self) -> Any:
+        typ, ap, base, custom, status = self.ap.heartbeat()
+        return mavlink.MAVLink_heartbeat_message(typ, ap, base, custom, status, 3)
+
+    def _autopilot_version(self) -> Any:
+        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+        if self.cfg.autopilot == "ardupilot":
+            caps |= mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            version = 4 << 24 | 5 << 16 | 0 << 8 | 255
+        else:
+            caps |= mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            version = 1 << 24 | 14 << 16 | 0 << 8 | 255
+        return mavlink.MAVLink_autopilot_version_message(
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.version_uid)
+
+    def _drain_autopilot(self, now: float) -> None:
+        out = self.ap.drain()
+        for ev in out.events:
+            self.log(ev)
+        for severity, text in out.texts:
+            self._send_all(lambda: mavlink.MAVLink_statustext_message(
+                severity, text.encode("ascii", "replace")), now)
+        if out.heartbeat_now:
+            self._send_all(self._heartbeat, now)
+
+    def _publish(self, now: float) -> bool:
+        """Heartbeat and telemetry due at t_k; True if an estimate reached the offboard wire."""
+        if self.silent():
+            return False
+        t_us = self.t_us
+        if t_us >= self.next_hb_us:
+            self._send_all(self._heartbeat, now)
+            self.next_hb_us += 1_000_000
+            if self.next_hb_us <= t_us:
+                self.next_hb_us = t_us + 1_000_000
+        st = self.plant.state()
+        pos, vel = st.pos, st.vel
+        cfg = self.cfg
+        if cfg.pos_noise > 0.0 or cfg.vel_noise > 0.0:
+            g = self.noise_rng.gauss
+            pos = tuple(p + g(0.0, cfg.pos_noise) for p in pos)  # type: ignore[assignment]
+            vel = tuple(v + g(0.0, cfg.vel_noise) for v in vel)  # type: ignore[assignment]
+        want_nan = (not self.nan_done and cfg.nan_estimate_at is not None
+                    and now >= cfg.nan_estimate_at)
+        blackout = cfg.blackout is not None and cfg.blackout[0] <= now < cfg.blackout[1]
+        tb = self.time_boot_ms()
+        for ls in self.links:
+            for mid in STREAMED:
+                iv = ls.interval[mid]
+                if iv < 0 or t_us < ls.next_due[mid]:
+                    continue
+                ls.next_due[mid] = max(ls.next_due[mid] + iv, t_us + 1)
+                if mid == MSG_LOCAL_POSITION_NED:
+                    if blackout:
+                        continue
+                    x, vx = (math.nan, math.nan) if want_nan else (pos[0], vel[0])
+                    msg = mavlink.MAVLink_local_position_ned_message(
+                        tb, x, pos[1], pos[2], vx, vel[1], vel[2])
+                    self._send(ls, msg, now, "estimate")
+                    if want_nan and ls is self.offboard:
+                        self.nan_done = True
+                        self.log_now("nan_estimate")
+                else:
+                    r, p, y = st.euler
+                    msg = mavlink.MAVLink_attitude_message(tb, r, p, y, *st.rates)
+                    self._send(ls, msg, now)
+        delivered = False
+        for ls in self.links:
+            tags = ls.link.flush(now)
+            if ls is self.offboard and "estimate" in tags:
+                delivered = True
+        return delivered
+
+    # -- scheduled faults -------------------------------------------------------------------
+
+    def _scheduled_faults(self, now: float) -> None:
+        cfg = self.cfg
+        est = self.estimate()
+        if not self.takeover_done and cfg.takeover_at is not None and now >= cfg.takeover_at:
+            self.takeover_done = True
+            self.ap.takeover(now, est)
+            self.ap.text(SEV_INFO, "Pilot took over (RC mode switch)")
+            self._drain_autopilot(now)
+        if not self.restart_done and cfg.restart_at is not None and now >= cfg.restart_at:
+            self.restart_done = True
+            self.log_now("restart", phase="down", silent_s=RESTART_SILENCE_US / 1e6)
+            self.ap.restart(now, est)
+            self.silent_until_us = self.t_us + RESTART_SILENCE_US
+            for ls in self.links:
+                ls.link.out.clear()
+            self._drain_autopilot(now)
+        if self.silent_until_us is not None and self.t_us >= self.silent_until_us:
+            self.silent_until_us = None
+            self.boot_us = self.t_us
+            for ls in self.links:
+                ls.interval = {m: self.default_interval_us for m in STREAMED}
+                ls.next_due = {m: self.t_us for m in STREAMED}
+            self.step_us = self.default_interval_us
+            self.next_hb_us = self.t_us
+            self.log_now("restart", phase="up")
+
+    # -- summary ----------------------------------------------------------------------------
+
+    def summary(self, exit_code: int) -> dict[str, Any]:
+        c = self.ap.counters
+        st = self.plant.state()
+        dropped_out = sum(ls.link.out.dropped for ls in self.links)
+        dropped_in = sum(ls.link.inb.dropped for ls in self.links)
+        return clean({
+            "event": "summary",
+            "exit_code": exit_code,
+            "autopilot": self.cfg.autopilot,
+            "model": self.cfg.model,
+            "sim_time": round(self.t_us / 1e6, 6),
+            "wall_time": round(self.wall(), 6),
+            "setpoints_accepted": c.setpoints_accepted,
+            "setpoints_rejected": c.setpoints_rejected,
+            "setpoints_ignored": c.setpoints_ignored,
+            "lockstep_misses": self.stats["lockstep_misses"],
+            "mode_changes": c.mode_changes,
+            "commands": self.stats["commands"],
+            "forwarded": self.stats["forwarded"],
+            "bad_frames": sum(ls.link.bad_frames for ls in self.links),
+            "bad_signatures": sum(ls.link.bad_signatures for ls in self.links),
+            "dropped_out": dropped_out,
+            "dropped_in": dropped_in,
+            "ignored_while_rebooting": self.stats["ignored_while_rebooting"],
+            "events": self.events.count,
+            "truth_rows": self.truth.rows if self.truth else 0,
+            "crash": self.crashed,
+            "crash_speed": self.crash_speed,
+            "final": {"t": round(st.t, 6), "x": st.pos[0], "y": st.pos[1], "z": st.pos[2],
+                      "vx": st.vel[0], "vy": st.vel[1], "vz": st.vel[2],
+                      "mode": self.ap.mode, "armed": self.ap.armed,
+                      "on_ground": st.on_ground},
+        })
+
+    def close(self) -> None:
+        if self.truth is not None:
+            self.truth.close()
+        self.events.close()
+        for ls in self.links:
+            try:
+                ls.link.flush(math.inf)
+            except OSError:
+                pass
+            ls.link.close()
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+
