@@ -316,8 +316,8 @@ class Autopilot:
 
     # -- outbox helpers ---------------------------------------------------------------------
 
-    def event(self, now: float, kind: str, **fields: Any) -> None:
-        self.out.events.append({"t": round(now, 6), "event": kind, **fields})
+    def event(self, now: float, event_name: str, **fields: Any) -> None:
+        self.out.events.append({"t": round(now, 6), "event": event_name, **fields})
 
     def text(self, severity: int, text: str) -> None:
         self.out.texts.append((severity, text[:50]))

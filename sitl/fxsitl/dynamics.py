@@ -163,9 +163,32 @@ def thrust_to_accel(thrust: Vec3, hover: float) -> Vec3:
     return (thrust[0] * k, thrust[1] * k, G + thrust[2] * k)
 
 
-def limit_accel(a: Vec3, lim: ThrustLimits) -> Vec3:
-    """The kinematic acceleration the vehicle can actually produce for the setpoint ``a``."""
+def px4_accel(a: Vec3, lim: ThrustLimits) -> Vec3:
+    """Kinematic acceleration PX4's mapping actually produces for the setpoint ``a``.
+
+    With the decoupled mapping (body_z from (-a_x, -a_y, g)) the horizontal part comes out
+    scaled by (g - a_z)/g when a_z != 0; this is what the rigid body flies.
+    """
     return thrust_to_accel(accel_to_thrust(a, lim), lim.hover)
+
+
+def limit_accel(a: Vec3, lim: ThrustLimits) -> Vec3:
+    """The setpoint ``a`` limited to what the thrust and tilt limits allow (point mass).
+
+    Inside the feasible set the acceleration is applied exactly (the paper's plant v' = u + Delta);
+    outside, vertical has priority: the specific thrust a - g e3 is clamped vertically to the
+    [min, max] thrust, then its horizontal part to tilt_max and to what max thrust leaves.
+    """
+    k = G / lim.hover
+    t_max, t_min = lim.max * k, lim.min * k
+    tz = min(max(a[2] - G, -t_max), -t_min)
+    h = math.hypot(a[0], a[1])
+    h_max = min(-tz * math.tan(lim.tilt_max), math.sqrt(max(t_max * t_max - tz * tz, 0.0)))
+    ax, ay = a[0], a[1]
+    if h > h_max:
+        s = h_max / h
+        ax, ay = ax * s, ay * s
+    return (ax, ay, tz + G)
 
 
 def tilt_from_accel(a: Vec3, yaw: float) -> tuple[float, float]:
