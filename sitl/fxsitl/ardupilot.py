@@ -218,12 +218,12 @@ class ArduCopter(Autopilot):
                 return self.hold_position(est, dt)
             return self._guided(tgt, est, dt)
         if mode in ("STABILIZE", "ALT_HOLD"):
-            t = self.hold.targets(est.pos, est.vel)
+            t = self.hold.targets(est.pos, est.vel, dt)
             tg = Targets(pos=(None, None, t.pos[2]), vel=(None, None, t.vel[2]),
                          acc=(0.0, 0.0, None))
             return self.fly(tg, est, dt)
         if mode == "LAND":
-            t = self.hold.targets(est.pos, est.vel)
+            t = self.hold.targets(est.pos, est.vel, dt)
             tg = Targets(pos=(t.pos[0], t.pos[1], None), vel=(t.vel[0], t.vel[1], LAND_SPEED))
             return self.fly(tg, est, dt)
         return self.hold_position(est, dt)

@@ -484,7 +484,7 @@ class Autopilot:
         return ActuatorCommand(MOTORS_ACCEL, a, self.yaw_hold if yaw is None else yaw, yaw_rate)
 
     def hold_position(self, est: Estimate, dt: float) -> ActuatorCommand:
-        return self.fly(self.hold.targets(est.pos, est.vel), est, dt)
+        return self.fly(self.hold.targets(est.pos, est.vel, dt), est, dt)
 
     def track(self, target: Target, est: Estimate, dt: float) -> ActuatorCommand:
         """Follow an external setpoint: acceleration-only axes directly, others with the

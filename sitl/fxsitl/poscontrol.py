@@ -5,12 +5,15 @@ LOITER/BRAKE/GUIDED position targets) and for position or velocity offboard setp
 
     v_sp = v_ff + K_pos (p_sp - p)                      (axes with a position target)
     v_sp constrained to |v_sp,xy| <= xy_max, -up_max <= v_sp,z <= down_max
-    a    = a_ff + K_vel,P (v_sp - v) + integral(K_vel,I (v_sp - v)) - K_vel,D dv/dt
+    a    = a_ff + K_vel,P (v_sp - v) + integral(K_vel,I (v_sp - v)) - K_vel,D (dv/dt - a_ff)
 
 Frame: local NED, SI units. Output: kinematic acceleration setpoint (gravity is added by the
 airframe model), limited horizontally and vertically; the integrator only grows while the
 output is not saturated in the direction of the error (anti-windup), and is reset by ``reset``
-whenever the law is not in control. The law never sees parameter names: the autopilot builds
+whenever the law is not in control. The D term acts on the measured acceleration as in PX4,
+relative to the feed-forward (i.e. on the derivative of the velocity error when the reference
+accelerates at a_ff), so that a braking or trajectory feed-forward is not fought by it; without
+feed-forward it is PX4's -D dv/dt. The law never sees parameter names: the autopilot builds
 ``PosVelGains`` from its parameter table.
 """
 
@@ -123,7 +126,7 @@ class PositionController:
                 self.integ[i] = 0.0
                 continue
             err[i] = vs - vel[i]
-            acc[i] = ff + kv[i] * err[i] + self.integ[i] - kd[i] * vel_dot[i]
+            acc[i] = ff + kv[i] * err[i] + self.integ[i] - kd[i] * (vel_dot[i] - ff)
         # Output limits and anti-windup.
         sat = [False, False, False]
         h = math.hypot(acc[0], acc[1])
@@ -149,31 +152,68 @@ class BrakeHold:
     """Brake to a stop, then hold the position where the vehicle stopped.
 
     PX4's Hold/POSCTL and ArduPilot's LOITER/BRAKE and GUIDED-timeout all look like this from
-    outside: a velocity target of zero per axis group until the speed of that group is below
-    ``stop_speed`` (m/s), then a position target latched at that point. Horizontal and vertical
-    groups latch independently. ``latch`` sets a position target directly.
+    outside. Like their trajectory generators, the brake follows a velocity reference that
+    starts at the current velocity and ramps to zero at ``decel_xy`` / ``decel_z`` (m/s^2, with
+    that deceleration as feed-forward), so the velocity loop only sees small errors; once the
+    reference is zero the position is latched and held. Horizontal and vertical groups latch
+    independently. ``latch`` sets the held position directly.
     """
 
-    def __init__(self, stop_speed: float = 0.3) -> None:
-        self.stop_speed = stop_speed
+    def __init__(self, decel_xy: float = 3.0, decel_z: float = 2.0) -> None:
+        self.decel_xy = decel_xy
+        self.decel_z = decel_z
         self.xy: tuple[float, float] | None = None
         self.z: float | None = None
+        self.v_xy: tuple[float, float] | None = None
+        self.v_z: float | None = None
 
     def reset(self) -> None:
         self.xy = None
         self.z = None
+        self.v_xy = None
+        self.v_z = None
 
     def latch(self, pos: Vec3) -> None:
         self.xy = (pos[0], pos[1])
         self.z = pos[2]
 
-    def targets(self, pos: Vec3, vel: Vec3) -> Targets:
-        if self.xy is None and math.hypot(vel[0], vel[1]) < self.stop_speed:
-            self.xy = (pos[0], pos[1])
-        if self.z is None and abs(vel[2]) < self.stop_speed:
-            self.z = pos[2]
-        px: float | None = self.xy[0] if self.xy else None
-        py: float | None = self.xy[1] if self.xy else None
-        return Targets(pos=(px, py, self.z),
-                       vel=(0.0 if px is None else None, 0.0 if py is None else None,
-                            0.0 if self.z is None else None))
+    def targets(self, pos: Vec3, vel: Vec3, dt: float = 0.02) -> Targets:
+        """Targets for this control step (``dt`` s)."""
+        px: float | None = None
+        py: float | None = None
+        vx: float | None = None
+        vy: float | None = None
+        ax = ay = 0.0
+        if self.xy is None:
+            if self.v_xy is None:
+                self.v_xy = (vel[0], vel[1])
+            sx, sy = self.v_xy
+            speed = math.hypot(sx, sy)
+            dv = self.decel_xy * dt
+            if speed <= dv:
+                self.xy = (pos[0], pos[1])
+            else:
+                k = (speed - dv) / speed
+                self.v_xy = (sx * k, sy * k)
+                vx, vy = self.v_xy
+                ax, ay = -self.decel_xy * sx / speed, -self.decel_xy * sy / speed
+        if self.xy is not None:
+            px, py = self.xy
+        pz: float | None = None
+        vz: float | None = None
+        az = 0.0
+        if self.z is None:
+            if self.v_z is None:
+                self.v_z = vel[2]
+            dv = self.decel_z * dt
+            if abs(self.v_z) <= dv:
+                self.z = pos[2]
+            else:
+                sign = 1.0 if self.v_z > 0 else -1.0
+                self.v_z -= sign * dv
+                vz, az = self.v_z, -sign * self.decel_z
+        if self.z is not None:
+            pz = self.z
+        return Targets(pos=(px, py, pz), vel=(vx, vy, vz),
+                       acc=(None if px is not None else ax, None if py is not None else ay,
+                            None if pz is not None else az))

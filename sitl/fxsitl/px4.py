@@ -206,7 +206,9 @@ class Px4(Autopilot):
                 self.set_mode(action, now, est, "offboard_loss")
         if self.mode == "TAKEOFF" and self.armed and not est.on_ground:
             if abs(est.pos[2] - (-TAKEOFF_ALT)) < TAKEOFF_ACCEPT:
+                xy = self.takeoff_xy or (est.pos[0], est.pos[1])
                 self.set_mode("HOLD", now, est, "takeoff_complete")
+                self.hold.latch((xy[0], xy[1], -TAKEOFF_ALT))
         if not self.armed:
             return
         if self.mode == "LAND" and self.ground_since is not None and self.taken_off:
@@ -236,7 +238,7 @@ class Px4(Autopilot):
         if est.on_ground:
             return self.idle(est)
         if mode == "LAND":
-            t = self.hold.targets(est.pos, est.vel)
+            t = self.hold.targets(est.pos, est.vel, dt)
             tg = Targets(pos=(t.pos[0], t.pos[1], None), vel=(t.vel[0], t.vel[1], LAND_SPEED))
             return self.fly(tg, est, dt)
         return self.hold_position(est, dt)

@@ -197,3 +197,24 @@ def offboard_after(t_switch: float, accel: Callable[[float], tuple[float, float,
             c.accel(a)
 
     return policy
+
+
+class Script:
+    """Policy for ``answer_loop``: at every estimate (time t = time_boot_ms / 1000) run the due
+    scheduled actions (once each, in time order), then answer with ``setpoint(t, client)``
+    (default: a zero acceleration setpoint). Keeps the estimates it saw in ``estimates``."""
+
+    def __init__(self, actions: list[tuple[float, Callable[[Client], None]]] | None = None,
+                 setpoint: Callable[[float, Client], None] | None = None) -> None:
+        self.actions = sorted(actions or [], key=lambda a: a[0])
+        self.setpoint = setpoint if setpoint is not None else (
+            lambda t, c: c.accel((0.0, 0.0, 0.0)))
+        self.estimates: list[Any] = []
+
+    def __call__(self, m: Any, c: Client) -> None:
+        t = m.time_boot_ms / 1000.0
+        self.estimates.append(m)
+        while self.actions and t >= self.actions[0][0] - 1e-9:
+            _, action = self.actions.pop(0)
+            action(c)
+        self.setpoint(t, c)

@@ -304,9 +304,13 @@ def test_position_controller_anti_windup() -> None:
     assert pc.integ[0] < 1e-9  # output saturated the whole time: no integration
 
 
-def test_brake_hold_latches_where_it_stopped() -> None:
-    h = BrakeHold()
-    t = h.targets((0.0, 0.0, -10.0), (3.0, 0.0, 0.0))
-    assert t.pos == (None, None, -10.0) and t.vel == (0.0, 0.0, None)
-    t = h.targets((4.0, 1.0, -10.0), (0.1, 0.0, 0.0))
-    assert t.pos == (4.0, 1.0, -10.0)
+def test_brake_hold_ramps_down_then_latches() -> None:
+    h = BrakeHold(decel_xy=3.0)
+    t = h.targets((0.0, 0.0, -10.0), (3.0, 0.0, 0.0), 0.02)
+    assert t.pos == (None, None, -10.0)
+    assert t.vel[0] == pytest.approx(3.0 - 0.06) and t.acc[0] == pytest.approx(-3.0)
+    for _ in range(48):
+        t = h.targets((1.0, 1.0, -10.0), (0.5, 0.0, 0.0), 0.02)
+    assert t.pos[0] is None and t.vel[0] == pytest.approx(0.06)
+    t = h.targets((1.5, 1.0, -10.0), (0.1, 0.0, 0.0), 0.02)
+    assert t.pos == (1.5, 1.0, -10.0) and t.vel == (None, None, None)
