@@ -304,8 +304,9 @@ class PointMass:
     State: position p, velocity v, applied acceleration a (the lag state), heading yaw.
     Dynamics over one step with the limited command u held constant:
     a' = (u - a)/lag, v' = a - Pi v + F(t)/m, p' = v; RK4 with a fixed step.
-    On the ground (z = 0) the vehicle rests (no sliding) until the net vertical acceleration
-    points up; reaching z = 0 from above is a touchdown that stops it (``impact_speed``).
+    On the ground (z = 0) the vehicle rests (no sliding) until it is commanded to fly and the
+    net vertical acceleration points up; reaching z = 0 from above is a touchdown that stops it
+    (``impact_speed``).
     """
 
     def __init__(self, params: PointMassParams, disturbance: Disturbance,
@@ -320,6 +321,7 @@ class PointMass:
         self.yaw_rate = 0.0
         self.on_ground = on_ground
         self.impact_speed: float | None = None
+        self._touched = False
         # Start in steady state: hovering (a = 0) or resting with motors off.
         self.acc: Vec3 = (0.0, 0.0, G) if on_ground else ZERO3
 
@@ -349,11 +351,13 @@ class PointMass:
     def advance(self, duration: float, cmd: ActuatorCommand) -> None:
         """Advance by ``duration`` s with ``cmd`` held constant (fixed steps, last one partial)."""
         u = self.target_accel(cmd)
+        flying = cmd.motors == MOTORS_ACCEL
+        self._touched = False
         remaining = duration
         h = self.p.step
         while remaining > 1e-12:
             dt = h if remaining > h * (1.0 + 1e-9) else remaining
-            self._step(dt, u)
+            self._step(dt, u, flying)
             remaining -= dt
         self._yaw(duration, cmd)
 
@@ -365,13 +369,13 @@ class PointMass:
         pi, m = self.p.drag, self.mass
         return (-pi * v[0] + f[0] / m, -pi * v[1] + f[1] / m, -pi * v[2] + f[2] / m)
 
-    def _step(self, h: float, u: Vec3) -> None:
+    def _step(self, h: float, u: Vec3, flying: bool) -> None:
         t0 = self.t
         lag = self.p.lag
         if self.on_ground:
             a_now = u if lag <= 0.0 else self.acc
             d = self._delta(t0, ZERO3)
-            if a_now[2] + d[2] >= 0.0:
+            if not flying or self._touched or a_now[2] + d[2] >= 0.0:
                 # Resting on the ground: the ground carries the vehicle, friction holds it.
                 if lag > 0.0:
                     k = math.exp(-h / lag)
@@ -432,6 +436,8 @@ class PointMass:
         self.acc = u
 
     def _touchdown(self) -> None:
+        # The command of this advance was made for flight: no bounce before the next one.
+        self._touched = True
         self.impact_speed = math.sqrt(sum(c * c for c in self.vel))
         self.pos = (self.pos[0], self.pos[1], 0.0)
         self.vel = ZERO3
@@ -522,6 +528,7 @@ class RigidBody:
         self.motors: list[float] = [hover] * 4
         self.on_ground = on_ground
         self.impact_speed: float | None = None
+        self._touched = False
         self.limits = ThrustLimits(hover=params.hover_thrust, max=1.0, min=params.thrust_min,
                                    tilt_max=params.tilt_max)
         self.ctrl = AttitudeRateController()
@@ -556,6 +563,7 @@ class RigidBody:
             q_sp = self.q
             collective = self.p.thrust_min if cmd.motors == MOTORS_IDLE else 0.0
         active = cmd.motors == MOTORS_ACCEL
+        self._touched = False
         remaining = duration
         h = self.p.step
         while remaining > 1e-12:
@@ -600,7 +608,7 @@ class RigidBody:
         d = self._delta(self.t, self.vel)
         ax, ay, az = a_thr[0] + d[0], a_thr[1] + d[1], a_thr[2] + d[2]
         if self.on_ground:
-            if az >= 0.0:
+            if not active or self._touched or az >= 0.0:
                 # Resting on the ground, level, held by friction.
                 self.vel = ZERO3
                 self.w = ZERO3
@@ -629,6 +637,7 @@ class RigidBody:
         self.q = _quat_integrate(self.q, self.w, h)
         self.t += h
         if self.pos[2] >= 0.0 and vz >= 0.0:
+            self._touched = True
             self.impact_speed = math.sqrt(vx * vx + vy * vy + vz * vz)
             self.pos = (self.pos[0], self.pos[1], 0.0)
             self.vel = ZERO3

@@ -13,7 +13,10 @@ LOCAL_POSITION_NED interval set by SET_MESSAGE_INTERVAL):
 
 Lockstep falls back to free running before the first setpoint and after 3 consecutive misses,
 and steps whose estimate did not reach the wire (blackout, dropped, still in the delay line)
-are paced as free running too. Simulated time is kept in integer microseconds.
+are paced as free running too. Simulated time is kept in integer microseconds. With
+--lockstep it stands still during every wait (link delays are then rounded up to whole
+estimate periods); free running it is interpolated across the wait, so delayed datagrams come
+out at their own due time.
 """
 
 from __future__ import annotations
@@ -164,6 +167,7 @@ class Vehicle:
         self.engaged = False
         self.consecutive_misses = 0
         self.sp_seen = False
+        self.estimate_flushed = False
         self.anchor: tuple[float, float] = (self.wall0, 0.0)
         # Faults fired.
         self.takeover_done = cfg.takeover_at is None
@@ -223,6 +227,8 @@ class Vehicle:
         while True:
             now = self.t_us / 1e6
             self.now_s = now
+            # Did an estimate reach the offboard wire at t_k (new, or out of the delay line)?
+            self.estimate_flushed = False
             self._io(now)
             self._scheduled_faults(now)
             est = self.estimate()
@@ -307,7 +313,10 @@ class Vehicle:
             self.anchor = (wall_now, t_now)
             target = wall_now + (t_next - t_now) / cfg.speed
         stop = cfg.lockstep and delivered
-        got = self._io_until(target, stop_on_setpoint=stop, sim_span=(t_now, t_next))
+        # With --lockstep simulated time stays on the step grid even while pacing, so delays
+        # come out at step boundaries in every phase of the run (deterministic).
+        span = None if cfg.lockstep else (t_now, t_next)
+        got = self._io_until(target, stop_on_setpoint=stop, sim_span=span)
         if got and stop:
             self.engaged = True
             self.consecutive_misses = 0
@@ -366,7 +375,12 @@ class Vehicle:
                 for msg in ls.link.parse(data):
                     self._handle(ls, msg, now)
         for ls in self.links:
-            ls.link.flush(now)
+            self._flush(ls, now)
+
+    def _flush(self, ls: LinkState, now: float) -> None:
+        tags = ls.link.flush(now)
+        if ls is self.offboard and "estimate" in tags:
+            self.estimate_flushed = True
 
     def _send(self, ls: LinkState, msg: Any, now: float, tag: str | None = None) -> None:
         if self.silent():
@@ -536,7 +550,8 @@ class Vehicle:
             self._send_all(self._heartbeat, now)
 
     def _publish(self, now: float) -> bool:
-        """Heartbeat and telemetry due at t_k; True if an estimate reached the offboard wire."""
+        """Heartbeat and telemetry due at t_k; True if an estimate reached the offboard wire
+        during this step so far (published now, or released by the delay line)."""
         if self.silent():
             return False
         t_us = self.t_us
@@ -576,12 +591,9 @@ class Vehicle:
                     r, p, y = st.euler
                     msg = mavlink.MAVLink_attitude_message(tb, r, p, y, *st.rates)
                     self._send(ls, msg, now)
-        delivered = False
         for ls in self.links:
-            tags = ls.link.flush(now)
-            if ls is self.offboard and "estimate" in tags:
-                delivered = True
-        return delivered
+            self._flush(ls, now)
+        return self.estimate_flushed
 
     # -- scheduled faults -------------------------------------------------------------------
 

@@ -52,8 +52,11 @@ def fly(tmp_path: Path) -> Iterator[Callable[..., Flight]]:
         if client is None:
             clients.append(c)
         truth, events = tmp_path / f"truth{len(stubs)}.csv", tmp_path / f"ev{len(stubs)}.jsonl"
+        # Generous lockstep timeout and slow pacing before the first answer: the companion
+        # answers at once, so these only matter on a loaded machine (tests override them).
         base = ["--connection", f"udpout:127.0.0.1:{c.port}", "--gcs", "none",
-                "--truth", str(truth), "--events", str(events), "--speed", "0.5"]
+                "--truth", str(truth), "--events", str(events), "--speed", "0.2",
+                "--lockstep-timeout", "2"]
         if lockstep:
             base.append("--lockstep")
         stub = Stub(base + args)
