@@ -153,9 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_config(argv: Sequence[str] | None) -> Any:
-    """Parse ``argv`` into a ``vehicle.Config`` (argparse exits with 2 on bad arguments)."""
-    from .vehicle import Config  # deferred: imports pymavlink
+    """Parse ``argv`` into a ``vehicle.Config`` (argparse exits with 2 on bad arguments).
 
+    Everything is checked before pymavlink is imported, so a bad command line fails fast."""
     parser = build_parser()
     ns = parser.parse_args(argv)
     if ns.reject_offboard < 0:
@@ -180,6 +180,8 @@ def parse_config(argv: Sequence[str] | None) -> Any:
             parser.error(f"--signing-key must hold exactly 32 bytes, not {len(key)}")
     elif ns.allow_unsigned:
         parser.error("--allow-unsigned needs --signing-key")
+    from .vehicle import Config  # deferred: imports pymavlink
+
     return Config(
         autopilot=ns.autopilot, model=ns.model, lag=ns.lag, mass=ns.mass,
         tilt_max_deg=ns.tilt_max, max_thrust=ns.max_thrust, disturbance=ns.disturbance,
