@@ -111,6 +111,8 @@ class ArduCopter(Autopilot):
     # -- commands ---------------------------------------------------------------------------
 
     def _handle_mode_cmd(self, p: tuple[float, ...], now: float, est: Estimate) -> int:
+        if not all(math.isfinite(x) and 0 <= x < 2 ** 31 for x in p[:3]):
+            return DENIED
         if int(p[0]) & MODE_FLAG_CUSTOM == 0:
             return DENIED
         return self._request(int(p[1]), now, est)

@@ -125,6 +125,7 @@ class Link:
         self.conn: Any = mavutil.mavlink_connection(spec, source_system=sysid,
                                                     source_component=compid)
         self._bind_ephemeral()
+        self.datagram_framed = isinstance(self.conn, mavutil.mavudp)
         self.mav: Any = self.conn.mav
         self.mav.robust_parsing = True
         # Route the MAVLink object's writes through the outbound delay line.
@@ -135,6 +136,7 @@ class Link:
         self._now = 0.0
         self.bad_frames = 0
         self.bad_signatures = 0
+        self.io_errors = 0
         self.datagrams_in = 0
         self.datagrams_out = 0
         if signing_key is not None:
@@ -201,6 +203,9 @@ class Link:
             try:
                 data = self.conn.recv(UDP_MAX)
             except OSError:
+                # pymavlink already turns EAGAIN/ECONNREFUSED into "no data"; anything else
+                # is counted (summary ``io_errors``) and the link is polled again next time.
+                self.io_errors += 1
                 break
             if not data:
                 break
@@ -215,7 +220,16 @@ class Link:
         return [d for d, _ in self.inb.pop_due(now)]
 
     def parse(self, data: bytes) -> list[Any]:
-        """Decode a datagram; malformed frames are counted and left out."""
+        """Decode a datagram; malformed frames are counted and left out.
+
+        On UDP a frame never spans datagrams, so whatever a previous datagram left in the
+        parser (a truncated frame) is discarded first instead of swallowing this one."""
+        if self.datagram_framed and len(self.mav.buf) > self.mav.buf_index:
+            self.bad_frames += 1
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            self.mav.have_prefix_error = False
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink.MAVError:

@@ -20,6 +20,8 @@ What is modelled (PX4 v1.14-like):
 
 from __future__ import annotations
 
+import math
+
 from .autopilot import (ACCEPTED, DENIED, MODE_FLAG_ARMED, MODE_FLAG_AUTO, MODE_FLAG_CUSTOM,
                         MODE_FLAG_GUIDED, MODE_FLAG_MANUAL, MODE_FLAG_STABILIZE, SEV_CRITICAL,
                         SEV_INFO, SEV_WARNING, STATE_ACTIVE, STATE_STANDBY,
@@ -143,6 +145,8 @@ class Px4(Autopilot):
     # -- commands ---------------------------------------------------------------------------
 
     def _handle_mode_cmd(self, p: tuple[float, ...], now: float, est: Estimate) -> int:
+        if not all(math.isfinite(x) and 0 <= x < 2 ** 31 for x in p[:3]):
+            return DENIED
         if int(p[0]) & MODE_FLAG_CUSTOM == 0:
             return DENIED
         return self._request(int(p[1]), int(p[2]), now, est)

@@ -175,7 +175,8 @@ class Vehicle:
         self.nan_done = cfg.nan_estimate_at is None
         # Counters.
         self.stats: dict[str, int] = {"lockstep_misses": 0, "commands": 0, "forwarded": 0,
-                                      "ignored_while_rebooting": 0, "touchdowns": 0}
+                                      "ignored_while_rebooting": 0, "touchdowns": 0,
+                                      "malformed": 0}
         self.crashed = False
         self.crash_speed: float | None = None
         self.version_uid = 0x4658534954_4C0000 + cfg.sysid
@@ -414,7 +415,12 @@ class Vehicle:
                     other.link.send_raw(msg.get_msgbuf(), now)
                     self.stats["forwarded"] += 1
         if handle:
-            self._dispatch(ls, msg, now)
+            try:
+                self._dispatch(ls, msg, now)
+            except (ValueError, TypeError, OverflowError, AttributeError) as e:
+                # A well-framed message with unusable content: counted, logged, ignored.
+                self.stats["malformed"] += 1
+                self.log_now("malformed", msg=msg.get_type(), error=str(e)[:120])
 
     def _dispatch(self, ls: LinkState, msg: Any, now: float) -> None:
         mid = msg.get_msgId()
@@ -646,6 +652,8 @@ class Vehicle:
             "forwarded": self.stats["forwarded"],
             "bad_frames": sum(ls.link.bad_frames for ls in self.links),
             "bad_signatures": sum(ls.link.bad_signatures for ls in self.links),
+            "malformed": self.stats["malformed"],
+            "io_errors": sum(ls.link.io_errors for ls in self.links),
             "dropped_out": dropped_out,
             "dropped_in": dropped_in,
             "ignored_while_rebooting": self.stats["ignored_while_rebooting"],

@@ -170,3 +170,26 @@ def test_allow_unsigned(fly: Fly, tmp_path: Path) -> None:
     path, _ = _key(tmp_path)
     f = fly(["--signing-key", str(path), "--allow-unsigned", "--duration", "1"], Script())
     assert f.summary["setpoints_accepted"] == 50 and f.summary["bad_signatures"] == 0
+
+
+# -- malformed input -------------------------------------------------------------------------
+
+
+def test_malformed_input_is_counted_never_fatal(fly: Fly) -> None:
+    def garbage(c: Client) -> None:
+        addr = next(iter(c.conn.clients))
+        c.conn.port.sendto(b"\x00garbage\xfd\x09\x00", addr)              # not MAVLink
+        frame = bytearray(c.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+                          .pack(c.mav))
+        frame[-1] ^= 0xFF                                                    # bad CRC
+        c.conn.port.sendto(bytes(frame), addr)
+        c.conn.port.sendto(bytes(frame[:7]), addr)                           # truncated
+        c.command(176, math.nan, math.nan, math.nan)                         # NaN mode request
+        c.command(511, math.inf, 1e30)                                       # absurd interval
+
+    f = fly(["--duration", "1"], Script([(0.5, garbage)]))
+    assert f.rc == 0 and f.summary["sim_time"] == 1.0
+    assert f.summary["bad_frames"] >= 2
+    assert [(m.command, m.result) for m in f.msgs("COMMAND_ACK")] == [(176, 2), (511, 3)]
+    assert f.summary["final"]["armed"] is True and f.summary["final"]["mode"] == "HOLD"
+    assert f.summary["malformed"] == 0  # the guards answered, nothing fell through
