@@ -540,16 +540,11 @@ class RigidBody:
                           self.on_ground)
 
     def applied_accel(self, cmd: ActuatorCommand) -> Vec3:
-        """Thrust plus gravity, kinematic NED m/s^2 (= achieved acceleration minus Delta)."""
-        if self.on_ground:
-            thrust = self.p.thrust_max * sum(self.motors)
-            if thrust < self.mass * G:
-                return ZERO3
+        """Thrust plus gravity, kinematic NED m/s^2 (= achieved acceleration minus Delta in
+        flight; on the ground the ground reaction makes up the difference)."""
         return self._thrust_accel()
 
     def disturbance_accel(self) -> Vec3:
-        if self.on_ground:
-            return ZERO3
         return self._delta(self.t, self.vel)
 
     def advance(self, duration: float, cmd: ActuatorCommand) -> None:

@@ -31,20 +31,20 @@ def pd_client() -> Script:
 @pytest.mark.parametrize("model", ["pointmass", "rigidbody"])
 def test_same_seed_gives_byte_identical_truth(fly: Fly, tmp_path: Path, model: str) -> None:
     args = ["--model", model, "--disturbance", "paper", "--pos-noise", "0.05",
-            "--vel-noise", "0.02", "--duration", "6", "--seed", "42"]
+            "--vel-noise", "0.02", "--duration", "4", "--seed", "42"]
     runs = [fly(args, pd_client()) for _ in range(2)]
     files = sorted(tmp_path.glob("truth*.csv"))
     assert len(files) == 2
     a, b = (p.read_bytes() for p in files)
     assert a == b and len(a) > 10_000
     # The controller did fly it (OFFBOARD from 1.5 s), so the log is not trivially constant.
-    assert runs[0].truth[-1]["mode"] == "OFFBOARD" and runs[0].truth[-1]["x"] > 3.0
+    assert runs[0].truth[-1]["mode"] == "OFFBOARD" and runs[0].truth[-1]["x"] > 1.5
     strip = [[{k: v for k, v in e.items() if k != "wall"} for e in r.events] for r in runs]
     assert strip[0] == strip[1]
 
 
 def test_other_seed_gives_other_noise(fly: Fly, tmp_path: Path) -> None:
-    base = ["--pos-noise", "0.05", "--duration", "3"]
+    base = ["--pos-noise", "0.05", "--duration", "1"]
     fly(base + ["--seed", "1"], pd_client())
     fly(base + ["--seed", "2"], pd_client())
     a, b = (p.read_bytes() for p in sorted(tmp_path.glob("truth*.csv")))

@@ -83,6 +83,18 @@ def test_offboard_request_without_any_setpoint_is_rejected(fly: Fly) -> None:
     assert f.summary["setpoints_accepted"] == 0 and f.summary["setpoints_rejected"] > 0
 
 
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_set_mode_message(fly: Fly, autopilot: str) -> None:
+    """SET_MODE (11): base_mode with CUSTOM_MODE_ENABLED, custom_mode as in the HEARTBEAT."""
+    custom = OFFBOARD if autopilot == "px4" else 4
+    f = fly(["--autopilot", autopilot, "--duration", "2"],
+            Script([(1.2, lambda c: c.mav.set_mode_send(1, 1, custom))]))
+    sm = f.of("set_mode")
+    assert len(sm) == 1 and sm[0]["result"] == 0 and sm[0]["t"] == 1.2
+    assert heartbeats(f)[-1].custom_mode == custom
+    assert f.msgs("COMMAND_ACK") == []  # a message, not a command: no ACK
+
+
 # -- offboard loss ---------------------------------------------------------------------------
 
 
@@ -149,14 +161,15 @@ def test_auto_disarm_ten_seconds_after_arming_on_the_ground(fly: Fly, autopilot:
     modes: list[tuple[float, Callable[[Client], None]]] = []
     if autopilot == "ardupilot":
         modes.append((0.2, lambda c: c.set_mode_ardupilot(4)))
-    f = fly(["--autopilot", autopilot, "--start", "landed:0,0", "--duration", "11.5"],
-            Script(modes + [(0.5, lambda c: c.arm())]))
+    period = 0.1  # 10 Hz estimates: the 11 s flight takes few steps
+    f = fly(["--autopilot", autopilot, "--start", "landed:0,0", "--duration", "11.5",
+             "--rate", "10"], Script(modes + [(0.5, lambda c: c.arm())]))
     assert acks(f, 400) == [0]
     arm = f.of("arm")
     dis = f.of("disarm")
     assert len(arm) == 1 and arm[0]["t"] == 0.5
     assert len(dis) == 1 and dis[0]["reason"] == "auto_disarm"
-    assert 10.0 - 1e-6 <= dis[0]["t"] - 0.5 <= 10.0 + PERIOD + 1e-6
+    assert 10.0 - 1e-6 <= dis[0]["t"] - 0.5 <= 10.0 + period + 1e-6
     hb = heartbeats(f)
     armed_at = [m.base_mode & 128 != 0 for m in hb]
     assert armed_at[0] is False and True in armed_at and armed_at[-1] is False
@@ -214,16 +227,17 @@ def test_guid_timeout_brakes_and_holds_without_mode_change(fly: Fly) -> None:
         else:
             c.accel((0.0, 0.0, 0.0), mask=0x0DFF)  # rejected: keeps lockstep, not GUIDED
 
-    f = fly(["--autopilot", "ardupilot", "--duration", "10"],
+    period = 0.04  # 25 Hz estimates
+    f = fly(["--autopilot", "ardupilot", "--duration", "10", "--rate", "25"],
             Script([(0.2, lambda c: c.set_mode_ardupilot(4))], answer))
     to = f.of("guid_timeout")
     assert len(to) == 1
-    assert 3.0 < to[0]["t"] - (stop - PERIOD) <= 3.0 + PERIOD + 1e-6
+    assert 3.0 < to[0]["t"] - (stop - period) <= 3.0 + period + 1e-6
     assert [e["to"] for e in f.of("mode")] == ["GUIDED"]
     assert heartbeats(f)[-1].custom_mode == 4
     rows = {round(r["t"], 3): r for r in f.truth}
     assert rows[1.0]["offboard"] == 1 and rows[1.0]["vx"] > 0.5
-    assert rows[round(to[0]["t"] + PERIOD, 3)]["offboard"] == 0
+    assert rows[round(to[0]["t"] + period, 3)]["offboard"] == 0
     # It kept the last acceleration until the timeout (ArduPilot does), so it was fast then.
     assert rows[round(to[0]["t"], 3)]["vx"] > 4.0
     end, before = rows[10.0], rows[9.0]
