@@ -62,7 +62,9 @@ def ardupilot_params() -> ParamTable:
 
 def _leash(ref: Vec3, actual: Vec3, radius: float) -> Vec3:
     """Pull ``ref`` to within ``radius`` (per axis) of ``actual``."""
-    return tuple(min(max(r, a - radius), a + radius) for r, a in zip(ref, actual))  # type: ignore[return-value]
+    return (min(max(ref[0], actual[0] - radius), actual[0] + radius),
+            min(max(ref[1], actual[1] - radius), actual[1] + radius),
+            min(max(ref[2], actual[2] - radius), actual[2] + radius))
 
 
 class ArduCopter(Autopilot):
@@ -240,8 +242,10 @@ class ArduCopter(Autopilot):
             self.ref_p, self.ref_v = est.pos, est.vel
         v0 = self.ref_v
         v1 = (v0[0] + a[0] * dt, v0[1] + a[1] * dt, v0[2] + a[2] * dt)
-        p1 = tuple(self.ref_p[i] + 0.5 * (v0[i] + v1[i]) * dt for i in range(3))
-        self.ref_p = _leash(p1, est.pos, REF_LEASH_POS)  # type: ignore[arg-type]
+        rp0 = self.ref_p
+        p1 = (rp0[0] + 0.5 * (v0[0] + v1[0]) * dt, rp0[1] + 0.5 * (v0[1] + v1[1]) * dt,
+              rp0[2] + 0.5 * (v0[2] + v1[2]) * dt)
+        self.ref_p = _leash(p1, est.pos, REF_LEASH_POS)
         self.ref_v = _leash(v1, est.vel, REF_LEASH_VEL)
         opts = int(self.params["GUID_OPTIONS"])
         stab_vel = not opts & OPT_NO_VEL_XY

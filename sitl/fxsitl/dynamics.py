@@ -379,7 +379,9 @@ class PointMass:
                 # Resting on the ground: the ground carries the vehicle, friction holds it.
                 if lag > 0.0:
                     k = math.exp(-h / lag)
-                    self.acc = tuple(ui + (ai - ui) * k for ai, ui in zip(self.acc, u))  # type: ignore[assignment]
+                    a = self.acc
+                    self.acc = (u[0] + (a[0] - u[0]) * k, u[1] + (a[1] - u[1]) * k,
+                                u[2] + (a[2] - u[2]) * k)
                 self.vel = ZERO3
                 self.t = t0 + h
                 return
@@ -397,23 +399,22 @@ class PointMass:
         inv = 1.0 / self.p.lag
         p0, v0, a0, t0 = self.pos, self.vel, self.acc, self.t
 
-        def f(v: Vec3, a: Vec3, t: float) -> tuple[Vec3, Vec3, Vec3]:
+        def f(v: Vec3, a: Vec3, t: float) -> tuple[Vec3, Vec3]:
             d = self._delta(t, v)
-            dv = (a[0] + d[0], a[1] + d[1], a[2] + d[2])
-            da = ((u[0] - a[0]) * inv, (u[1] - a[1]) * inv, (u[2] - a[2]) * inv)
-            return v, dv, da
+            return ((a[0] + d[0], a[1] + d[1], a[2] + d[2]),
+                    ((u[0] - a[0]) * inv, (u[1] - a[1]) * inv, (u[2] - a[2]) * inv))
 
-        def add(x: Vec3, k: Vec3, s: float) -> Vec3:
-            return (x[0] + s * k[0], x[1] + s * k[1], x[2] + s * k[2])
-
-        k1p, k1v, k1a = f(v0, a0, t0)
-        k2p, k2v, k2a = f(add(v0, k1v, h / 2), add(a0, k1a, h / 2), t0 + h / 2)
-        k3p, k3v, k3a = f(add(v0, k2v, h / 2), add(a0, k2a, h / 2), t0 + h / 2)
-        k4p, k4v, k4a = f(add(v0, k3v, h), add(a0, k3a, h), t0 + h)
-        s = h / 6.0
-        self.pos = tuple(p0[i] + s * (k1p[i] + 2 * k2p[i] + 2 * k3p[i] + k4p[i]) for i in range(3))  # type: ignore[assignment]
-        self.vel = tuple(v0[i] + s * (k1v[i] + 2 * k2v[i] + 2 * k3v[i] + k4v[i]) for i in range(3))  # type: ignore[assignment]
-        self.acc = tuple(a0[i] + s * (k1a[i] + 2 * k2a[i] + 2 * k3a[i] + k4a[i]) for i in range(3))  # type: ignore[assignment]
+        k1v, k1a = f(v0, a0, t0)
+        v2, a2 = _add(v0, k1v, h / 2), _add(a0, k1a, h / 2)
+        k2v, k2a = f(v2, a2, t0 + h / 2)
+        v3, a3 = _add(v0, k2v, h / 2), _add(a0, k2a, h / 2)
+        k3v, k3a = f(v3, a3, t0 + h / 2)
+        v4, a4 = _add(v0, k3v, h), _add(a0, k3a, h)
+        k4v, k4a = f(v4, a4, t0 + h)
+        # p' = v, so the position stages are the velocity samples.
+        self.pos = _rk4_sum(p0, v0, v2, v3, v4, h)
+        self.vel = _rk4_sum(v0, k1v, k2v, k3v, k4v, h)
+        self.acc = _rk4_sum(a0, k1a, k2a, k3a, k4a, h)
 
     def _rk4_nolag(self, h: float, u: Vec3) -> None:
         """RK4 on (p, v) with the applied acceleration equal to ``u``."""
@@ -424,15 +425,14 @@ class PointMass:
             return (u[0] + d[0], u[1] + d[1], u[2] + d[2])
 
         k1v = dv(v0, t0)
-        v2 = tuple(v0[i] + 0.5 * h * k1v[i] for i in range(3))
-        k2v = dv(v2, t0 + h / 2)  # type: ignore[arg-type]
-        v3 = tuple(v0[i] + 0.5 * h * k2v[i] for i in range(3))
-        k3v = dv(v3, t0 + h / 2)  # type: ignore[arg-type]
-        v4 = tuple(v0[i] + h * k3v[i] for i in range(3))
-        k4v = dv(v4, t0 + h)  # type: ignore[arg-type]
-        s = h / 6.0
-        self.pos = tuple(p0[i] + s * (v0[i] + 2 * v2[i] + 2 * v3[i] + v4[i]) for i in range(3))  # type: ignore[assignment]
-        self.vel = tuple(v0[i] + s * (k1v[i] + 2 * k2v[i] + 2 * k3v[i] + k4v[i]) for i in range(3))  # type: ignore[assignment]
+        v2 = _add(v0, k1v, h / 2)
+        k2v = dv(v2, t0 + h / 2)
+        v3 = _add(v0, k2v, h / 2)
+        k3v = dv(v3, t0 + h / 2)
+        v4 = _add(v0, k3v, h)
+        k4v = dv(v4, t0 + h)
+        self.pos = _rk4_sum(p0, v0, v2, v3, v4, h)
+        self.vel = _rk4_sum(v0, k1v, k2v, k3v, k4v, h)
         self.acc = u
 
     def _touchdown(self) -> None:
@@ -456,6 +456,19 @@ class PointMass:
             rate = err / duration if duration > 0 else 0.0
         self.yaw = _wrap_pi(self.yaw + rate * duration)
         self.yaw_rate = rate
+
+
+def _add(x: Vec3, k: Vec3, s: float) -> Vec3:
+    """x + s k."""
+    return (x[0] + s * k[0], x[1] + s * k[1], x[2] + s * k[2])
+
+
+def _rk4_sum(x: Vec3, k1: Vec3, k2: Vec3, k3: Vec3, k4: Vec3, h: float) -> Vec3:
+    """x + h/6 (k1 + 2 k2 + 2 k3 + k4)."""
+    s = h / 6.0
+    return (x[0] + s * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+            x[1] + s * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            x[2] + s * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
 
 
 def _wrap_pi(a: float) -> float:

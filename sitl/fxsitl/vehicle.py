@@ -570,9 +570,10 @@ class Vehicle:
         pos, vel = st.pos, st.vel
         cfg = self.cfg
         if cfg.pos_noise > 0.0 or cfg.vel_noise > 0.0:
-            g = self.noise_rng.gauss
-            pos = tuple(p + g(0.0, cfg.pos_noise) for p in pos)  # type: ignore[assignment]
-            vel = tuple(v + g(0.0, cfg.vel_noise) for v in vel)  # type: ignore[assignment]
+            g, sp, sv = self.noise_rng.gauss, cfg.pos_noise, cfg.vel_noise
+            # Always six draws per period (x, y, z, vx, vy, vz), in this order.
+            pos = (pos[0] + g(0.0, sp), pos[1] + g(0.0, sp), pos[2] + g(0.0, sp))
+            vel = (vel[0] + g(0.0, sv), vel[1] + g(0.0, sv), vel[2] + g(0.0, sv))
         want_nan = (not self.nan_done and cfg.nan_estimate_at is not None
                     and now >= cfg.nan_estimate_at)
         blackout = cfg.blackout is not None and cfg.blackout[0] <= now < cfg.blackout[1]

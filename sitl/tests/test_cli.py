@@ -159,3 +159,23 @@ def test_runs_from_the_worktree_root_with_pythonpath() -> None:
     assert r.returncode == 0, r.stderr
     lines = [json.loads(x) for x in r.stdout.splitlines()]
     assert [x["event"] for x in lines] == ["ready", "summary"]
+
+
+def test_udpin_on_port_0_reports_the_port_and_answers_the_first_peer() -> None:
+    """The other way round: the stub listens on an ephemeral port, the companion connects to
+    the reported ``link_port`` and gets telemetry once it has sent something."""
+    stub = Stub(["--connection", "udpin:127.0.0.1:0", "--gcs", "none", "--duration", "1",
+                 "--speed", "4"])
+    port = stub.ready["link_port"]
+    assert isinstance(port, int) and port > 0
+    from mavclient import mavutil
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                      source_component=191)
+    try:
+        conn.mav.heartbeat_send(18, 8, 0, 0, 4)
+        m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert m is not None and m.get_srcSystem() == 1
+        assert stub.wait() == 0
+    finally:
+        stub.kill()
+        conn.close()
