@@ -18,8 +18,11 @@ use crate::control::types::{Reference, Vec3};
 pub enum Trajectory {
     /// The paper's Table 2: `p_d = [10(1 - cos(0.1 pi t)), 5 sin(0.2 pi t), 9(1 - exp(-0.3 t))]`.
     Paper,
-    /// Hold the start point.
-    Hover,
+    /// Hold a point `altitude` m above the start point.
+    Hover {
+        /// Height above the start point (z-up), m.
+        altitude: f64,
+    },
     /// A horizontal circle through the start point.
     Circle {
         /// Radius, m.
@@ -136,6 +139,7 @@ impl Trajectory {
                 positive("period", period)?;
                 finite("altitude", altitude)
             }
+            Trajectory::Hover { altitude } => finite("altitude", altitude),
             _ => Ok(()),
         }
     }
@@ -166,7 +170,7 @@ impl Trajectory {
                     ),
                 }
             }
-            Trajectory::Hover => Reference::hold(Vec3::zeros()),
+            Trajectory::Hover { altitude } => Reference::hold(Vec3::new(0.0, 0.0, *altitude)),
             Trajectory::Circle {
                 radius: r,
                 period,
@@ -453,6 +457,74 @@ fn natural_spline(t: &[f64], y: &[Vec3]) -> Vec<Vec3> {
         m[i] = (rhs[i] - next * upper[i]) / diag[i];
     }
     m
+}
+
+impl Trajectory {
+    /// Builds the trajectory a configuration file describes; also returns the flight length
+    /// (`None`: the trajectory's own, or until stopped).
+    pub fn from_config(
+        cfg: &crate::config::TrajectoryConfig,
+    ) -> Result<(Trajectory, Option<f64>), TrajectoryError> {
+        use crate::config::TrajectoryKind as K;
+        let traj = match cfg.kind {
+            K::Paper => Trajectory::Paper,
+            K::Hover => Trajectory::Hover {
+                altitude: cfg.altitude,
+            },
+            K::Circle => Trajectory::Circle {
+                radius: cfg.radius,
+                period: cfg.period,
+                altitude: cfg.altitude,
+            },
+            K::Figure8 => Trajectory::Figure8 {
+                size: cfg.radius,
+                period: cfg.period,
+                altitude: cfg.altitude,
+            },
+            K::Csv => {
+                let file = cfg.file.as_ref().ok_or(TrajectoryError::Parameter {
+                    name: "file",
+                    value: f64::NAN,
+                    reason: "kind = \"csv\" needs trajectory.file",
+                })?;
+                Trajectory::Csv(CsvTrajectory::from_path(file)?)
+            }
+        };
+        traj.validate()?;
+        let duration = (cfg.duration > 0.0).then_some(cfg.duration);
+        Ok((traj, duration))
+    }
+
+    /// Parses a command-line spelling, `paper`, `hover`, `circle`, `figure8` or `csv:FILE`,
+    /// taking the shape parameters from `base`.
+    pub fn from_spec(
+        spec: &str,
+        base: &crate::config::TrajectoryConfig,
+    ) -> Result<(Trajectory, Option<f64>), TrajectoryError> {
+        use crate::config::TrajectoryKind as K;
+        let mut cfg = base.clone();
+        if let Some(file) = spec.strip_prefix("csv:") {
+            cfg.kind = K::Csv;
+            cfg.file = Some(file.into());
+        } else {
+            cfg.kind = match spec {
+                "paper" => K::Paper,
+                "hover" => K::Hover,
+                "circle" => K::Circle,
+                "figure8" => K::Figure8,
+                other => {
+                    return Err(TrajectoryError::Invalid {
+                        path: "--trajectory".into(),
+                        line: 0,
+                        message: format!(
+                            "unknown trajectory {other:?}: use paper, hover, circle, figure8 or csv:FILE"
+                        ),
+                    });
+                }
+            };
+        }
+        Self::from_config(&cfg)
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,372 @@
+//! `fxtrack sim`: the paper's scenario in closed loop, one scheme or all of them, with
+//! metrics on stdout and as JSON, time histories as CSV, and a plotted report.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use serde_json::{Value, json};
+
+use super::{CliError, apply_overrides};
+use crate::config::TrajectoryConfig;
+use crate::control::config::{BasisKind, Feedforward, Scheme, VerticalAxis};
+use crate::flightlog::{Frame, LogWriter, Sidecar, Source};
+use crate::params::{PARAMS, Preset, Settings};
+use crate::report::progress::Progress;
+use crate::sim::metrics::Metrics;
+use crate::sim::{SimSpec, simulate_config};
+use crate::trajectory::Trajectory;
+
+/// Which built-in base to start from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PresetArg {
+    /// Every value of the paper (z-up, gravity in the drift, literal feedforward, Gaussian
+    /// basis, exact sign, no bounds, no output limits).
+    Paper,
+    /// The flight defaults of `config/default.toml` (local NED, hardening on).
+    Flight,
+}
+
+/// Feedforward structure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FeedforwardArg {
+    /// Sec. 3.1 as printed.
+    Literal,
+    /// With position feedback.
+    Pd,
+}
+
+/// Critic basis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BasisArg {
+    /// The paper's 15 Gaussians.
+    Gaussian,
+    /// The 21 quadratic monomials.
+    Quadratic,
+}
+
+/// `fxtrack sim`.
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// Built-in base (default flight; a `--config` file names its own).
+    #[arg(long, value_enum)]
+    pub preset: Option<PresetArg>,
+    /// Configuration file for the controller settings (its `preset` picks the frame).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Scheme: afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.
+    #[arg(long, default_value = "afxdo-adp")]
+    pub scheme: String,
+    /// Run every scheme on the same plant and print one comparison table.
+    #[arg(long)]
+    pub compare: bool,
+    /// Feedforward structure (overrides the preset).
+    #[arg(long, value_enum)]
+    pub feedforward: Option<FeedforwardArg>,
+    /// Critic basis (overrides the preset).
+    #[arg(long, value_enum)]
+    pub basis: Option<BasisArg>,
+    /// Control and integration step, s.
+    #[arg(long, default_value_t = 0.001)]
+    pub dt: f64,
+    /// Simulated time, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+    /// Reference: paper, hover, circle, figure8 or csv:FILE.
+    #[arg(long, default_value = "paper")]
+    pub trajectory: String,
+    /// Override any parameter: `KEY=VALUE` with an id (FXT_ADP_C), a key (critic.c) or a
+    /// short name (c, dhat0); repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The paper's "only d(t) unknown" case: the drag -Pi v moves into the known drift.
+    #[arg(long)]
+    pub known_drag: bool,
+    /// Write the metrics of every scheme as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write the time histories as CSV (with --compare, one file per scheme: NAME-SCHEME.csv).
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Write every log and a plotted report (figures, summary.md, index.html) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The settings and scenario the arguments describe.
+pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError> {
+    let (preset, mut settings) = match (&args.config, args.preset) {
+        (Some(path), explicit) => {
+            let file = crate::config::load(path)?;
+            if let Some(p) = explicit
+                && (p == PresetArg::Paper) != (file.preset == Preset::Paper)
+            {
+                return Err(CliError::Usage(format!(
+                    "--preset {p:?} contradicts {} (preset = \"{}\")",
+                    path.display(),
+                    file.preset.name()
+                )));
+            }
+            (file.preset, file.settings)
+        }
+        (None, Some(PresetArg::Paper)) => (Preset::Paper, Settings::paper()),
+        (None, _) => (Preset::Flight, Settings::flight()),
+    };
+    apply_overrides(&mut settings, &args.set)?;
+    let c = &mut settings.controller;
+    if let Some(ff) = args.feedforward {
+        c.feedforward.structure = match ff {
+            FeedforwardArg::Literal => Feedforward::Literal,
+            FeedforwardArg::Pd => Feedforward::Pd,
+        };
+    }
+    if let Some(b) = args.basis {
+        c.critic.basis = match b {
+            BasisArg::Gaussian => BasisKind::Gaussian,
+            BasisArg::Quadratic => BasisKind::Quadratic,
+        };
+    }
+    let mut spec = match preset {
+        Preset::Paper => SimSpec::paper(),
+        Preset::Flight => SimSpec::flight(settings.controller),
+    };
+    spec.controller = settings.controller;
+    if args.known_drag {
+        spec.controller.model.known_drag = spec.plant.drag;
+    }
+    spec.dt = args.dt;
+    spec.duration = args.duration;
+    let (trajectory, _) = Trajectory::from_spec(&args.trajectory, &TrajectoryConfig::default())?;
+    spec.trajectory = trajectory;
+    spec.controller
+        .validate()
+        .map_err(crate::control::ControllerError::from)?;
+    Ok((settings, spec, preset))
+}
+
+/// The parameter values of a run, by id, for sidecars.
+pub fn settings_json(settings: &Settings) -> Value {
+    let map: serde_json::Map<String, Value> = PARAMS
+        .iter()
+        .map(|d| (d.id.to_string(), json!((d.read)(settings))))
+        .collect();
+    Value::Object(map)
+}
+
+fn csv_path_for(base: &Path, scheme: Scheme, compare: bool) -> PathBuf {
+    if !compare {
+        return base.to_path_buf();
+    }
+    let stem = base
+        .file_stem()
+        .map_or_else(|| "sim".to_string(), |s| s.to_string_lossy().into_owned());
+    let ext = base
+        .extension()
+        .map_or_else(|| "csv".to_string(), |e| e.to_string_lossy().into_owned());
+    base.with_file_name(format!("{stem}-{}.{ext}", scheme.name()))
+}
+
+/// One scheme's run: metrics, and the log file written if asked.
+struct SchemeRun {
+    scheme: Scheme,
+    metrics: Metrics,
+    logs: Vec<PathBuf>,
+}
+
+fn run_scheme(
+    args: &SimArgs,
+    spec: &SimSpec,
+    settings: &Settings,
+    scheme: Scheme,
+    frame: Frame,
+) -> Result<SchemeRun, CliError> {
+    let cfg = spec.controller.with_scheme(scheme);
+    let mut targets = Vec::new();
+    if let Some(csv) = &args.csv {
+        targets.push(csv_path_for(csv, scheme, args.compare));
+    }
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        targets.push(dir.join(format!("sim-{}.csv", scheme.name())));
+    }
+    let mut writers = Vec::new();
+    for path in &targets {
+        let mut sidecar = Sidecar::new(Source::Sim, frame, scheme.name(), settings_json(settings));
+        sidecar.extra = json!({ "dt": spec.dt, "duration": spec.duration, "trajectory": args.trajectory, "known_drag": args.known_drag });
+        sidecar.write_next_to(path)?;
+        writers.push(LogWriter::create(path)?);
+    }
+    let mut write_error = None;
+    let metrics = simulate_config(spec, &cfg, &mut |rec| {
+        for w in &mut writers {
+            if let Err(e) = w.write(rec)
+                && write_error.is_none()
+            {
+                write_error = Some(e);
+            }
+        }
+    })?;
+    if let Some(e) = write_error {
+        return Err(e.into());
+    }
+    for w in writers {
+        w.finish()?;
+    }
+    Ok(SchemeRun {
+        scheme,
+        metrics,
+        logs: targets,
+    })
+}
+
+fn fmt_settle(s: &[Option<f64>; 3]) -> String {
+    s.iter()
+        .map(|v| v.map_or("never".to_string(), |t| format!("{t:.2}")))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+/// The comparison table (markdown).
+fn table(runs: &[SchemeRun]) -> String {
+    let mut out = String::from(
+        "| scheme | J | J_10 | J_e | J_v | RMS pos (m) | RMS vel (m/s) | energy | settle pos x/y/z (s) | settle vel x/y/z (s) | settle Delta x/y/z (s) | e_p final (m) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in runs {
+        let m = &r.metrics;
+        out.push_str(&format!(
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.4} | {:.4} | {:.1} | {} | {} | {} | {:.3} |\n",
+            r.scheme.name(),
+            m.j,
+            m.j_10,
+            m.j_e,
+            m.j_v,
+            m.rms_pos,
+            m.rms_vel,
+            m.energy,
+            fmt_settle(&m.settle_pos),
+            fmt_settle(&m.settle_vel),
+            fmt_settle(&m.settle_delta),
+            (m.e_p_final[0].powi(2) + m.e_p_final[1].powi(2) + m.e_p_final[2].powi(2)).sqrt(),
+        ));
+    }
+    out
+}
+
+/// Runs `fxtrack sim`.
+pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
+    let (settings, spec, preset) = scenario(args)?;
+    let schemes: Vec<Scheme> = if args.compare {
+        Scheme::ALL.to_vec()
+    } else {
+        vec![Scheme::from_name(&args.scheme).ok_or_else(|| {
+            CliError::Usage(format!(
+                "unknown scheme {:?}; use one of {}",
+                args.scheme,
+                Scheme::ALL
+                    .iter()
+                    .map(|s| s.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?]
+    };
+    let frame = match spec.frame() {
+        VerticalAxis::ZUp => Frame::Zup,
+        VerticalAxis::ZDown => Frame::Ned,
+    };
+    // Each scheme is independent and deterministic, so running them on both cores gives
+    // the same numbers as running them one by one.
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(schemes.len())
+        .max(1);
+    let mut progress = Progress::new("sim", schemes.len() as f64);
+    let mut results: Vec<Option<Result<SchemeRun, CliError>>> =
+        (0..schemes.len()).map(|_| None).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        for _ in 0..workers {
+            let tx = tx.clone();
+            let (next, schemes, spec, settings) = (&next, &schemes, &spec, &settings);
+            scope.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    let Some(&scheme) = schemes.get(i) else { break };
+                    let r = run_scheme(args, spec, settings, scheme, frame);
+                    if tx.send((i, r)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut done = 0.0;
+        for (i, r) in rx {
+            results[i] = Some(r);
+            done += 1.0;
+            progress.set(done);
+        }
+    });
+    progress.finish();
+    let mut runs = Vec::new();
+    for r in results.into_iter().flatten() {
+        runs.push(r?);
+    }
+    println!(
+        "fxtrack sim: preset {}, frame {}, dt = {} s, {} s of `{}`{}",
+        preset.name(),
+        if frame == Frame::Zup { "z-up" } else { "NED" },
+        spec.dt,
+        spec.duration,
+        args.trajectory,
+        if args.known_drag { ", drag known" } else { "" }
+    );
+    print!("{}", table(&runs));
+    let theoretical = crate::sim::metrics::theoretical_settle(
+        spec.controller.observer.alpha,
+        spec.controller.observer.beta,
+    );
+    println!("theoretical settling time (eq. 16, both stages): {theoretical:.3} s");
+    if let Some(path) = &args.json {
+        let schemes: serde_json::Map<String, Value> = runs
+            .iter()
+            .map(|r| (r.scheme.name().to_string(), json!(r.metrics)))
+            .collect();
+        let doc = json!({
+            "preset": preset.name(),
+            "frame": if frame == Frame::Zup { "zup" } else { "ned" },
+            "dt": spec.dt,
+            "duration": spec.duration,
+            "trajectory": args.trajectory,
+            "known_drag": args.known_drag,
+            "theoretical_settle": theoretical,
+            "parameters": settings_json(&settings),
+            "schemes": schemes,
+        });
+        let text =
+            serde_json::to_string_pretty(&doc).map_err(|e| CliError::Usage(e.to_string()))?;
+        std::fs::write(path, text + "\n").map_err(|e| CliError::io(path, e))?;
+    }
+    if let Some(dir) = &args.out {
+        let mut logs = Vec::new();
+        for r in &runs {
+            if let Some(path) = r.logs.last() {
+                let (sidecar, records) = crate::flightlog::read_log(path)?;
+                logs.push((r.scheme.name().to_string(), sidecar, records));
+            }
+        }
+        let opts = crate::report::ReportOptions {
+            metrics: spec.metric_options(&spec.controller),
+            title: format!("fxtrack sim ({} preset)", preset.name()),
+            ..crate::report::ReportOptions::default()
+        };
+        let summary = crate::report::render_report(&logs, dir, &opts)?;
+        println!(
+            "report: {} figures, {}",
+            summary.figures.len(),
+            dir.join("index.html").display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
