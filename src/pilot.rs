@@ -11,14 +11,16 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use crate::control::config::{ControllerConfig, VerticalAxis};
+use crate::control::config::VerticalAxis;
 use crate::control::types::{Engagement, Reference, StateEstimate, StepInput, StepOutput, Vec3};
 use crate::control::{Controller, ControllerError};
 use crate::flightlog::record::LogRecord;
 use crate::link::messages::{
-    AccelSetpoint, CompanionHeartbeat, DebugVect, Estimate, Inbound, LinkId, NamedValue, Outbound,
-    Received, Severity, StatusText, Target, Transmit,
+    AccelSetpoint, AutopilotKind, CompanionHeartbeat, DebugVect, Estimate, Inbound, LinkId,
+    NamedValue, Outbound, ParamRequest, Received, Severity, StatusText, Target, Transmit,
 };
+use crate::params::Settings;
+use crate::params::server::{IntEncoding, ParamServer};
 use crate::supervisor::{Supervisor, SupervisorCounts, Verdict};
 use crate::trajectory::Trajectory;
 use crate::vehicle::{Autopilot, Phase, VehicleEvent, VehicleMachine};
@@ -98,10 +100,8 @@ impl Default for FlightSettings {
 /// Everything a flight session needs.
 #[derive(Debug, Clone)]
 pub struct PilotConfig {
-    /// Flight behaviour.
-    pub settings: FlightSettings,
-    /// Controller configuration (flight frame: local NED, gravity compensated).
-    pub controller: ControllerConfig,
+    /// Controller and flight settings (the parameter values at start).
+    pub settings: Settings,
     /// The trajectory, relative to where tracking starts.
     pub trajectory: Trajectory,
     /// How long to track, s (`None`: the trajectory's own length; forever if it has none).
@@ -110,6 +110,9 @@ pub struct PilotConfig {
     pub component_id: u8,
     /// fxtrack's system id; 0 = use the vehicle's once it is identified.
     pub system_id: u8,
+    /// State-changing messages (PARAM_SET, COMMAND_LONG) must carry a valid MAVLink 2
+    /// signature; unsigned ones are dropped and counted.
+    pub require_signed: bool,
 }
 
 /// What the service must act on.
@@ -140,6 +143,15 @@ pub enum PilotEvent {
     VehicleLost,
     /// The vehicle is back (possibly restarted); not re-engaged.
     VehicleRediscovered,
+    /// A parameter was changed over MAVLink and applied: persist it.
+    ParamChanged {
+        /// Table index.
+        index: usize,
+        /// New value in the parameter's unit.
+        value: f64,
+        /// Parameter id.
+        id: &'static str,
+    },
 }
 
 /// Counters of a session.
@@ -155,6 +167,12 @@ pub struct PilotCounts {
     pub controller_errors: u64,
     /// Messages dropped because the outbound queue was full.
     pub queue_overflow: u64,
+    /// Parameter changes applied.
+    pub param_changes: u64,
+    /// State-changing messages dropped for lacking a valid signature.
+    pub unsigned_dropped: u64,
+    /// Parameter requests ignored: from an untrusted peer on the vehicle link.
+    pub untrusted_param_requests: u64,
     /// Supervisor counters.
     pub supervisor: SupervisorCounts,
 }
@@ -184,6 +202,7 @@ pub struct Pilot {
     vehicle: VehicleMachine,
     supervisor: Supervisor,
     controller: Controller,
+    params: ParamServer,
     system_id: u8,
     setpoint: Option<Transmit>,
     queue: VecDeque<Transmit>,
@@ -239,11 +258,13 @@ fn blended(origin: Vec3, r: Reference, tau: f64, blend: f64) -> Reference {
 impl Pilot {
     /// A session waiting for its vehicle.
     pub fn new(cfg: PilotConfig) -> Result<Self, ControllerError> {
-        let controller = Controller::new(cfg.controller)?;
+        let controller = Controller::new(cfg.settings.controller)?;
+        let flight = cfg.settings.flight;
         Ok(Self {
-            vehicle: VehicleMachine::new(cfg.settings),
-            supervisor: Supervisor::new(cfg.settings),
+            vehicle: VehicleMachine::new(flight),
+            supervisor: Supervisor::new(flight),
             controller,
+            params: ParamServer::new(cfg.settings, cfg.system_id, cfg.component_id),
             system_id: cfg.system_id,
             setpoint: None,
             queue: VecDeque::new(),
@@ -339,9 +360,56 @@ impl Pilot {
                 }
             }
             Inbound::CommandAck(ack) if from_vehicle => self.vehicle.handle_ack(now, ack),
+            Inbound::Param(req) => self.on_param(rx, req, from_vehicle_peer),
             _ => {}
         }
         self.after_event(now);
+    }
+
+    /// A parameter request: on the vehicle link only through the locked autopilot (which
+    /// forwards the ground station's), on fxtrack's own ground-station link from anyone.
+    fn on_param(&mut self, rx: &Received, req: &ParamRequest, from_vehicle_peer: bool) {
+        if rx.link == LinkId::Vehicle && !from_vehicle_peer {
+            self.counts.untrusted_param_requests += 1;
+            return;
+        }
+        if matches!(req, ParamRequest::Set { .. }) && self.cfg.require_signed && !rx.header.signed {
+            self.counts.unsigned_dropped += 1;
+            return;
+        }
+        let in_control = self.vehicle.phase().in_control();
+        let Some(change) = self.params.handle_request(rx.link, req, in_control) else {
+            return;
+        };
+        let engagement = if in_control {
+            Engagement::Engaged
+        } else {
+            Engagement::Frozen
+        };
+        match self
+            .controller
+            .update_config(change.settings.controller, engagement)
+        {
+            Ok(_) => {
+                self.cfg.settings = change.settings;
+                self.vehicle.set_settings(change.settings.flight);
+                self.supervisor.set_settings(change.settings.flight);
+                self.counts.param_changes += 1;
+                self.events.push_back(PilotEvent::ParamChanged {
+                    index: change.index,
+                    value: change.value,
+                    id: change.id(),
+                });
+            }
+            Err(e) => {
+                // The server accepted a value the controller cannot use (rare: a Riccati
+                // warm start that does not converge): restore and announce the old value.
+                let old = self.cfg.settings;
+                let _ = self.params.replace_settings(old);
+                self.params.announce(change.index);
+                self.status(Severity::Warning, format!("{} rejected: {e}", change.id()));
+            }
+        }
     }
 
     /// Advances timers to `now`.
@@ -363,7 +431,7 @@ impl Pilot {
                 });
             }
         }
-        let rate = self.cfg.settings.telemetry_rate;
+        let rate = self.cfg.settings.flight.telemetry_rate;
         if rate > 0.0 && now >= self.next_telemetry {
             self.next_telemetry = now + Duration::from_secs_f64(1.0 / rate);
             self.telemetry();
@@ -425,6 +493,14 @@ impl Pilot {
                 } => {
                     if self.system_id == 0 {
                         self.system_id = system_id;
+                        self.params.set_system_id(system_id);
+                    }
+                    let kind = match autopilot {
+                        Autopilot::Px4 => AutopilotKind::Px4,
+                        Autopilot::ArduPilot => AutopilotKind::ArduPilot,
+                    };
+                    if let Some(enc) = IntEncoding::for_autopilot(kind) {
+                        self.params.set_encoding(enc);
                     }
                     self.events.push_back(PilotEvent::LockVehicle {
                         autopilot,
@@ -551,10 +627,10 @@ impl Pilot {
                 });
                 let tau = time_us.saturating_sub(track.start_us) as f64 * 1e-6;
                 let r = self.cfg.trajectory.sample_in(tau, VerticalAxis::ZDown);
-                blended(track.origin, r, tau, self.cfg.settings.blend_time)
+                blended(track.origin, r, tau, self.cfg.settings.flight.blend_time)
             }
             Phase::Takeoff => {
-                let alt = self.cfg.settings.takeoff_altitude;
+                let alt = self.cfg.settings.flight.takeoff_altitude;
                 let climb = *self.climb.get_or_insert(Climb {
                     from: x.p,
                     to: x.p - Vec3::new(0.0, 0.0, alt),
@@ -605,20 +681,28 @@ impl Pilot {
         self.after_event(now);
     }
 
-    /// The next message to send: the newest setpoint first, then commands and telemetry.
-    pub fn poll_transmit(&mut self) -> Option<Transmit> {
-        self.setpoint.take().or_else(|| self.queue.pop_front())
+    /// The next message to send at `now`: the newest setpoint first, then commands, texts
+    /// and telemetry, then the (paced) parameter values.
+    pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
+        self.setpoint
+            .take()
+            .or_else(|| self.queue.pop_front())
+            .or_else(|| self.params.poll_transmit(now))
     }
 
     /// When `handle_timeout` is next due.
     pub fn poll_timeout(&self) -> Option<Duration> {
         let mut t = self.next_heartbeat;
-        if self.cfg.settings.telemetry_rate > 0.0 {
+        if self.cfg.settings.flight.telemetry_rate > 0.0 {
             t = t.min(self.next_telemetry);
         }
-        for d in [self.vehicle.poll_timeout(), self.supervisor.poll_timeout()]
-            .into_iter()
-            .flatten()
+        for d in [
+            self.vehicle.poll_timeout(),
+            self.supervisor.poll_timeout(),
+            self.params.poll_timeout(),
+        ]
+        .into_iter()
+        .flatten()
         {
             t = t.min(d);
         }
