@@ -73,7 +73,7 @@ impl FakePx4 {
         let steps = (seconds * 50.0).round() as u64;
         for _ in 0..steps {
             let now = Duration::from_millis(self.t_ms);
-            if self.t_ms % 1000 == 0 {
+            if self.t_ms.is_multiple_of(1000) {
                 pilot.handle_received(now, &self.heartbeat(), true);
             }
             let mut est = Estimate {
