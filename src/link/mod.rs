@@ -1,4 +1,26 @@
 //! The MAVLink boundary: fxtrack's own message types, the codec that converts them to and
 //! from generated MAVLink types (the only place those appear), and the transports.
+//!
+//! - [`messages`]: fxtrack's own message types, spoken by everything above this module.
+//! - [`codec`]: messages <-> generated MAVLink types <-> frame bytes.
+//! - [`frame`]: finding CRC-valid frames in bytes, counting what is skipped.
+//! - [`signing`]: MAVLink 2 signing keys, persistent timestamps, verification.
+//! - [`endpoint`]: connection strings in mavlink-crate, pymavlink and MAVSDK spellings.
+//! - [`stats`]: link counters.
+//! - [`transport`]: the async [`Link`] over UDP, TCP or serial.
 
+pub mod codec;
+pub mod endpoint;
+#[cfg(test)]
+mod fixtures;
+pub mod frame;
+mod inbound;
 pub mod messages;
+mod serial;
+pub mod signing;
+pub mod stats;
+pub mod transport;
+
+pub use endpoint::{Endpoint, EndpointError, parse_endpoint};
+pub use stats::LinkStats;
+pub use transport::{Incoming, Link, LinkConfig, LinkError, SendOutcome};
