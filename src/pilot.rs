@@ -218,6 +218,10 @@ pub struct Pilot {
     last_output: Option<StepOutput>,
     last_time_us: u64,
     counts: PilotCounts,
+    /// How far the flight clock is ahead of the caller's clock (see [`Pilot::clock`]).
+    clock_lead: Duration,
+    /// Caller time and vehicle stamp of the last estimate, for the flight clock.
+    last_stamp: Option<(Duration, u64)>,
 }
 
 /// Quintic smoothstep `b(s)` on `[0, 1]` and its first two derivatives in `s`.
@@ -280,6 +284,8 @@ impl Pilot {
             last_output: None,
             last_time_us: 0,
             counts: PilotCounts::default(),
+            clock_lead: Duration::ZERO,
+            last_stamp: None,
             cfg,
         })
     }
@@ -338,9 +344,42 @@ impl Pilot {
         });
     }
 
+    /// The flight clock at caller time `now`.
+    ///
+    /// Every sequencing timer (prestream, retries, heartbeats, staleness) runs on it. Between
+    /// two estimates it advances by the larger of the caller's elapsed time and the
+    /// vehicle's (stamps, capped at 1 s per step), so it never runs slower than real time
+    /// (a silent vehicle still times out) and keeps pace with a simulator running faster
+    /// than real time in lockstep, where a "1 s prestream" must be 1 s of vehicle time.
+    fn clock(&self, now: Duration) -> Duration {
+        now + self.clock_lead
+    }
+
+    fn track_vehicle_clock(&mut self, now: Duration, time_us: u64) {
+        if let Some((local, stamp)) = self.last_stamp
+            && time_us > stamp
+        {
+            let vehicle = Duration::from_micros(time_us - stamp).min(Duration::from_secs(1));
+            let elapsed = now.saturating_sub(local);
+            if vehicle > elapsed {
+                self.clock_lead += vehicle - elapsed;
+            }
+        }
+        if self.last_stamp.is_none_or(|(_, stamp)| time_us > stamp) {
+            self.last_stamp = Some((now, time_us));
+        }
+    }
+
     /// A frame received at `now`. `from_vehicle_peer` is false for datagrams from an address
     /// other than the locked vehicle's: those never change the vehicle state.
     pub fn handle_received(&mut self, now: Duration, rx: &Received, from_vehicle_peer: bool) {
+        if let Inbound::Estimate(est) = &rx.message
+            && rx.link == LinkId::Vehicle
+            && from_vehicle_peer
+        {
+            self.track_vehicle_clock(now, est.time_us);
+        }
+        let now = self.clock(now);
         let (vs, vc) = self.vehicle.vehicle_ids();
         let identified = self.vehicle.autopilot().is_some();
         let from_vehicle = rx.link == LinkId::Vehicle
@@ -414,6 +453,10 @@ impl Pilot {
 
     /// Advances timers to `now`.
     pub fn handle_timeout(&mut self, now: Duration) {
+        self.timers(self.clock(now));
+    }
+
+    fn timers(&mut self, now: Duration) {
         self.vehicle.handle_timeout(now);
         self.supervisor.handle_timeout(now);
         self.after_event(now);
@@ -470,9 +513,10 @@ impl Pilot {
 
     /// Ctrl-C: stop streaming now and command Hold if fxtrack was in control.
     pub fn shutdown(&mut self, now: Duration) {
+        let now = self.clock(now);
         self.vehicle.shutdown(now);
         self.after_event(now);
-        self.handle_timeout(now);
+        self.timers(now);
     }
 
     /// Whether a shutdown's Hold command is still being retried.
@@ -684,14 +728,20 @@ impl Pilot {
     /// The next message to send at `now`: the newest setpoint first, then commands, texts
     /// and telemetry, then the (paced) parameter values.
     pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
+        let now = self.clock(now);
         self.setpoint
             .take()
             .or_else(|| self.queue.pop_front())
             .or_else(|| self.params.poll_transmit(now))
     }
 
-    /// When `handle_timeout` is next due.
+    /// When `handle_timeout` is next due, in the caller's clock.
     pub fn poll_timeout(&self) -> Option<Duration> {
+        self.flight_deadline()
+            .map(|t| t.saturating_sub(self.clock_lead))
+    }
+
+    fn flight_deadline(&self) -> Option<Duration> {
         let mut t = self.next_heartbeat;
         if self.cfg.settings.flight.telemetry_rate > 0.0 {
             t = t.min(self.next_telemetry);

@@ -600,11 +600,14 @@ impl PidGains {
 }
 
 impl Limits {
-    /// Flight defaults, close to PX4's (MPC_ACC_HOR_MAX-like 5 m/s^2, MPC_TILTMAX_AIR 45 deg).
+    /// Flight defaults. PX4 limits its position controller's output only by the tilt
+    /// (MPC_TILTMAX_AIR, 45 deg); the horizontal cap sits just below that (9.8 m/s^2 at
+    /// 45 deg in hover) so a disturbance plus drag plus the trajectory's own acceleration
+    /// (about 7 m/s^2 on the paper trajectory with SIH's drag) is not clipped.
     pub fn flight() -> Self {
         Self {
             enabled: true,
-            a_h_max: 5.0,
+            a_h_max: 8.0,
             a_up_max: 4.0,
             a_down_max: 4.0,
             tilt_max: 45f64.to_radians(),

@@ -1118,7 +1118,7 @@ pub static PARAMS: [ParamDef; 70] = [
     real!(
         "FXT_LIM_A_H",
         "limits.a_h_max",
-        5.0,
+        8.0,
         0.1,
         30.0,
         "m/s^2",

@@ -1,0 +1,211 @@
+//! Shared harness of the SITL integration tests: bootstraps the stub's Python environment
+//! (failing loudly if it cannot), runs fxtrack's service against `python -m fxsitl` on
+//! ephemeral loopback ports, and collects fxtrack's records and the stub's truth and events.
+
+#![allow(dead_code)] // each test binary uses a different part
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use fxtrack::flightlog::{LogRecord, TruthRow, merge_truth, read_truth};
+use fxtrack::link::parse_endpoint;
+use fxtrack::params::Settings;
+use fxtrack::pilot::PilotConfig;
+use fxtrack::service::{FlightReport, Service, ServiceConfig};
+use fxtrack::sitl::{Stub, StubExit, ensure_python, project_root};
+use fxtrack::trajectory::Trajectory;
+
+/// The stub's interpreter, built once per test binary. Panics with the reason when Python
+/// or pymavlink cannot be set up: these tests never skip.
+pub fn python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        ensure_python(&project_root())
+            .unwrap_or_else(|e| panic!("SITL tests need Python 3 with pip: {e}"))
+    })
+}
+
+/// A fresh scratch directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = project_root()
+        .join("target")
+        .join("test-scratch")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// One flight's setup.
+pub struct Flight {
+    /// Test name (scratch directory).
+    pub name: String,
+    /// fxtrack's settings.
+    pub settings: Settings,
+    /// Trajectory and length.
+    pub trajectory: Trajectory,
+    /// Tracking duration, s.
+    pub duration: Option<f64>,
+    /// Stub arguments beyond the connection, lockstep and output files.
+    pub stub_args: Vec<String>,
+    /// Simulated seconds the stub runs.
+    pub stub_duration: f64,
+    /// Wall-clock bound on fxtrack's session, s.
+    pub wall_limit: f64,
+}
+
+impl Flight {
+    /// A PX4 lockstep flight of `trajectory` with the flight defaults.
+    pub fn new(
+        name: &str,
+        trajectory: Trajectory,
+        duration: Option<f64>,
+        stub_duration: f64,
+    ) -> Self {
+        Self {
+            name: name.to_string(),
+            settings: Settings::flight(),
+            trajectory,
+            duration,
+            stub_args: Vec::new(),
+            stub_duration,
+            wall_limit: 60.0,
+        }
+    }
+
+    /// Adds stub arguments.
+    pub fn stub(mut self, args: &[&str]) -> Self {
+        self.stub_args.extend(args.iter().map(|s| s.to_string()));
+        self
+    }
+}
+
+/// What a flight produced.
+pub struct Outcome {
+    /// fxtrack's report.
+    pub report: FlightReport,
+    /// fxtrack's log records, truth merged in.
+    pub records: Vec<LogRecord>,
+    /// The stub's truth rows.
+    pub truth: Vec<TruthRow>,
+    /// The stub's events.
+    pub events: Vec<serde_json::Value>,
+    /// The stub's exit.
+    pub stub: StubExit,
+    /// Scratch directory.
+    pub dir: PathBuf,
+}
+
+impl Outcome {
+    /// Events of one kind.
+    pub fn events_of(&self, kind: &str) -> Vec<&serde_json::Value> {
+        self.events.iter().filter(|e| e["event"] == kind).collect()
+    }
+
+    /// Vehicle time when tracking started, s.
+    pub fn tracking_start(&self) -> Option<f64> {
+        self.records
+            .iter()
+            .find(|r| r.phase == "tracking")
+            .and_then(|r| r.vehicle_time)
+    }
+
+    /// RMS of the true position error over `[a, b]` s after tracking started.
+    pub fn rms_position(&self, a: f64, b: f64) -> f64 {
+        let start = self.tracking_start().expect("tracked");
+        let errs: Vec<f64> = self
+            .records
+            .iter()
+            .filter(|r| r.phase == "tracking" || r.phase == "ending")
+            .filter_map(|r| {
+                let tau = r.vehicle_time? - start;
+                let p = r.p_true.unwrap_or(r.state.p);
+                (tau >= a && tau <= b).then(|| (p - r.reference.p).norm_squared())
+            })
+            .collect();
+        assert!(
+            errs.len() > 10,
+            "too few samples in [{a}, {b}]: {}",
+            errs.len()
+        );
+        (errs.iter().sum::<f64>() / errs.len() as f64).sqrt()
+    }
+}
+
+/// Runs one flight: fxtrack's service on an ephemeral port, the stub in lockstep.
+pub fn fly(flight: Flight) -> Outcome {
+    let python = python().to_path_buf();
+    let dir = scratch(&flight.name);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async move {
+        let cfg = ServiceConfig {
+            vehicle: parse_endpoint("udpin:127.0.0.1:0", None).expect("endpoint"),
+            gcs: None,
+            component_id: 191,
+            signing: None,
+            accept_unsigned_telemetry: false,
+            pilot: PilotConfig {
+                settings: flight.settings,
+                trajectory: flight.trajectory.clone(),
+                duration: flight.duration,
+                component_id: 191,
+                system_id: 0,
+                require_signed: false,
+            },
+            linger: Duration::from_secs(2),
+            params_store: None,
+        };
+        let service = Service::open(cfg).await.expect("service");
+        let port = service.vehicle_addr().expect("bound").port();
+        let truth_path = dir.join("truth.csv");
+        let events_path = dir.join("events.jsonl");
+        let mut args: Vec<String> = vec![
+            "--connection".into(),
+            format!("udpout:127.0.0.1:{port}"),
+            "--gcs".into(),
+            "none".into(),
+            "--lockstep".into(),
+            "--duration".into(),
+            flight.stub_duration.to_string(),
+            "--truth".into(),
+            truth_path.display().to_string(),
+            "--events".into(),
+            events_path.display().to_string(),
+        ];
+        args.extend(flight.stub_args.iter().cloned());
+        let stub = Stub::spawn(&project_root(), &python, &args)
+            .await
+            .expect("stub starts");
+        let mut records = Vec::new();
+        let limit = tokio::time::sleep(Duration::from_secs_f64(flight.wall_limit));
+        let report = service
+            .run(limit, |r| records.push(r))
+            .await
+            .expect("service runs");
+        let stub = tokio::time::timeout(Duration::from_secs(120), stub.wait())
+            .await
+            .expect("stub ends")
+            .expect("stub exit");
+        let truth = read_truth(&truth_path).expect("truth");
+        merge_truth(&mut records, &truth);
+        let events = std::fs::read_to_string(&events_path)
+            .expect("events")
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| serde_json::from_str(l).expect("event json"))
+            .collect();
+        Outcome {
+            report,
+            records,
+            truth,
+            events,
+            stub,
+            dir,
+        }
+    })
+}
