@@ -170,6 +170,11 @@ pub fn fly(flight: Flight) -> Outcome {
             "--gcs".into(),
             "none".into(),
             "--lockstep".into(),
+            // Shorter than fxtrack's 0.2 s staleness limit: when fxtrack rightly does not
+            // answer an estimate (it rejected it), the simulator moves on before that limit,
+            // as real time would.
+            "--lockstep-timeout".into(),
+            "0.05".into(),
             "--duration".into(),
             flight.stub_duration.to_string(),
             "--truth".into(),
