@@ -356,7 +356,7 @@ mod tests {
             x ^= x >> 7;
             x ^= x << 17;
             let b = (x >> 24) as u8;
-            buf.push(if b % 7 == 0 { MAV_STX_V2 } else { b });
+            buf.push(if b.is_multiple_of(7) { MAV_STX_V2 } else { b });
         }
         for end in [true, false] {
             let _ = all_frames(&buf, end);
