@@ -474,6 +474,10 @@ impl Drop for TimestampStore {
 }
 
 /// How a link signs: the key, its link id, and the outgoing timestamps.
+///
+/// Open one per key file ([`SigningConfig::from_key_file`]) and clone it for further links,
+/// changing `link_id`: the clones share one [`TimestampStore`], whereas two stores on the
+/// same timestamp file would overwrite each other's reservations.
 #[derive(Clone)]
 pub struct SigningConfig {
     /// The secret key.

@@ -312,7 +312,9 @@ impl Link {
     }
 
     /// Locks the UDP peer: from now on sends go only to `addr`, and frames from elsewhere
-    /// are flagged. Ignored on `udpout` (fixed peer), TCP and serial.
+    /// are flagged. Calling it again moves the lock (a deliberate decision of the caller,
+    /// for example after the vehicle rebooted onto a new port); nothing received ever moves
+    /// it. Ignored on `udpout` (fixed peer), TCP and serial.
     pub fn lock_peer(&self, addr: SocketAddr) {
         if let Transport::Udp(u) = &self.transport {
             u.lock_peer(addr);
@@ -784,6 +786,13 @@ mod tests {
         out
     }
 
+    #[test]
+    fn link_can_be_shared_between_tasks() {
+        fn shareable<T: Send + Sync + 'static>() {}
+        shareable::<Link>();
+        shareable::<Arc<Link>>();
+    }
+
     #[tokio::test]
     async fn udpin_sends_nothing_until_a_peer_is_locked_then_talks_both_ways() {
         let link = udpin().await;
@@ -967,6 +976,42 @@ mod tests {
             link.peer(),
             Some(vehicle_addr),
             "lock_peer cannot move udpout"
+        );
+    }
+
+    #[tokio::test]
+    async fn udpbcast_sends_to_the_broadcast_address_until_a_peer_is_locked() {
+        // Loopback has no broadcast; any address exercises the destination logic.
+        let everyone = peer_socket().await;
+        let vehicle = peer_socket().await;
+        let ep = Endpoint::UdpBcast {
+            broadcast: everyone.local_addr().expect("addr"),
+        };
+        let link = Link::open(&ep, cfg()).await.expect("open");
+        assert!(matches!(
+            link.try_send(&setpoint()),
+            Ok(SendOutcome::Sent { .. })
+        ));
+        assert_eq!(frames_at(&everyone).await, [(1, 191, 0, 84)]);
+        link.lock_peer(vehicle.local_addr().expect("addr"));
+        assert!(matches!(
+            link.try_send(&setpoint()),
+            Ok(SendOutcome::Sent { .. })
+        ));
+        assert_eq!(frames_at(&vehicle).await, [(1, 191, 1, 84)]);
+    }
+
+    #[tokio::test]
+    async fn opening_a_missing_serial_device_is_an_open_error() {
+        let ep = Endpoint::Serial {
+            path: "/dev/fxtrack-no-such-tty".into(),
+            baud: 57_600,
+        };
+        let err = Link::open(&ep, cfg()).await.expect_err("no such device");
+        assert!(matches!(err, LinkError::Open { .. }), "{err}");
+        assert!(
+            err.to_string().contains("/dev/fxtrack-no-such-tty"),
+            "{err}"
         );
     }
 
