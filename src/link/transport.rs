@@ -611,7 +611,20 @@ impl Tcp {
                     return Err(LinkError::Closed);
                 };
                 if accepted.is_none() {
-                    let (stream, peer) = listener.accept().await?;
+                    let (stream, peer) = match listener.accept().await {
+                        Ok(accepted) => accepted,
+                        // The client gave up between SYN and accept: wait for the next.
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                io::ErrorKind::ConnectionAborted | io::ErrorKind::ConnectionReset
+                            ) =>
+                        {
+                            tracing::debug!(error = %e, "TCP accept failed");
+                            continue;
+                        }
+                        Err(e) => return Err(LinkError::Io(e)),
+                    };
                     tracing::info!(%peer, "TCP client connected");
                     if let Err(e) = stream.set_nodelay(true) {
                         tracing::debug!(error = %e, "TCP_NODELAY not set");
@@ -623,10 +636,14 @@ impl Tcp {
                 };
                 // As for UDP sockets at open: learn writability once so try_write works. The
                 // stream is kept in `accepted` meanwhile, so a cancelled recv loses nothing.
-                stream.writable().await?;
+                let writable = stream.writable().await;
                 let Some((stream, peer)) = accepted.take() else {
                     continue;
                 };
+                if let Err(e) = writable {
+                    tracing::warn!(%peer, error = %e, "TCP client unusable");
+                    continue;
+                }
                 let (read, write) = stream.into_split();
                 buf.clear();
                 *conn = Some((read, peer));
