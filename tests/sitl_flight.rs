@@ -61,13 +61,30 @@ fn mode_commands(o: &common::Outcome) -> Vec<(f64, f64, f64, i64)> {
     o.events_of("command")
         .into_iter()
         .filter(|e| e["command"] == 176)
-        .map(|e| (e["t"].as_f64().unwrap_or(-1.0), e["params"][1].as_f64().unwrap_or(-1.0), e["params"][2].as_f64().unwrap_or(-1.0), e["result"].as_i64().unwrap_or(-1)))
+        .map(|e| {
+            (
+                e["t"].as_f64().unwrap_or(-1.0),
+                e["params"][1].as_f64().unwrap_or(-1.0),
+                e["params"][2].as_f64().unwrap_or(-1.0),
+                e["result"].as_i64().unwrap_or(-1),
+            )
+        })
         .collect()
 }
 
 #[test]
 fn ardupilot_guided_takeoff_and_track() {
-    let mut f = Flight::new("ardupilot", Trajectory::Circle { radius: 2.0, period: 15.0, altitude: 0.0 }, Some(15.0), 30.0).stub(&[
+    let mut f = Flight::new(
+        "ardupilot",
+        Trajectory::Circle {
+            radius: 2.0,
+            period: 15.0,
+            altitude: 0.0,
+        },
+        Some(15.0),
+        30.0,
+    )
+    .stub(&[
         "--autopilot",
         "ardupilot",
         "--start",
@@ -79,7 +96,14 @@ fn ardupilot_guided_takeoff_and_track() {
     let o = fly(f);
     let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.as_str()).collect();
     println!("ArduPilot phases: {phases:?}");
-    for want in ["request_mode", "arming", "takeoff", "tracking", "ending", "done"] {
+    for want in [
+        "request_mode",
+        "arming",
+        "takeoff",
+        "tracking",
+        "ending",
+        "done",
+    ] {
         assert!(phases.contains(&want), "missing {want} in {phases:?}");
     }
     assert!(o.events_of("takeoff").len() == 1, "one NAV_TAKEOFF");
@@ -88,17 +112,31 @@ fn ardupilot_guided_takeoff_and_track() {
     println!("ArduPilot GUIDED circle RMS 3-15 s: {rms:.4} m");
     assert!(rms < 0.3, "{rms}");
     // It climbed to the takeoff altitude (2.5 m) before tracking.
-    let z = o.records.iter().find(|r| r.phase == "tracking").map(|r| r.state.p.z).expect("tracked");
+    let z = o
+        .records
+        .iter()
+        .find(|r| r.phase == "tracking")
+        .map(|r| r.state.p.z)
+        .expect("tracked");
     assert!((z + 2.5).abs() < 0.35, "tracking started at z = {z}");
 }
 
 #[test]
 fn offboard_refused_at_first_then_accepted_on_retry() {
-    let f = Flight::new("reject-offboard", Trajectory::Hover { altitude: 0.0 }, Some(5.0), 15.0).stub(&["--reject-offboard", "2"]);
+    let f = Flight::new(
+        "reject-offboard",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(5.0),
+        15.0,
+    )
+    .stub(&["--reject-offboard", "2"]);
     let o = fly(f);
     let cmds = mode_commands(&o);
     let offboard: Vec<_> = cmds.iter().filter(|c| c.1 == 6.0).collect();
-    println!("OFFBOARD requests (t, result): {:?}", offboard.iter().map(|c| (c.0, c.3)).collect::<Vec<_>>());
+    println!(
+        "OFFBOARD requests (t, result): {:?}",
+        offboard.iter().map(|c| (c.0, c.3)).collect::<Vec<_>>()
+    );
     assert_eq!(offboard.len(), 3, "two refusals and one acceptance");
     assert_eq!(offboard[0].3, 1, "TEMPORARILY_REJECTED");
     assert_eq!(offboard[2].3, 0, "ACCEPTED");
@@ -109,61 +147,128 @@ fn offboard_refused_at_first_then_accepted_on_retry() {
 
 #[test]
 fn takeover_stops_setpoints_and_never_requests_offboard_again() {
-    let f = Flight::new("takeover", Trajectory::Hover { altitude: 0.0 }, Some(30.0), 20.0).stub(&["--takeover-at", "8"]);
+    let f = Flight::new(
+        "takeover",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(30.0),
+        20.0,
+    )
+    .stub(&["--takeover-at", "8"]);
     let o = fly(f);
     assert_eq!(o.report.phase, "released", "{:?}", o.report.phases);
     let cmds = mode_commands(&o);
-    assert!(cmds.iter().all(|c| c.0 < 8.0), "mode requested after the takeover: {cmds:?}");
+    assert!(
+        cmds.iter().all(|c| c.0 < 8.0),
+        "mode requested after the takeover: {cmds:?}"
+    );
     // On the wire: no setpoint reached the vehicle after the takeover (lockstep would have
     // re-engaged on the first one), and fxtrack logged no tracking after it.
-    let engaged_after: Vec<_> = o.events_of("lockstep_engaged").into_iter().filter(|e| e["t"].as_f64().unwrap_or(0.0) > 8.05).collect();
-    assert!(engaged_after.is_empty(), "setpoints after takeover: {engaged_after:?}");
+    let engaged_after: Vec<_> = o
+        .events_of("lockstep_engaged")
+        .into_iter()
+        .filter(|e| e["t"].as_f64().unwrap_or(0.0) > 8.05)
+        .collect();
+    assert!(
+        engaged_after.is_empty(),
+        "setpoints after takeover: {engaged_after:?}"
+    );
     let free = o.events_of("lockstep_free");
-    assert!(free.iter().any(|e| e["t"].as_f64().unwrap_or(0.0) >= 8.0), "the stub ran free once fxtrack went quiet");
+    assert!(
+        free.iter().any(|e| e["t"].as_f64().unwrap_or(0.0) >= 8.0),
+        "the stub ran free once fxtrack went quiet"
+    );
 }
 
 #[test]
 fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
-    let f = Flight::new("blackout", Trajectory::Hover { altitude: 0.0 }, Some(30.0), 16.0).stub(&["--blackout", "8:12"]);
+    let f = Flight::new(
+        "blackout",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(30.0),
+        16.0,
+    )
+    .stub(&["--blackout", "8:12"]);
     let o = fly(f);
     assert_eq!(o.report.phase, "failsafe", "{:?}", o.report.phases);
-    let hold: Vec<_> = mode_commands(&o).into_iter().filter(|c| c.1 == 4.0 && c.2 == 3.0).collect();
+    let hold: Vec<_> = mode_commands(&o)
+        .into_iter()
+        .filter(|c| c.1 == 4.0 && c.2 == 3.0)
+        .collect();
     let first = hold.first().expect("Hold commanded");
     // The last estimate went out at 8 s minus one period; Hold within 0.2 s (+ one period
     // of the stub's pacing).
     println!("blackout at 8.00 s, Hold commanded at {:.3} s", first.0);
     assert!(first.0 >= 8.0 && first.0 <= 8.0 + 0.2 + 0.04, "{first:?}");
     // No resumption: nothing after the estimates come back.
-    let after = o.events_of("lockstep_engaged").into_iter().filter(|e| e["t"].as_f64().unwrap_or(0.0) > 12.0).count();
+    let after = o
+        .events_of("lockstep_engaged")
+        .into_iter()
+        .filter(|e| e["t"].as_f64().unwrap_or(0.0) > 12.0)
+        .count();
     assert_eq!(after, 0, "fxtrack resumed streaming after the blackout");
 }
 
 #[test]
 fn nan_estimate_never_produces_a_nan_setpoint() {
-    let f = Flight::new("nan", Trajectory::Hover { altitude: 0.0 }, Some(8.0), 14.0).stub(&["--nan-estimate-at", "5"]);
+    let f = Flight::new("nan", Trajectory::Hover { altitude: 0.0 }, Some(8.0), 14.0)
+        .stub(&["--nan-estimate-at", "5"]);
     let o = fly(f);
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
     assert_eq!(o.report.counts.supervisor.non_finite, 1);
-    assert!(o.events_of("nan_estimate").len() == 1, "the stub injected one");
+    assert!(
+        o.events_of("nan_estimate").len() == 1,
+        "the stub injected one"
+    );
     let rejected: Vec<_> = o.events_of("setpoint_rejected");
-    assert!(rejected.is_empty(), "the stub rejected setpoints: {rejected:?}");
-    assert!(o.truth.iter().all(|r| r.a_cmd.iter().all(|x| x.is_finite())));
-    assert!(o.records.iter().all(|r| r.output.u.iter().all(|x| x.is_finite())));
+    assert!(
+        rejected.is_empty(),
+        "the stub rejected setpoints: {rejected:?}"
+    );
+    assert!(
+        o.truth
+            .iter()
+            .all(|r| r.a_cmd.iter().all(|x| x.is_finite()))
+    );
+    assert!(
+        o.records
+            .iter()
+            .all(|r| r.output.u.iter().all(|x| x.is_finite()))
+    );
 }
 
 #[test]
 fn negative_z_acceleration_climbs() {
     // A hover 3 m above the start: fxtrack must command a_z < 0 (NED) and the vehicle must rise.
-    let f = Flight::new("climb", Trajectory::Hover { altitude: 3.0 }, Some(8.0), 14.0);
+    let f = Flight::new(
+        "climb",
+        Trajectory::Hover { altitude: 3.0 },
+        Some(8.0),
+        14.0,
+    );
     let o = fly(f);
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
     let start = o.tracking_start().expect("tracked");
     // The 2 s blend accelerates upward for its first half.
-    let early: Vec<_> = o.records.iter().filter(|r| r.vehicle_time.is_some_and(|t| t > start && t < start + 0.6)).collect();
-    assert!(early.iter().all(|r| r.output.u.z <= 1e-9), "climb starts with a_z <= 0");
-    assert!(early.iter().any(|r| r.output.u.z < -0.5), "and a clear upward command");
+    let early: Vec<_> = o
+        .records
+        .iter()
+        .filter(|r| r.vehicle_time.is_some_and(|t| t > start && t < start + 0.6))
+        .collect();
+    assert!(
+        early.iter().all(|r| r.output.u.z <= 1e-9),
+        "climb starts with a_z <= 0"
+    );
+    assert!(
+        early.iter().any(|r| r.output.u.z < -0.5),
+        "and a clear upward command"
+    );
     let z0 = o.truth.first().map(|r| r.p.z).expect("truth");
-    let z_end = o.records.last().and_then(|r| r.p_true).expect("truth merged").z;
+    let z_end = o
+        .records
+        .last()
+        .and_then(|r| r.p_true)
+        .expect("truth merged")
+        .z;
     println!("climb: z from {z0:.2} to {z_end:.2} (NED)");
     assert!((z_end - (z0 - 3.0)).abs() < 0.1, "z = {z_end}");
 }

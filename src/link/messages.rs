@@ -294,8 +294,8 @@ pub struct StatusText {
     pub text: String,
 }
 
-/// A SETUP_SIGNING (256) request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A SETUP_SIGNING (256) request. Its `Debug` never prints the key.
+#[derive(Clone, Copy, PartialEq, Eq)]
 pub struct SetupSigning {
     /// Addressee.
     pub target: Target,
@@ -303,6 +303,16 @@ pub struct SetupSigning {
     pub secret_key: [u8; 32],
     /// Initial timestamp, 10 us units since 2015-01-01 00:00 UTC.
     pub initial_timestamp: u64,
+}
+
+impl std::fmt::Debug for SetupSigning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SetupSigning")
+            .field("target", &self.target)
+            .field("secret_key", &"<redacted>")
+            .field("initial_timestamp", &self.initial_timestamp)
+            .finish()
+    }
 }
 
 /// A message fxtrack understands, decoded from a received frame.
@@ -411,4 +421,39 @@ pub struct Transmit {
     pub link: Option<LinkId>,
     /// The message.
     pub message: Outbound,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn setup_signing_debug_hides_the_key() {
+        let m = SetupSigning {
+            target: Target {
+                system: 1,
+                component: 191,
+            },
+            secret_key: [0xAB; 32],
+            initial_timestamp: 7,
+        };
+        let text = format!("{m:?} {:?}", Inbound::SetupSigning(m));
+        assert!(
+            !text.contains("171") && !text.to_lowercase().contains("ab, ab"),
+            "{text}"
+        );
+        assert!(text.contains("redacted"));
+    }
+
+    #[test]
+    fn param_ids_never_truncate() {
+        assert!(ParamId::new("FXT_OBS_LAM_MAX").is_some());
+        assert_eq!(
+            ParamId::new("ABCDEFGHIJKLMNOP")
+                .and_then(|p| p.as_str().map(str::to_owned))
+                .as_deref(),
+            Some("ABCDEFGHIJKLMNOP")
+        );
+        assert!(ParamId::new("ABCDEFGHIJKLMNOPQ").is_none());
+    }
 }
