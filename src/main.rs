@@ -1,14 +1,18 @@
 //! The `fxtrack` binary: a thin shell over [`fxtrack::cli`].
 
+use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use clap::Parser;
 
 fn main() -> ExitCode {
     let cli = fxtrack::cli::Cli::parse();
-    let level = match cli.verbose {
-        0 => "info",
-        1 => "debug",
+    // A flight narrates its phases at info; offline commands only warn.
+    let quiet = !matches!(cli.command, fxtrack::cli::Command::Fly(_));
+    let level = match (cli.verbose, quiet) {
+        (0, true) => "warn",
+        (0, false) => "info",
+        (1, _) => "debug",
         _ => "trace",
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -16,6 +20,7 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     match fxtrack::cli::run(cli).map_err(anyhow::Error::from) {
         Ok(code) => code,

@@ -258,11 +258,18 @@ impl Service {
     /// Opens the links (binding the sockets) and builds the pilot.
     pub async fn open(cfg: ServiceConfig) -> Result<Self, ServiceError> {
         let system_id = cfg.pilot.system_id;
+        // One signing configuration (one timestamp store) shared by both links, each with
+        // its own link id so their timestamp streams stay separate at the receiver.
         let link_cfg = |link| LinkConfig {
             link,
             system_id,
             component_id: cfg.component_id,
-            signing: cfg.signing.clone(),
+            signing: cfg.signing.clone().map(|mut s| {
+                if link == LinkId::Gcs {
+                    s.link_id = s.link_id.wrapping_add(1);
+                }
+                s
+            }),
             accept_unsigned: cfg.signing.is_none() || cfg.accept_unsigned_telemetry,
         };
         let vehicle = Arc::new(Link::open(&cfg.vehicle, link_cfg(LinkId::Vehicle)).await?);

@@ -181,13 +181,16 @@ fn takeover_stops_setpoints_and_never_requests_offboard_again() {
 
 #[test]
 fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
-    let f = Flight::new(
+    let mut f = Flight::new(
         "blackout",
         Trajectory::Hover { altitude: 0.0 },
         Some(30.0),
         16.0,
     )
     .stub(&["--blackout", "8:12"]);
+    // During the blackout the stub paces itself: at real time, 0.2 s of fxtrack's clock
+    // is 0.2 s of the vehicle's.
+    f.speed = 1.0;
     let o = fly(f);
     assert_eq!(o.report.phase, "failsafe", "{:?}", o.report.phases);
     let hold: Vec<_> = mode_commands(&o)

@@ -1,6 +1,7 @@
 //! The command-line interface behind the `fxtrack` binary: argument definitions and the
 //! commands, each returning a typed error the binary reports.
 
+mod flight;
 mod overrides;
 mod sim;
 
@@ -27,6 +28,10 @@ pub struct Cli {
 /// The commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Fly a PX4 (OFFBOARD) or ArduPilot (GUIDED) vehicle with acceleration setpoints.
+    Fly(flight::FlyArgs),
+    /// Demo: fly the SITL stub (PX4, lockstep, paper disturbance) and write a report.
+    Demo(flight::DemoArgs),
     /// Offline closed-loop simulation of the paper's scenario (plant eq. 47-49, RK4).
     Sim(sim::SimArgs),
     /// Plot a flight or simulation log (PNG, SVG, summary.md, index.html).
@@ -115,6 +120,8 @@ impl CliError {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
+        Command::Fly(args) => flight::fly(&args),
+        Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Report(args) => report(&args),
         Command::Params(args) => params(&args),

@@ -53,6 +53,8 @@ pub struct Flight {
     pub stub_duration: f64,
     /// Wall-clock bound on fxtrack's session, s.
     pub wall_limit: f64,
+    /// The stub's pace when it runs free (before and after fxtrack streams).
+    pub speed: f64,
 }
 
 impl Flight {
@@ -71,6 +73,7 @@ impl Flight {
             stub_args: Vec::new(),
             stub_duration,
             wall_limit: 60.0,
+            speed: 5.0,
         }
     }
 
@@ -175,6 +178,8 @@ pub fn fly(flight: Flight) -> Outcome {
             // as real time would.
             "--lockstep-timeout".into(),
             "0.05".into(),
+            "--speed".into(),
+            flight.speed.to_string(),
             "--duration".into(),
             flight.stub_duration.to_string(),
             "--truth".into(),

@@ -1,0 +1,520 @@
+//! `fxtrack fly` and `fxtrack demo`: fly a vehicle (or the SITL stub) and write the log,
+//! the summary and, for the demo, the plotted report.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use serde_json::json;
+
+use super::{CliError, apply_overrides, sim::settings_json};
+use crate::config::FileConfig;
+use crate::control::config::Scheme;
+use crate::flightlog::{Frame, LogRecord, LogWriter, Sidecar, Source, merge_truth, read_truth};
+use crate::link::parse_endpoint;
+use crate::link::signing::SigningConfig;
+use crate::params::Settings;
+use crate::params::store::ParamStore;
+use crate::pilot::{EndAction, PilotConfig};
+use crate::service::{FlightReport, Service, ServiceConfig};
+use crate::sim::metrics::{MetricOptions, Metrics, compute};
+use crate::sitl::{Stub, ensure_python, project_root};
+use crate::trajectory::Trajectory;
+
+/// Options shared by `fly` and `demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// Configuration file (default: the built-in flight defaults, as in config/default.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Scheme: afxdo-adp (default), fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.
+    #[arg(long)]
+    pub scheme: Option<String>,
+    /// Override any parameter: `KEY=VALUE` (id, key or short name); repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Directory for the flight log (default: `log.dir` of the configuration).
+    #[arg(long)]
+    pub log_dir: Option<PathBuf>,
+}
+
+/// `fxtrack fly`.
+#[derive(Debug, clap::Args)]
+pub struct FlyArgs {
+    /// Shared options.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Vehicle connection, mavlink-crate, pymavlink or MAVSDK spelling (`udpin:0.0.0.0:14540`,
+    /// `udpout:192.168.1.10:14540`, `tcp:host:5760`, `/dev/ttyACM0`, `serial:/dev/ttyUSB0:921600`).
+    #[arg(long)]
+    pub connection: Option<String>,
+    /// Baud rate for a serial connection given without one.
+    #[arg(long)]
+    pub baud: Option<u32>,
+    /// fxtrack's own ground-station link (parameters, telemetry), e.g. `udpin:0.0.0.0:14551`.
+    #[arg(long)]
+    pub gcs: Option<String>,
+    /// Trajectory: paper, hover, circle, figure8 or csv:FILE (default: the configuration's).
+    #[arg(long)]
+    pub trajectory: Option<String>,
+    /// Tracking time, s (default: the trajectory's own; periodic ones fly until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// MAVLink 2 signing key file (32 raw bytes or 64 hex characters; mode 600).
+    #[arg(long)]
+    pub signing_key: Option<PathBuf>,
+    /// Arm the vehicle if it is disarmed (and take off if landed).
+    #[arg(long)]
+    pub arm: bool,
+    /// What to do at the end: hold or land.
+    #[arg(long, value_parser = ["hold", "land"])]
+    pub end: Option<String>,
+}
+
+/// `fxtrack demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Shared options.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Stub airframe: pointmass (the paper's plant) or rigidbody (PX4 SIH-like).
+    #[arg(long, default_value = "pointmass", value_parser = ["pointmass", "rigidbody"])]
+    pub model: String,
+    /// Stub autopilot flavour.
+    #[arg(long, default_value = "px4", value_parser = ["px4", "ardupilot"])]
+    pub autopilot: String,
+    /// Output directory (log, truth, report).
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Skip the PID comparison flight.
+    #[arg(long)]
+    pub no_compare: bool,
+}
+
+/// Loads the configuration, the persisted parameters and the overrides.
+fn settings(
+    common: &CommonArgs,
+) -> Result<(FileConfig, Settings, Settings, Option<String>), CliError> {
+    let file = match &common.config {
+        Some(path) => crate::config::load(path)?,
+        None => FileConfig::default(),
+    };
+    if file.preset != crate::params::Preset::Flight {
+        return Err(CliError::Usage(
+            "flights need preset = \"flight\" (local NED, gravity compensated by the autopilot)"
+                .into(),
+        ));
+    }
+    let base = file.settings;
+    let loaded =
+        ParamStore::load(&file.params_file, &base).map_err(|e| CliError::Usage(e.to_string()))?;
+    let warning = loaded.warning.map(|w| w.to_string());
+    let mut settings = loaded.settings;
+    apply_overrides(&mut settings, &common.set)?;
+    if let Some(name) = &common.scheme {
+        let scheme = Scheme::from_name(name)
+            .ok_or_else(|| CliError::Usage(format!("unknown scheme {name:?}")))?;
+        settings.controller = settings.controller.with_scheme(scheme);
+    }
+    settings
+        .validate()
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    Ok((file, base, settings, warning))
+}
+
+/// Metrics of the tracked part of a flight (from tracking start, in its own time).
+pub fn tracking_metrics(
+    records: &[LogRecord],
+    settings: &Settings,
+    window: Option<(f64, f64)>,
+) -> Option<Metrics> {
+    let start = records.iter().position(|r| r.phase == "tracking")?;
+    let t0 = records[start].t;
+    let tracked: Vec<LogRecord> = records[start..]
+        .iter()
+        .filter(|r| r.phase == "tracking" || r.phase == "ending")
+        .map(|r| LogRecord {
+            t: r.t - t0,
+            ..r.clone()
+        })
+        .collect();
+    let opts = MetricOptions {
+        q: settings.controller.critic.q,
+        r: settings.controller.critic.r,
+        rms_window: window,
+        ..MetricOptions::default()
+    };
+    Some(compute(&tracked, opts))
+}
+
+fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) {
+    println!("== {label}");
+    println!(
+        "   phases: {}",
+        report
+            .phases
+            .iter()
+            .map(|(t, p, _)| format!("{p}@{t:.2}s"))
+            .collect::<Vec<_>>()
+            .join(" -> ")
+    );
+    if let Some((_, p, why)) = report.phases.last() {
+        println!("   final: {p} ({why})");
+    }
+    if let Some(m) = metrics {
+        let settle = |s: &[Option<f64>; 3]| {
+            s.iter()
+                .map(|v| v.map_or("never".into(), |t| format!("{t:.2}")))
+                .collect::<Vec<_>>()
+                .join("/")
+        };
+        println!(
+            "   tracking: RMS position {:.4} m, RMS velocity {:.4} m/s over {:.1} s",
+            m.rms_pos, m.rms_vel, m.duration
+        );
+        println!(
+            "   settle pos (s) {}, vel {}, disturbance {}",
+            settle(&m.settle_pos),
+            settle(&m.settle_vel),
+            settle(&m.settle_delta)
+        );
+        println!(
+            "   cost J = {:.3} (J_e {:.3}, J_v {:.3}), energy {:.1}",
+            m.j, m.j_e, m.j_v, m.energy
+        );
+    }
+    let l = &report.latency;
+    println!(
+        "   latency estimate -> setpoint: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} steps)",
+        l.p50_us, l.p99_us, l.max_us, l.count
+    );
+    let s = &report.counts.supervisor;
+    println!(
+        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost",
+        s.accepted,
+        s.non_finite,
+        s.implausible,
+        s.jumps,
+        s.time_backwards,
+        s.duplicates,
+        report.vehicle_link.frames_ok,
+        report.vehicle_link.bytes_skipped,
+        report.vehicle_link.bad_crc,
+        report.vehicle_link.sequence_lost
+    );
+}
+
+fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<(), CliError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+    }
+    sidecar.write_next_to(path)?;
+    let mut w = LogWriter::create(path)?;
+    for r in records {
+        w.write(r)?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
+fn unix_stamp() -> String {
+    crate::flightlog::sidecar::rfc3339(std::time::SystemTime::now()).replace([':', '.'], "-")
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::io("tokio runtime", e))
+}
+
+/// Runs `fxtrack fly`.
+pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
+    let (file, base, mut settings, warning) = settings(&args.common)?;
+    if let Some(w) = &warning {
+        tracing::warn!("parameter file: {w}");
+    }
+    if args.arm {
+        settings.flight.arm = true;
+    }
+    if let Some(end) = &args.end {
+        settings.flight.end_action = if end == "land" {
+            EndAction::Land
+        } else {
+            EndAction::Hold
+        };
+    }
+    let (trajectory, cfg_duration) = match &args.trajectory {
+        Some(spec) => Trajectory::from_spec(spec, &file.trajectory)?,
+        None => Trajectory::from_config(&file.trajectory)?,
+    };
+    let vehicle = args.connection.clone().unwrap_or(file.link.vehicle.clone());
+    let vehicle =
+        parse_endpoint(&vehicle, args.baud).map_err(|e| CliError::Usage(e.to_string()))?;
+    let gcs = match args.gcs.clone().or(file.link.gcs.clone()) {
+        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(|e| CliError::Usage(e.to_string()))?),
+        None => None,
+    };
+    let key = args.signing_key.clone().or(file.link.signing_key.clone());
+    let signing = match &key {
+        Some(path) => Some(
+            SigningConfig::from_key_file(path, 0).map_err(|e| CliError::Usage(e.to_string()))?,
+        ),
+        None => None,
+    };
+    let log_dir = args.common.log_dir.clone().unwrap_or(file.log.dir.clone());
+    let log_path = log_dir.join(format!("flight-{}.csv", unix_stamp()));
+    let store = ParamStore::load(&file.params_file, &base)
+        .map_err(|e| CliError::Usage(e.to_string()))?
+        .store;
+    let cfg = ServiceConfig {
+        vehicle,
+        gcs,
+        component_id: file.link.component_id,
+        signing: signing.clone(),
+        accept_unsigned_telemetry: file.link.accept_unsigned_telemetry,
+        pilot: PilotConfig {
+            settings,
+            trajectory,
+            duration: args.duration.or(cfg_duration),
+            component_id: file.link.component_id,
+            system_id: file.link.system_id,
+            require_signed: signing.is_some(),
+        },
+        linger: Duration::from_secs(3),
+        params_store: Some((store, base)),
+    };
+    let rt = runtime()?;
+    let (report, records) = rt.block_on(async {
+        let service = Service::open(cfg)
+            .await
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+        tracing::info!(
+            "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
+            service.vehicle_addr()
+        );
+        let mut records = Vec::new();
+        let shutdown = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        let report = service
+            .run(shutdown, |r| records.push(r))
+            .await
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+        Ok::<_, CliError>((report, records))
+    })?;
+    let mut sidecar = Sidecar::new(
+        Source::Fly,
+        Frame::Ned,
+        settings.controller.scheme().map_or("custom", |s| s.name()),
+        settings_json(&settings),
+    );
+    sidecar.extra = json!({ "report": report });
+    if let Some(w) = warning {
+        sidecar.notes.push(format!("parameter file: {w}"));
+    }
+    write_log(&log_path, &records, &sidecar)?;
+    let metrics = tracking_metrics(&records, &settings, None);
+    print_summary("fxtrack fly", &report, metrics.as_ref());
+    println!("   log: {}", log_path.display());
+    Ok(match report.phase.as_str() {
+        "done" => ExitCode::SUCCESS,
+        "released" => ExitCode::from(4),
+        _ => ExitCode::from(1),
+    })
+}
+
+/// One SITL flight of the demo.
+struct DemoFlight {
+    report: FlightReport,
+    records: Vec<LogRecord>,
+    settings: Settings,
+    log: PathBuf,
+}
+
+async fn demo_flight(
+    args: &DemoArgs,
+    settings: Settings,
+    label: &str,
+    python: &Path,
+) -> Result<DemoFlight, CliError> {
+    let dir = args.out.join(label);
+    std::fs::create_dir_all(&dir).map_err(|e| CliError::io(&dir, e))?;
+    // The stub runs in sitl/: hand it absolute paths.
+    let dir = std::path::absolute(&dir).map_err(|e| CliError::io(&dir, e))?;
+    let cfg = ServiceConfig {
+        vehicle: parse_endpoint("udpin:127.0.0.1:0", None)
+            .map_err(|e| CliError::Usage(e.to_string()))?,
+        gcs: None,
+        component_id: 191,
+        signing: None,
+        accept_unsigned_telemetry: false,
+        pilot: PilotConfig {
+            settings,
+            trajectory: Trajectory::Paper,
+            duration: Some(20.0),
+            component_id: 191,
+            system_id: 0,
+            require_signed: false,
+        },
+        linger: Duration::from_secs(2),
+        params_store: None,
+    };
+    let service = Service::open(cfg)
+        .await
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let port = service
+        .vehicle_addr()
+        .map(|a| a.port())
+        .ok_or_else(|| CliError::Usage("no local port".into()))?;
+    let truth = dir.join("truth.csv");
+    let mut stub_args: Vec<String> = [
+        "--autopilot",
+        &args.autopilot,
+        "--model",
+        &args.model,
+        "--disturbance",
+        "paper",
+        "--lockstep",
+        "--lockstep-timeout",
+        "0.05",
+        "--duration",
+        "26",
+        // Once fxtrack hands over to Hold the stub runs free: fast, so the demo does not wait.
+        "--speed",
+        "10",
+        "--gcs",
+        "none",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    stub_args.extend([
+        "--connection".into(),
+        format!("udpout:127.0.0.1:{port}"),
+        "--truth".into(),
+        truth.display().to_string(),
+    ]);
+    stub_args.extend([
+        "--events".into(),
+        dir.join("events.jsonl").display().to_string(),
+    ]);
+    if args.autopilot == "ardupilot" {
+        stub_args.extend(["--start".into(), "landed:0,0".into()]);
+    }
+    let stub = Stub::spawn(&project_root(), python, &stub_args)
+        .await
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let mut records = Vec::new();
+    let report = service
+        .run(tokio::time::sleep(Duration::from_secs(120)), |r| {
+            records.push(r)
+        })
+        .await
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let exit = stub
+        .wait()
+        .await
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    if exit.code != Some(0) {
+        return Err(CliError::Usage(format!(
+            "the SITL stub exited with {:?}",
+            exit.code
+        )));
+    }
+    let rows = read_truth(&truth)?;
+    merge_truth(&mut records, &rows);
+    let log = dir.join("flight.csv");
+    let mut sidecar = Sidecar::new(Source::Demo, Frame::Ned, label, settings_json(&settings));
+    sidecar.extra = json!({ "report": report, "stub": exit.summary });
+    write_log(&log, &records, &sidecar)?;
+    Ok(DemoFlight {
+        report,
+        records,
+        settings,
+        log,
+    })
+}
+
+/// Runs `fxtrack demo`.
+pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
+    let (_, _, mut settings, _) = settings(&args.common)?;
+    if args.autopilot == "ardupilot" {
+        settings.flight.arm = true;
+    }
+    let python = ensure_python(&project_root()).map_err(|e| CliError::Usage(e.to_string()))?;
+    let rt = runtime()?;
+    println!(
+        "fxtrack demo: PX4-flavour SITL stub ({}), lockstep, paper disturbance, paper trajectory for 20 s",
+        args.model
+    );
+    let mut progress =
+        crate::report::progress::Progress::new("demo", if args.no_compare { 1.0 } else { 2.0 });
+    let main_label = settings
+        .controller
+        .scheme()
+        .map_or("custom", |s| s.name())
+        .to_string();
+    let main = rt.block_on(demo_flight(args, settings, &main_label, &python))?;
+    progress.set(1.0);
+    let mut flights = vec![(main_label.clone(), main)];
+    if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
+        let pid_settings = Settings {
+            controller: settings.controller.with_scheme(Scheme::Pid),
+            ..settings
+        };
+        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python))?;
+        flights.push(("pid".to_string(), pid));
+        progress.set(2.0);
+    }
+    progress.finish();
+    let mut logs = Vec::new();
+    for (label, f) in &flights {
+        let metrics = tracking_metrics(&f.records, &f.settings, Some((6.0, 20.0)));
+        print_summary(
+            &format!("{label} (RMS over 6-20 s of tracking)"),
+            &f.report,
+            metrics.as_ref(),
+        );
+        println!("   log: {}", f.log.display());
+        let t0 = f
+            .records
+            .iter()
+            .find(|r| r.phase == "tracking")
+            .map_or(0.0, |r| r.t);
+        let tracked: Vec<LogRecord> = f
+            .records
+            .iter()
+            .filter(|r| r.phase == "tracking" || r.phase == "ending")
+            .map(|r| LogRecord {
+                t: r.t - t0,
+                ..r.clone()
+            })
+            .collect();
+        logs.push((label.clone(), None, tracked));
+    }
+    let opts = crate::report::ReportOptions {
+        title: "fxtrack demo flight (SITL, paper trajectory and disturbance)".into(),
+        ..Default::default()
+    };
+    let report_dir = args.out.join("report");
+    let summary = crate::report::render_report(&logs, &report_dir, &opts)?;
+    println!(
+        "report: {} figures, {}",
+        summary.figures.len(),
+        report_dir.join("index.html").display()
+    );
+    let ok = flights[0].1.report.succeeded();
+    if !ok {
+        eprintln!(
+            "fxtrack demo: the flight did not complete (final phase {})",
+            flights[0].1.report.phase
+        );
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
