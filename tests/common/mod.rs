@@ -10,7 +10,9 @@ use std::time::Duration;
 
 use fxtrack::flightlog::{LogRecord, TruthRow, merge_truth, read_truth};
 use fxtrack::link::parse_endpoint;
+use fxtrack::link::signing::SigningConfig;
 use fxtrack::params::Settings;
+use fxtrack::params::store::ParamStore;
 use fxtrack::pilot::PilotConfig;
 use fxtrack::service::{FlightReport, Service, ServiceConfig};
 use fxtrack::sitl::{Stub, StubExit, ensure_python, project_root};
@@ -55,6 +57,32 @@ pub struct Flight {
     pub wall_limit: f64,
     /// The stub's pace when it runs free (before and after fxtrack streams).
     pub speed: f64,
+    /// fxtrack's own ground-station link (e.g. `udpin:127.0.0.1:0`), if any.
+    pub fxtrack_gcs: Option<String>,
+    /// Give the stub a ground-station port (`udpin:127.0.0.1:0`) forwarding to fxtrack.
+    pub stub_gcs: bool,
+    /// Persist parameter changes to this file (loaded at start).
+    pub params_file: Option<PathBuf>,
+    /// MAVLink 2 signing key file for fxtrack (and `require_signed`).
+    pub signing_key: Option<PathBuf>,
+    /// With signing, act on unsigned vehicle telemetry.
+    pub accept_unsigned_telemetry: bool,
+    /// Started once both sides are up, with the ports; runs beside the flight (a ground
+    /// station client, a traffic generator...). Its result is returned in the outcome.
+    pub client: Option<Box<dyn FnOnce(Ports) -> std::thread::JoinHandle<serde_json::Value> + Send>>,
+}
+
+/// The ports a client can talk to.
+#[derive(Debug, Clone, Copy)]
+pub struct Ports {
+    /// fxtrack's vehicle link (UDP).
+    pub fxtrack_vehicle: u16,
+    /// fxtrack's own ground-station link, if configured.
+    pub fxtrack_gcs: Option<u16>,
+    /// The stub's ground-station port, if configured.
+    pub stub_gcs: Option<u16>,
+    /// The stub's offboard link port.
+    pub stub_link: Option<u16>,
 }
 
 impl Flight {
@@ -74,6 +102,12 @@ impl Flight {
             stub_duration,
             wall_limit: 60.0,
             speed: 5.0,
+            fxtrack_gcs: None,
+            stub_gcs: false,
+            params_file: None,
+            signing_key: None,
+            accept_unsigned_telemetry: false,
+            client: None,
         }
     }
 
@@ -96,6 +130,8 @@ pub struct Outcome {
     pub events: Vec<serde_json::Value>,
     /// The stub's exit.
     pub stub: StubExit,
+    /// The client's result, if a client ran.
+    pub client: Option<serde_json::Value>,
     /// Scratch directory.
     pub dir: PathBuf,
 }
@@ -137,7 +173,7 @@ impl Outcome {
 }
 
 /// Runs one flight: fxtrack's service on an ephemeral port, the stub in lockstep.
-pub fn fly(flight: Flight) -> Outcome {
+pub fn fly(mut flight: Flight) -> Outcome {
     let python = python().to_path_buf();
     let dir = scratch(&flight.name);
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -146,22 +182,40 @@ pub fn fly(flight: Flight) -> Outcome {
         .build()
         .expect("runtime");
     rt.block_on(async move {
+        let signing = flight
+            .signing_key
+            .as_ref()
+            .map(|k| SigningConfig::from_key_file(k, 0).expect("signing key"));
+        let (settings, params_store) = match &flight.params_file {
+            Some(path) => {
+                let base = flight.settings;
+                let loaded = ParamStore::load(path, &base).expect("params file");
+                if let Some(w) = &loaded.warning {
+                    println!("params file warning: {w}");
+                }
+                (loaded.settings, Some((loaded.store, base)))
+            }
+            None => (flight.settings, None),
+        };
         let cfg = ServiceConfig {
             vehicle: parse_endpoint("udpin:127.0.0.1:0", None).expect("endpoint"),
-            gcs: None,
+            gcs: flight
+                .fxtrack_gcs
+                .as_deref()
+                .map(|g| parse_endpoint(g, None).expect("gcs endpoint")),
             component_id: 191,
-            signing: None,
-            accept_unsigned_telemetry: false,
+            signing: signing.clone(),
+            accept_unsigned_telemetry: flight.accept_unsigned_telemetry,
             pilot: PilotConfig {
-                settings: flight.settings,
+                settings,
                 trajectory: flight.trajectory.clone(),
                 duration: flight.duration,
                 component_id: 191,
                 system_id: 0,
-                require_signed: false,
+                require_signed: signing.is_some(),
             },
             linger: Duration::from_secs(2),
-            params_store: None,
+            params_store,
         };
         let service = Service::open(cfg).await.expect("service");
         let port = service.vehicle_addr().expect("bound").port();
@@ -171,7 +225,11 @@ pub fn fly(flight: Flight) -> Outcome {
             "--connection".into(),
             format!("udpout:127.0.0.1:{port}"),
             "--gcs".into(),
-            "none".into(),
+            if flight.stub_gcs {
+                "udpin:127.0.0.1:0".into()
+            } else {
+                "none".into()
+            },
             "--lockstep".into(),
             // Shorter than fxtrack's 0.2 s staleness limit: when fxtrack rightly does not
             // answer an estimate (it rejected it), the simulator moves on before that limit,
@@ -188,9 +246,17 @@ pub fn fly(flight: Flight) -> Outcome {
             events_path.display().to_string(),
         ];
         args.extend(flight.stub_args.iter().cloned());
+        let fxtrack_gcs = service.gcs_addr().map(|a| a.port());
         let stub = Stub::spawn(&project_root(), &python, &args)
             .await
             .expect("stub starts");
+        let ports = Ports {
+            fxtrack_vehicle: port,
+            fxtrack_gcs,
+            stub_gcs: stub.ready.gcs_port,
+            stub_link: stub.ready.link_port,
+        };
+        let client = flight.client.take().map(|start| start(ports));
         let mut records = Vec::new();
         let limit = tokio::time::sleep(Duration::from_secs_f64(flight.wall_limit));
         let report = service
@@ -209,12 +275,14 @@ pub fn fly(flight: Flight) -> Outcome {
             .filter(|l| !l.trim().is_empty())
             .map(|l| serde_json::from_str(l).expect("event json"))
             .collect();
+        let client = client.map(|h| h.join().expect("client thread"));
         Outcome {
             report,
             records,
             truth,
             events,
             stub,
+            client,
             dir,
         }
     })
