@@ -12,7 +12,7 @@
 
 use super::config::{ConfigError, ControllerConfig, LawKind};
 use super::feedforward::{drift, error, feedforward, up};
-use super::learner::{AnyLearner, BuildError, LearnError};
+use super::learner::{AnyLearner, BuildError, LearnError, PendingUpdate};
 use super::limits::Limiter;
 use super::observer::{DisturbanceObserver, Observer};
 use super::pid::Pid;
@@ -249,61 +249,60 @@ impl Controller {
             });
         }
         let cfg = &self.cfg;
-        let mut next = self.state.clone();
         let e = error(x, r);
         let f0_v = drift(&cfg.model, x);
         let up = up(&cfg.model);
 
-        let (u_raw, mut out) = match &mut next.law {
+        // Every part computes its next state without touching the current one; the step
+        // commits them together at the end, so an error leaves the controller as it was.
+        // The critic's filter matrix (the large part) is never copied: the learner proposes
+        // a small update and advances M in place on commit.
+        let mut limiter = self.state.limiter.clone();
+        let (u_raw, mut out, mut next) = match &self.state.law {
             Law::Adp { observer, learner } => {
+                let mut observer = observer.clone();
                 let obs = observer.update(&e, dt, input.engagement, &cfg.observer);
-                let learn = learner.step(&e, dt, input.engagement, cfg)?;
+                let (learn, pending) = learner.propose(&e, dt, input.engagement, cfg)?;
                 let delta_hat = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
                 let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
                 let u_q = learn.v_q - delta_hat;
-                let u = u_f + u_q;
-                (
-                    u,
-                    partial_output(
-                        e,
-                        delta_hat,
-                        obs.lambda1,
-                        obs.lambda2,
-                        u_f,
-                        u_q,
-                        learn.v_q,
-                        learn.w,
-                        learn.value,
-                    ),
-                )
+                let out = partial_output(
+                    e,
+                    delta_hat,
+                    obs.lambda1,
+                    obs.lambda2,
+                    u_f,
+                    u_q,
+                    learn.v_q,
+                    learn.w,
+                    learn.value,
+                );
+                (u_f + u_q, out, NextLaw::Adp { observer, pending })
             }
             Law::Pid(pid) => {
+                let mut pid = pid.clone();
                 let a = pid.step(x, r, dt, input.engagement, &cfg.pid);
                 let u = a - f0_v;
                 let zero6 = Vec6::zeros();
-                (
+                let out = partial_output(
+                    e,
+                    Vec3::zeros(),
+                    zero6,
+                    zero6,
                     u,
-                    partial_output(
-                        e,
-                        Vec3::zeros(),
-                        zero6,
-                        zero6,
-                        u,
-                        Vec3::zeros(),
-                        Vec3::zeros(),
-                        Weights::default(),
-                        0.0,
-                    ),
-                )
+                    Vec3::zeros(),
+                    Vec3::zeros(),
+                    Weights::default(),
+                    0.0,
+                );
+                (u, out, NextLaw::Pid(pid))
             }
         };
 
         // Limits act on the kinematic acceleration u + f0_v.
-        let (a, limited) =
-            next.limiter
-                .apply(u_raw + f0_v, &up, cfg.model.gravity, dt, &cfg.limits);
+        let (a, limited) = limiter.apply(u_raw + f0_v, &up, cfg.model.gravity, dt, &cfg.limits);
         let u = a - f0_v;
-        if let Law::Pid(pid) = &mut next.law
+        if let NextLaw::Pid(pid) = &mut next
             && limited
         {
             pid.limited(&(u_raw - u));
@@ -328,7 +327,7 @@ impl Controller {
         }
 
         // The observer propagates with the command actually applied.
-        if let Law::Adp { observer, .. } = &mut next.law {
+        if let NextLaw::Adp { observer, .. } = &mut next {
             let known = Vec6::new(
                 e[3],
                 e[4],
@@ -345,25 +344,55 @@ impl Controller {
         let rate_v: f64 = (0..3)
             .map(|i| cfg.critic.r[i] * out.v_q[i] * out.v_q[i])
             .sum();
-        if input.engagement == Engagement::Engaged {
-            if let Some((ce, cv)) = next.last_rate {
-                next.cost_e += ce * dt;
-                next.cost_v += cv * dt;
+        let (mut cost_e, mut cost_v) = (self.state.cost_e, self.state.cost_v);
+        let last_rate = if input.engagement == Engagement::Engaged {
+            if let Some((ce, cv)) = self.state.last_rate {
+                cost_e += ce * dt;
+                cost_v += cv * dt;
             }
-            next.last_rate = Some((rate_e, rate_v));
+            Some((rate_e, rate_v))
         } else {
-            next.last_rate = None;
+            None
+        };
+
+        // Commit.
+        match (&mut self.state.law, next) {
+            (
+                Law::Adp { observer, learner },
+                NextLaw::Adp {
+                    observer: o,
+                    pending,
+                },
+            ) => {
+                *observer = o;
+                learner.commit(&pending);
+            }
+            (Law::Pid(p), NextLaw::Pid(n)) => *p = n,
+            // `next` was built from `self.state.law` above: the variants always match.
+            _ => {}
         }
+        self.state.limiter = limiter;
+        self.state.cost_e = cost_e;
+        self.state.cost_v = cost_v;
+        self.state.last_rate = last_rate;
 
         out.u = u;
         out.u_unlimited = u_raw;
         out.limited = limited;
-        out.cost_e = next.cost_e;
-        out.cost_v = next.cost_v;
-        out.cost = next.cost_e + next.cost_v;
-        self.state = next;
+        out.cost_e = cost_e;
+        out.cost_v = cost_v;
+        out.cost = cost_e + cost_v;
         Ok(out)
     }
+}
+
+/// The next state of the law, computed by a step and committed at its end.
+enum NextLaw {
+    Adp {
+        observer: Observer,
+        pending: PendingUpdate,
+    },
+    Pid(Pid),
 }
 
 #[allow(clippy::too_many_arguments)]

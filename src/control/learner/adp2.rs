@@ -28,7 +28,16 @@ impl<const P: usize> ActorCritic<P> {
     }
 }
 
+/// A proposed actor-critic update.
+#[derive(Debug, Clone, Copy)]
+pub struct ActorCriticUpdate<const P: usize> {
+    critic: SVector<f64, P>,
+    actor: SVector<f64, P>,
+}
+
 impl<const P: usize> LearningLaw<P> for ActorCritic<P> {
+    type Update = ActorCriticUpdate<P>;
+
     fn policy_weights(&self) -> &SVector<f64, P> {
         &self.actor
     }
@@ -37,22 +46,31 @@ impl<const P: usize> LearningLaw<P> for ActorCritic<P> {
         &self.critic
     }
 
-    fn learn(
-        &mut self,
+    fn updated_weights(update: &Self::Update) -> (&SVector<f64, P>, &SVector<f64, P>) {
+        (&update.actor, &update.critic)
+    }
+
+    fn propose(
+        &self,
         phi: &SVector<f64, P>,
         psi: f64,
         _e2: f64,
         dt: f64,
         g: &CriticGains,
-    ) -> Result<(), LearnError> {
+    ) -> Result<Self::Update, LearnError> {
         let pp = phi.norm_squared();
         let s = dt * g.adp2_yc / ((1.0 + pp) * (1.0 + pp));
         // (I + s Phi Phi') Wc+ = Wc - s Phi Psi
         let rhs = self.critic - phi * (s * psi);
-        let critic = rhs - phi * (s * phi.dot(&rhs) / (1.0 + s * pp));
+        let critic =
+            (rhs - phi * (s * phi.dot(&rhs) / (1.0 + s * pp))).map(|w| w.clamp(-g.w_max, g.w_max));
         let ya = dt * g.adp2_ya;
-        self.critic = critic.map(|w| w.clamp(-g.w_max, g.w_max));
-        self.actor = (self.actor + self.critic * ya) / (1.0 + ya);
-        Ok(())
+        let actor = (self.actor + critic * ya) / (1.0 + ya);
+        Ok(ActorCriticUpdate { critic, actor })
+    }
+
+    fn commit(&mut self, u: &Self::Update) {
+        self.critic = u.critic;
+        self.actor = u.actor;
     }
 }

@@ -39,7 +39,93 @@ impl<const P: usize> FilteredCritic<P> {
     }
 }
 
+/// A proposed critic update (see [`LearningLaw::propose`]): the new weights and `N`, and
+/// what `M` needs to advance, so `M` itself is never copied.
+#[derive(Debug, Clone, Copy)]
+pub struct FilteredUpdate<const P: usize> {
+    w: SVector<f64, P>,
+    n: SVector<f64, P>,
+    phi: SVector<f64, P>,
+    decay: f64,
+    input: f64,
+}
+
+/// Dot product with four accumulators (independent chains the CPU can overlap).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let chunks = n / 4;
+    for k in 0..chunks {
+        for (lane, acc) in acc.iter_mut().enumerate() {
+            *acc += a[4 * k + lane] * b[4 * k + lane];
+        }
+    }
+    let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for k in 4 * chunks..n {
+        sum += a[k] * b[k];
+    }
+    sum
+}
+
+/// Solves `(I + h (decay M + input phi phi')) w = b` by Cholesky on a stack copy of the lower
+/// triangle; `None` if the matrix is not positive definite (only with non-finite inputs).
+fn solve_shifted<const P: usize>(
+    m: &SMatrix<f64, P, P>,
+    decay: f64,
+    input: f64,
+    phi: &SVector<f64, P>,
+    h: f64,
+    b: &SVector<f64, P>,
+) -> Option<SVector<f64, P>> {
+    // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
+    // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
+    let ms = m.as_slice();
+    let mut l: [[f64; P]; P] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            if j > i {
+                0.0
+            } else {
+                let v = decay * ms[i * P + j] + input * phi[i] * phi[j];
+                h * v + if i == j { 1.0 } else { 0.0 }
+            }
+        })
+    });
+    for j in 0..P {
+        let (top, bottom) = l.split_at_mut(j + 1);
+        let lj = &mut top[j];
+        let d = lj[j] - dot(&lj[..j], &lj[..j]);
+        if !(d > 0.0 && d.is_finite()) {
+            return None;
+        }
+        let d = d.sqrt();
+        lj[j] = d;
+        let inv = 1.0 / d;
+        let lj = &top[j];
+        for li in bottom.iter_mut() {
+            li[j] = (li[j] - dot(&li[..j], &lj[..j])) * inv;
+        }
+    }
+    // L y = b, then L' w = y.
+    let mut y = [0.0f64; P];
+    for i in 0..P {
+        y[i] = (b[i] - dot(&l[i][..i], &y[..i])) / l[i][i];
+    }
+    let mut w = SVector::<f64, P>::zeros();
+    for i in (0..P).rev() {
+        let mut s = y[i];
+        for k in i + 1..P {
+            s -= l[k][i] * w[k];
+        }
+        w[i] = s / l[i][i];
+    }
+    Some(w)
+}
+
 impl<const P: usize> LearningLaw<P> for FilteredCritic<P> {
+    type Update = FilteredUpdate<P>;
+
     fn policy_weights(&self) -> &SVector<f64, P> {
         &self.w
     }
@@ -48,31 +134,69 @@ impl<const P: usize> LearningLaw<P> for FilteredCritic<P> {
         &self.w
     }
 
-    fn learn(
-        &mut self,
+    fn updated_weights(update: &Self::Update) -> (&SVector<f64, P>, &SVector<f64, P>) {
+        (&update.w, &update.w)
+    }
+
+    fn propose(
+        &self,
         phi: &SVector<f64, P>,
         psi: f64,
         e2: f64,
         dt: f64,
         g: &CriticGains,
-    ) -> Result<(), LearnError> {
+    ) -> Result<Self::Update, LearnError> {
         let decay = (-g.c * dt).exp();
         let input = (1.0 - decay) / g.c;
-        // M is kept exactly symmetric: the outer product is symmetric entry by entry.
-        self.m = self.m * decay + (phi * phi.transpose()) * input;
-        self.n = self.n * decay + phi * (psi * input);
+        let n = self.n * decay + phi * (psi * input);
         let rate = match g.learner {
             LearnerKind::Vlr => g.y0 * (-e2 / (g.delta * g.delta)).exp(),
             _ => g.y0,
         };
         let h = dt * rate;
-        let mut system = self.m * h;
-        for i in 0..P {
-            system[(i, i)] += 1.0;
+        let rhs = self.w - n * h;
+        let w = solve_shifted(&self.m, decay, input, phi, h, &rhs).ok_or(LearnError::Singular)?;
+        Ok(FilteredUpdate {
+            w: w.map(|w| w.clamp(-g.w_max, g.w_max)),
+            n,
+            phi: *phi,
+            decay,
+            input,
+        })
+    }
+
+    fn commit(&mut self, u: &Self::Update) {
+        // M advances in place (it is the large part of the state); the outer product keeps
+        // it exactly symmetric entry by entry.
+        let m = self.m.as_mut_slice();
+        for j in 0..P {
+            let pj = u.phi[j] * u.input;
+            for i in 0..P {
+                let k = j * P + i;
+                m[k] = u.decay * m[k] + u.phi[i] * pj;
+            }
         }
-        let rhs = self.w - self.n * h;
-        let chol = system.cholesky().ok_or(LearnError::Singular)?;
-        self.w = chol.solve(&rhs).map(|w| w.clamp(-g.w_max, g.w_max));
-        Ok(())
+        self.n = u.n;
+        self.w = u.w;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cholesky_solve_matches_nalgebra() {
+        let m = SMatrix::<f64, 5, 5>::from_fn(|i, j| 1.0 / (1.0 + i as f64 + j as f64));
+        let phi = SVector::<f64, 5>::new(0.3, -1.0, 0.5, 2.0, -0.1);
+        let b = SVector::<f64, 5>::new(1.0, 2.0, 3.0, 4.0, 5.0);
+        let (decay, input, h) = (0.98, 0.02, 3.0);
+        let mut a = (m * decay + phi * phi.transpose() * input) * h;
+        for i in 0..5 {
+            a[(i, i)] += 1.0;
+        }
+        let want = a.cholesky().expect("spd").solve(&b);
+        let got = solve_shifted(&m, decay, input, &phi, h, &b).expect("spd");
+        assert!((got - want).norm() < 1e-12, "{got} vs {want}");
     }
 }

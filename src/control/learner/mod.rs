@@ -9,8 +9,8 @@
 mod adp2;
 mod critic;
 
-pub use adp2::ActorCritic;
-pub use critic::FilteredCritic;
+pub use adp2::{ActorCritic, ActorCriticUpdate};
+pub use critic::{FilteredCritic, FilteredUpdate};
 
 use nalgebra::{SMatrix, SVector};
 
@@ -28,20 +28,30 @@ pub enum LearnError {
 }
 
 /// A weight-update law over `P` basis functions.
+///
+/// Updates are transactional: [`propose`](Self::propose) computes one without touching the
+/// law, [`commit`](Self::commit) applies it. The controller commits only when the whole step
+/// succeeded, without ever copying the law's state.
 pub trait LearningLaw<const P: usize>: Clone + std::fmt::Debug {
+    /// A computed, not yet applied update (small: no matrices).
+    type Update: Copy + std::fmt::Debug;
     /// The weights that drive the policy.
     fn policy_weights(&self) -> &SVector<f64, P>;
     /// The critic's weights (the value function `V^ = W' sigma`).
     fn critic_weights(&self) -> &SVector<f64, P>;
+    /// The (policy, critic) weights an update would leave.
+    fn updated_weights(update: &Self::Update) -> (&SVector<f64, P>, &SVector<f64, P>);
     /// One update with regressor `phi`, target `psi`, error norm squared `e2`, over `dt`.
-    fn learn(
-        &mut self,
+    fn propose(
+        &self,
         phi: &SVector<f64, P>,
         psi: f64,
         e2: f64,
         dt: f64,
         gains: &CriticGains,
-    ) -> Result<(), LearnError>;
+    ) -> Result<Self::Update, LearnError>;
+    /// Applies an update computed by `propose` on this state.
+    fn commit(&mut self, update: &Self::Update);
 }
 
 /// The result of a learner step.
@@ -100,30 +110,58 @@ fn weights_of<const P: usize>(w: &SVector<f64, P>) -> Weights {
 }
 
 impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
-    /// One learner step at error `e`.
-    pub fn step(
-        &mut self,
+    /// One learner step at error `e`: the step's signals and the update to commit (`None`
+    /// while frozen).
+    pub fn propose(
+        &self,
         e: &Vec6,
         dt: f64,
         engagement: Engagement,
         cfg: &ControllerConfig,
-    ) -> Result<LearnStep, LearnError> {
+    ) -> Result<(LearnStep, Option<L::Update>), LearnError> {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
         let (sigma, grad) = self.basis.eval(e);
-        if engagement == Engagement::Engaged {
+        let update = if engagement == Engagement::Engaged {
             let v_q = policy(&grad, self.law.policy_weights(), &c.r);
             let e_dot = model_derivative(e, &v_q, ff.structure, &ff.kp, &ff.kv);
             let phi = grad * e_dot;
             let psi = e.component_mul(e).dot(&c.q) + v_q.component_mul(&v_q).dot(&c.r);
-            self.law.learn(&phi, psi, e.norm_squared(), dt, c)?;
-        }
-        Ok(LearnStep {
-            v_q: policy(&grad, self.law.policy_weights(), &c.r),
-            w: weights_of(self.law.critic_weights()),
-            value: self.law.critic_weights().dot(&sigma),
-        })
+            Some(self.law.propose(&phi, psi, e.norm_squared(), dt, c)?)
+        } else {
+            None
+        };
+        let (policy_w, critic_w) = match &update {
+            Some(u) => L::updated_weights(u),
+            None => (self.law.policy_weights(), self.law.critic_weights()),
+        };
+        let step = LearnStep {
+            v_q: policy(&grad, policy_w, &c.r),
+            w: weights_of(critic_w),
+            value: critic_w.dot(&sigma),
+        };
+        Ok((step, update))
     }
+
+    /// Applies an update from [`propose`](Self::propose).
+    pub fn commit(&mut self, update: &L::Update) {
+        self.law.commit(update);
+    }
+}
+
+/// A learner update waiting for the controller to commit it.
+#[derive(Debug, Clone, Copy)]
+pub enum PendingUpdate {
+    /// Nothing to apply (no learner, or frozen).
+    None,
+    /// For [`AnyLearner::GaussianCritic`].
+    GaussianCritic(FilteredUpdate<15>),
+    /// For [`AnyLearner::GaussianActorCritic`].
+    GaussianActorCritic(ActorCriticUpdate<15>),
+    /// For [`AnyLearner::QuadraticCritic`].
+    QuadraticCritic(FilteredUpdate<21>),
+    /// For [`AnyLearner::QuadraticActorCritic`].
+    QuadraticActorCritic(ActorCriticUpdate<21>),
 }
 
 /// The learner selected by the configuration (static dispatch, no allocation).
@@ -197,7 +235,65 @@ impl AnyLearner {
         })
     }
 
-    /// One step; `LearnerKind::None` returns `v_q = 0`.
+    /// Proposes one step; `LearnerKind::None` returns `v_q = 0`. Nothing changes until
+    /// [`commit`](Self::commit).
+    pub fn propose(
+        &self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+    ) -> Result<(LearnStep, PendingUpdate), LearnError> {
+        fn wrap<U>(
+            r: (LearnStep, Option<U>),
+            f: impl FnOnce(U) -> PendingUpdate,
+        ) -> (LearnStep, PendingUpdate) {
+            (r.0, r.1.map_or(PendingUpdate::None, f))
+        }
+        Ok(match self {
+            AnyLearner::None => (
+                LearnStep {
+                    v_q: Vec3::zeros(),
+                    w: Weights::default(),
+                    value: 0.0,
+                },
+                PendingUpdate::None,
+            ),
+            AnyLearner::GaussianCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::GaussianCritic,
+            ),
+            AnyLearner::GaussianActorCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::GaussianActorCritic,
+            ),
+            AnyLearner::QuadraticCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::QuadraticCritic,
+            ),
+            AnyLearner::QuadraticActorCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::QuadraticActorCritic,
+            ),
+        })
+    }
+
+    /// Applies a proposed update (a mismatched one, impossible by construction, is ignored).
+    pub fn commit(&mut self, update: &PendingUpdate) {
+        match (self, update) {
+            (AnyLearner::GaussianCritic(l), PendingUpdate::GaussianCritic(u)) => l.commit(u),
+            (AnyLearner::GaussianActorCritic(l), PendingUpdate::GaussianActorCritic(u)) => {
+                l.commit(u)
+            }
+            (AnyLearner::QuadraticCritic(l), PendingUpdate::QuadraticCritic(u)) => l.commit(u),
+            (AnyLearner::QuadraticActorCritic(l), PendingUpdate::QuadraticActorCritic(u)) => {
+                l.commit(u)
+            }
+            _ => {}
+        }
+    }
+
+    /// One step, applied at once (for callers that do not need the transaction).
     pub fn step(
         &mut self,
         e: &Vec6,
@@ -205,17 +301,9 @@ impl AnyLearner {
         engagement: Engagement,
         cfg: &ControllerConfig,
     ) -> Result<LearnStep, LearnError> {
-        match self {
-            AnyLearner::None => Ok(LearnStep {
-                v_q: Vec3::zeros(),
-                w: Weights::default(),
-                value: 0.0,
-            }),
-            AnyLearner::GaussianCritic(l) => l.step(e, dt, engagement, cfg),
-            AnyLearner::GaussianActorCritic(l) => l.step(e, dt, engagement, cfg),
-            AnyLearner::QuadraticCritic(l) => l.step(e, dt, engagement, cfg),
-            AnyLearner::QuadraticActorCritic(l) => l.step(e, dt, engagement, cfg),
-        }
+        let (step, update) = self.propose(e, dt, engagement, cfg)?;
+        self.commit(&update);
+        Ok(step)
     }
 
     /// Largest entry of the filter matrix `M` and vector `N` (0 for laws without them), to

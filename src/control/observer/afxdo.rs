@@ -14,7 +14,8 @@
 //! Spec choices: `r = 1`, the exponent of the `Delta^` law switches on `|e~|`, both
 //! lambdas start at 0 and are per channel, `Delta^(0) = dhat0` (0 in the paper),
 //! `e^(0) = e(0)`. Hardening (off in the paper preset): the discontinuous `sign(e~)` inside
-//! `h~` (and so in the `lambda1 h~` and `Delta^` terms) becomes `sat(e~ / eps)`; the
+//! `h~` (and so in the `lambda1 h~` and `Delta^` terms) becomes `sat(e~ / eps_dt)` with
+//! `eps_dt = eps (dt / 0.02)^2` (see [`boundary_layer`]); the
 //! `k1 |e~|^chi sign(e~)` term is continuous already (`chi > 0`) and keeps its exact sign.
 //! The lambdas are bounded by `lambda_max`, and nothing adapts while frozen.
 //!
@@ -40,6 +41,21 @@ pub struct Afxdo {
     known: Vec6,
 }
 
+/// Reference step of the boundary layer `eps`: the configured width applies at 50 Hz.
+pub const EPS_REFERENCE_DT: f64 = 0.02;
+
+/// The boundary-layer width for a step of `dt`: `eps (dt / 0.02)^2`.
+///
+/// The layer is there to absorb the discrete chattering of `e~`, whose amplitude a
+/// sign-driven integrator sets at about `(k2 + lambda2) dt^2`; a fixed width would be too
+/// thin at 30 Hz and, worse, a wide linear zone at 250 Hz and above, where it makes the
+/// estimate sluggish (measured: 0.23 m/s^2 RMS error at 250 Hz with a fixed 0.003 against
+/// 0.04 with the exact sign). Scaling with `dt^2` keeps it matched to the chatter.
+pub fn boundary_layer(eps: f64, dt: f64) -> f64 {
+    let r = dt / EPS_REFERENCE_DT;
+    eps * r * r
+}
+
 /// The switching exponent `chi(s)`.
 #[inline]
 pub(crate) fn chi(abs_s: f64, alpha: f64, beta: f64) -> f64 {
@@ -57,7 +73,7 @@ pub(crate) fn chi(abs_s: f64, alpha: f64, beta: f64) -> f64 {
 fn pow_abs(abs_s: f64, p: f64) -> f64 {
     if p == 2.0 {
         abs_s * abs_s
-    } else if p == 1.0 {
+    } else if p == 1.0 || abs_s == 1.0 {
         abs_s
     } else if abs_s == 0.0 {
         0.0
@@ -114,12 +130,13 @@ impl DisturbanceObserver for Afxdo {
             return self.output();
         }
         let lambda_cap = g.lambda_max.unwrap_or(f64::INFINITY);
+        let eps = boundary_layer(g.eps, dt);
         let gain_exp = 1.0 - 2.0 * g.beta;
         for i in 0..6 {
             // Propagate e^ over [t_{k-1}, t_k] with the derivative at t_{k-1}.
             let prev = self.e_tilde[i];
             let prev_abs = prev.abs();
-            let prev_sign = smooth_sign(prev, g.eps);
+            let prev_sign = smooth_sign(prev, eps);
             let prev_h = g.r * prev_sign;
             // Numerical guard: an explicit step of `k1 |e~|^chi` that would overshoot e~ by
             // more than its own size diverges (dt k1 |e~|^(alpha-1) > 2 for a large error)
@@ -137,7 +154,7 @@ impl DisturbanceObserver for Afxdo {
             // Correct Delta^ and the gains with the newest error.
             let et = e[i] - self.e_hat[i];
             let abs_et = et.abs();
-            let sign = smooth_sign(et, g.eps);
+            let sign = smooth_sign(et, eps);
             let h = g.r * sign;
             let abs_h = h.abs();
             let chi_e = self.exponent(abs_et, g);
