@@ -16,13 +16,16 @@ until the vehicle's heartbeat shows OFFBOARD; learn while in OFFBOARD; if the he
 shows another mode after OFFBOARD, stop sending setpoints for good. Own HEARTBEAT at 1 Hz
 (type 18, autopilot 8). ``dt`` comes from the estimates' time_boot_ms.
 
-pymavlink's ``udpin`` writes every message to every address that ever sent it a datagram;
-this loop sends to the locked vehicle address only. ``--reply-to-all`` keeps pymavlink's
-behaviour (``conn.mav.send``) to show what a naive loop does under foreign traffic.
+pymavlink's ``udpin`` neither says who sent a message nor sends to one peer: it writes
+every message to every address that ever sent it a datagram. So this loop reads the
+connection's socket itself (``recvfrom`` + ``conn.mav.parse_buffer``, one datagram at a
+time), drops everything that is not from the locked address and ids, and sends to the
+locked address only. ``--reply-to-all`` keeps pymavlink's write (``conn.mav.send``) to show
+what a naive loop does under foreign traffic.
 
-Exits 0 after ``--duration`` s in OFFBOARD or when the vehicle left OFFBOARD, 1 if no
-vehicle appeared within ``--timeout`` s or OFFBOARD was never confirmed, 2 on bad arguments.
-One JSON summary line on stdout at exit.
+Exits 0 after ``--duration`` s in OFFBOARD, on SIGTERM or when the vehicle left OFFBOARD, 1 if no
+vehicle appeared within ``--timeout`` s or OFFBOARD was never confirmed, 2 on bad
+arguments. One JSON summary line on stdout at exit.
 """
 
 from __future__ import annotations
@@ -128,9 +131,22 @@ def receive(conn: Any, timeout: float) -> list[tuple[Any, Any]]:
             return out
         conn.clients.add(sender)
         conn.clients_last_alive[sender] = time.time()
-        for m in conn.mav.parse_buffer(data) or []:
-            if m.get_type() != "BAD_DATA":
-                out.append((m, sender))
+        out.extend((m, sender) for m in parse_datagram(conn.mav, data))
+
+
+def parse_datagram(mav: Any, data: bytes) -> list[Any]:
+    """The messages of one datagram. A UDP frame never spans datagrams, so whatever an
+    earlier (truncated) datagram left in pymavlink's stream parser is dropped first: it
+    would otherwise swallow the start of this one, e.g. the vehicle's next estimate."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+    try:
+        msgs = mav.parse_buffer(data) or []
+    except mavlink.MAVError:
+        return []
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
 
 
 def main(argv: list[str] | None = None) -> int:

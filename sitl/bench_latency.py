@@ -17,17 +17,20 @@ and param2 = 6 is ACCEPTED once setpoints have streamed for 1 s (TEMPORARILY_REJ
 before, like PX4), then the heartbeat switches at once; other commands are UNSUPPORTED.
 
 The measured window starts at the first estimate after the switch to OFFBOARD and lasts
-``--duration`` s. Each estimate is stamped (``time.perf_counter_ns``, just before
-``sendto``) and so is each setpoint whose time_boot_ms matches (just after ``recvfrom``).
-Per rate and background level: estimates, setpoints, lost (estimates of the window without a
-setpoint by the end of ``--grace``), duplicates, latency p50/p90/p99/max in microseconds, the
-same over the first and the last 10 s of the window (growth shows as a difference), the
-longest gap between setpoints, and the controller's CPU time per setpoint (utime + stime of
-``/proc/<pid>/stat`` between the window's start and end, all threads, divided by the
-setpoints received). ``--background N`` sends N unrelated valid frames per second (ATTITUDE,
-SYS_STATUS, GLOBAL_POSITION_INT, LOCAL_POSITION_NED of another vehicle, sysid 2, and a
-ground station HEARTBEAT, sysid 255) to the controller's port from a second socket, paced in
-1 ms batches, from the first setpoint on. Setpoints that arrive on that second socket are
+``--duration`` s. Each estimate is stamped just before ``sendto`` and each setpoint whose
+time_boot_ms matches is stamped by the kernel on arrival (``SO_TIMESTAMPNS``, so the
+bench's own wake-up from ``select`` is not counted; ``latency_user_us`` is the same measured
+in user space after ``recvmsg``). Per rate and background level: estimates, setpoints, lost
+(estimates of the window without a setpoint by the end of ``--grace``), duplicates,
+latency p50/p90/p99/max in microseconds, the same over the first and the last 10 s of the
+window (growth shows as a difference), the longest gap between setpoints, and the
+controller's CPU time per setpoint (utime + stime of ``/proc/<pid>/stat`` between the
+window's start and end, all threads, divided by the setpoints received).
+
+``--background N`` sends N unrelated valid frames per second (ATTITUDE, SYS_STATUS,
+GLOBAL_POSITION_INT, LOCAL_POSITION_NED of another vehicle, sysid 2, and a ground station
+HEARTBEAT, sysid 255) to the controller's port from a second socket, paced in 1 ms
+batches, from the first setpoint on. Setpoints that arrive on that second socket are
 counted as ``misdirected`` (a controller that answers the last sender), answers to the other
 vehicle's estimates as ``foreign_answered``.
 
@@ -36,10 +39,13 @@ matched on the raw message id and time field, never parsed by pymavlink. Its own
 is reported (``bench_core_percent``); run it with ``tools/echo_controller.py`` as the
 controller to see its floor.
 
-Every run starts a fresh controller and kills it at the end (SIGTERM, then SIGKILL after
-3 s). Prints a markdown table; ``--json FILE`` writes every figure. Exit code 0 when every
-run got answers for its whole window, 1 when a controller died, never requested OFFBOARD
-within ``--warmup-timeout`` s or answered nothing in its window, 2 on bad arguments.
+Every run starts a fresh controller, waits (bounded) until its port shows up bound in
+``/proc/net/udp`` so the first heartbeat is not lost, and kills it at the end (SIGTERM, then
+SIGKILL after 3 s). ``--wind`` adds a constant acceleration to the point mass (the
+observer's job). Prints a markdown table; ``--json FILE`` writes every figure. Exit code 0
+when every run got setpoints in its window (lost estimates are reported, not fatal), 1 when
+a controller died, never got the vehicle into OFFBOARD within ``--warmup-timeout`` s or
+answered nothing in its window, 2 on bad arguments.
 """
 
 from __future__ import annotations
@@ -83,6 +89,10 @@ _SP_ACC = struct.Struct("<fff")
 _SP_MASK = struct.Struct("<HBBB")
 _CMD = struct.Struct("<fffffffHBB")
 _HB_IN = struct.Struct("<IBBBBB")
+_TIMESPEC = struct.Struct("@qq")
+# Linux: SO_TIMESTAMPNS = SCM_TIMESTAMPNS = 35 (the socket module does not export it).
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+ANC_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
 
 
 def default_controller_cmd() -> str:
@@ -161,6 +171,15 @@ def background_pool(size: int = 1024) -> list[bytes]:
                                                 "custom_mode": 0, "system_status": 4,
                                                 "mavlink_version": 3}, seq, 255, 190))
     return pool
+
+
+def kernel_arrival(anc: list[tuple[int, int, bytes]]) -> int:
+    """The SCM_TIMESTAMPNS arrival time of a datagram (CLOCK_REALTIME ns), 0 if absent."""
+    for level, kind, cdata in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(cdata)
+            return sec * 1_000_000_000 + nsec
+    return 0
 
 
 def free_udp_port() -> int:
@@ -257,8 +276,10 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     period_ns = 1_000_000_000 // cfg.rate
     dt = 1.0 / cfg.rate
     max_slots = int((cfg.warmup_timeout + cfg.duration + 2.0) * cfg.rate) + 2
-    send_ns = array("q", bytes(8 * max_slots))
-    recv_ns = array("q", bytes(8 * max_slots))
+    send_ns = array("q", bytes(8 * max_slots))  # perf_counter_ns before sendto
+    recv_ns = array("q", bytes(8 * max_slots))  # perf_counter_ns after recv
+    send_rt = array("q", bytes(8 * max_slots))  # CLOCK_REALTIME ns before sendto
+    recv_rt = array("q", bytes(8 * max_slots))  # kernel arrival stamp, CLOCK_REALTIME ns
 
     port = free_udp_port()
     target = ("127.0.0.1", port)
@@ -267,6 +288,11 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     log_path = log_dir / f"controller_{cfg.rate}hz_bg{cfg.background}.log"
     veh_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     bg_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    kernel_stamps = True
+    try:
+        veh_sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        kernel_stamps = False
     for s in (veh_sock, bg_sock):
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         s.bind(("127.0.0.1", 0))
@@ -277,7 +303,8 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
 
     res: dict[str, Any] = {
         "rate_hz": cfg.rate, "background_hz": cfg.background, "duration_s": cfg.duration,
-        "ok": False, "error": None, "controller_log": str(log_path)}
+        "ok": False, "error": None, "controller_log": str(log_path),
+        "loadavg_start": list(os.getloadavg())}
     counts: dict[str, int] = {"duplicates": 0, "unmatched": 0, "foreign_answered": 0,
                               "misdirected": 0, "rejected_setpoints": 0, "mode_requests": 0,
                               "mode_rejected": 0, "bench_skipped_slots": 0,
@@ -310,9 +337,9 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     max_dev = 0.0
     died: int | None = None
 
-    def handle_datagram(data: bytes, now: int) -> None:
+    def handle_datagram(data: bytes, now: int, arrived_rt: int) -> None:
         nonlocal first_sp_ns, ctrl_hb, offboard_ns, last_sp_in_window, max_gap, w0, bg_start
-        for msgid, _sysid, compid, payload in mf.iter_frames(data):
+        for msgid, sysid, compid, payload in mf.iter_frames(data):
             by_msgid[msgid] = by_msgid.get(msgid, 0) + 1
             if msgid == 84:
                 (tb,) = mf.field(payload, _SP_TIME, 0)
@@ -322,6 +349,7 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                         counts["duplicates"] += 1
                     else:
                         recv_ns[k] = now
+                        recv_rt[k] = arrived_rt
                         if w0 <= k < w1:
                             if last_sp_in_window is not None:
                                 max_gap = max(max_gap, now - last_sp_in_window)
@@ -345,7 +373,7 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                     counts["rejected_setpoints"] += 1
             elif msgid == 76:
                 p = mf.field(payload, _CMD, 0)
-                command, ts = p[7], p[8]
+                command = p[7]
                 result = 3
                 if command == 176:
                     counts["mode_requests"] += 1
@@ -356,7 +384,7 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                         result = 2
                     if result:
                         counts["mode_rejected"] += 1
-                veh_sock.sendto(veh.ack(command, result, (ts, compid)), target)
+                veh_sock.sendto(veh.ack(command, result, (sysid, compid)), target)
                 if command == 176 and result == 0 and veh.mode != PX4_OFFBOARD:
                     veh.mode = PX4_OFFBOARD
                     offboard_ns = now
@@ -418,8 +446,10 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                         max_dev = max(max_dev, math.dist(veh.p, start_pos))
                     data = veh.estimate(slot_ms(slot, cfg.rate))
                     t_send = time.perf_counter_ns()
+                    rt_send = time.time_ns()
                     veh_sock.sendto(data, target)
                     send_ns[slot] = t_send
+                    send_rt[slot] = rt_send
                     slot += 1
                     next_slot_ns += period_ns
             if bg_start is not None and window_end_ns is None:
@@ -444,12 +474,12 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
             for s in readable:
                 while True:
                     try:
-                        data = s.recv(65535)
+                        data, anc, _flags, _addr = s.recvmsg(65535, ANC_SPACE)
                     except BlockingIOError:
                         break
                     t_recv = time.perf_counter_ns()
                     if s is veh_sock:
-                        handle_datagram(data, t_recv)
+                        handle_datagram(data, t_recv, kernel_arrival(anc))
                     else:
                         counts["misdirected"] += sum(
                             1 for f in mf.iter_frames(data) if f[0] == 84)
@@ -463,6 +493,7 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
         died = rc
 
     res.update(counts)
+    res["loadavg_end"] = list(os.getloadavg())
     res["controller_rc"] = died if died is not None else rc
     res["bound_after_s"] = round((t0 - t_start) / 1e9, 3)
     res["offboard_after_s"] = (round((offboard_ns - t0) / 1e9, 3)
@@ -475,18 +506,28 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     res["setpoints_total"] = by_msgid.get(84, 0)
     if w0 >= 0:
         end = min(w1, slot)
-        lat = [recv_ns[k] - send_ns[k] for k in range(w0, end) if send_ns[k] and recv_ns[k]]
+        # Primary figure: kernel arrival of the setpoint minus the estimate's send, so the
+        # bench's own wake-up after select does not count; the user-space figure (after
+        # recv, perf_counter) is kept beside it. Without kernel stamps both are user-space.
+        use_kernel = kernel_stamps and all(recv_rt[k] for k in range(w0, end) if recv_ns[k])
+
+        def latency(k: int) -> int:
+            return recv_rt[k] - send_rt[k] if use_kernel else recv_ns[k] - send_ns[k]
+
+        lat = [latency(k) for k in range(w0, end) if send_ns[k] and recv_ns[k]]
+        lat_user = [recv_ns[k] - send_ns[k] for k in range(w0, end) if send_ns[k] and recv_ns[k]]
         sent = sum(1 for k in range(w0, end) if send_ns[k])
         span = int(min(10.0, cfg.duration / 2) * cfg.rate)
 
         def part(a: int, b: int) -> dict[str, float | None]:
-            return percentiles([recv_ns[k] - send_ns[k] for k in range(a, b)
-                                if send_ns[k] and recv_ns[k]])
+            return percentiles([latency(k) for k in range(a, b) if send_ns[k] and recv_ns[k]])
 
         first, last = part(w0, w0 + span), part(end - span, end)
         res.update({
             "estimates": sent, "setpoints": len(lat), "lost": sent - len(lat),
-            "latency_us": percentiles(lat), "first_10s_us": first, "last_10s_us": last,
+            "latency_source": "kernel_rx_timestamp" if use_kernel else "user_space",
+            "latency_us": percentiles(lat), "latency_user_us": percentiles(lat_user),
+            "first_10s_us": first, "last_10s_us": last,
             "growth_p50_us": (round(last["p50"] - first["p50"], 1)
                               if first["p50"] is not None and last["p50"] is not None
                               else None),

@@ -184,3 +184,18 @@ def test_flies_fxsitl_through_the_paper_disturbance(tmp_path: Path) -> None:
                 for r in late)
     # The paper force is up to ~1.5 m/s^2 per axis on the 2 kg point mass.
     assert worst < 0.15
+
+
+def test_a_truncated_datagram_does_not_swallow_the_next_estimate() -> None:
+    from pymavlink import mavutil
+
+    import baseline_controller
+    from tools import mavframe as mf
+
+    mav = mavutil.mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    est = mf.encode("LOCAL_POSITION_NED", {"time_boot_ms": 7, "x": 1.0}, 0, 1, 1)
+    hb = mf.encode("HEARTBEAT", {"type": 2, "autopilot": 12}, 0, 1, 1)
+    assert baseline_controller.parse_datagram(mav, hb[:10]) == []
+    msgs = baseline_controller.parse_datagram(mav, est)
+    assert [(m.get_type(), m.time_boot_ms) for m in msgs] == [("LOCAL_POSITION_NED", 7)]

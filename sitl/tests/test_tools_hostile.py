@@ -60,6 +60,7 @@ def test_every_category_appears_in_the_first_events() -> None:
 
 def test_valid_categories_decode_and_broken_ones_do_not() -> None:
     items = take(Generator(11), 6000)
+    known_ids = mf.all_dialect_ids()
     per_cat: dict[str, int] = {}
     for cat, _, data in items:
         per_cat[cat] = per_cat.get(cat, 0) + 1
@@ -91,6 +92,8 @@ def test_valid_categories_decode_and_broken_ones_do_not() -> None:
                 assert m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
         elif cat in ("truncated", "bad_crc"):
             assert msgs == [], (cat, data.hex())
+        elif cat == "unknown_msgid":
+            assert data[7] | data[8] << 8 | data[9] << 16 not in known_ids
     assert set(per_cat) == set(CATEGORIES)
     assert per_cat["flood"] >= 50  # a burst, not a single frame
 

@@ -72,6 +72,9 @@ EXTREME_FLOATS = (float("nan"), float("inf"), float("-inf"), 1e30, -1e30, 3.4e38
 COMMANDS = (176, 176, 176, 400, 400, 22, 21, 20, 246, 511, 512, 520, 11, 300, 31000)
 PX4_MODES = (0x03040000, 0x00030000, 0x06040000, 0x00060000, 0x00010000, 0x05040000)
 _WORD = struct.Struct("<I")
+# Ids of every dialect pymavlink ships (common, ardupilotmega, development, ...): "unknown"
+# must be unknown whichever dialect the target was built with.
+_KNOWN_IDS = frozenset(mf.all_dialect_ids())
 
 
 @dataclass(frozen=True)
@@ -204,7 +207,7 @@ class Generator:
         while True:
             msgid = r.choice((r.randrange(1 << 24), r.randrange(180, 230),
                               r.randrange(0x10000, 1 << 24)))
-            if msgid not in mf.mavlink.mavlink_map:
+            if msgid not in _KNOWN_IDS:
                 break
         payload = r.randbytes(r.randint(1, 64))
         return mf.frame_v2(msgid, r.randrange(256), payload, self._seq(sock),

@@ -54,6 +54,12 @@ def message_class(name: str) -> Any:
     return getattr(mavlink, f"MAVLink_{name.lower()}_message")
 
 
+def all_dialect_ids() -> set[int]:
+    """Message ids defined by pymavlink's ``all`` dialect (every dialect it ships)."""
+    from pymavlink.dialects.v20 import all as everything
+    return set(everything.mavlink_map)
+
+
 def pack_payload(cls: Any, fields: Mapping[str, Any]) -> bytes:
     """The full (untruncated) wire payload of ``cls`` with ``fields`` (missing fields 0).
 
