@@ -12,9 +12,12 @@ PX4 12, type QUADROTOR 2, base_mode 129, custom_mode Hold 0x03040000, OFFBOARD 0
 once switched) and LOCAL_POSITION_NED at ``--rate`` Hz (time_boot_ms = vehicle ms, one
 distinct value per estimate). A point mass integrates the accelerations of accepted
 setpoints (frame LOCAL_NED, acceleration fields used, finite) in OFFBOARD and holds still
-in Hold, so a working controller keeps the hover bounded. DO_SET_MODE (176) with param1 bit 0
-and param2 = 6 is ACCEPTED once setpoints have streamed for 1 s (TEMPORARILY_REJECTED
-before, like PX4), then the heartbeat switches at once; other commands are UNSUPPORTED.
+in Hold, so a working controller keeps the hover bounded. DO_SET_MODE (176) with param1
+bit 0 and param2 = 6 is ACCEPTED once setpoints have streamed for 1 s (TEMPORARILY_REJECTED
+before, like PX4), then the heartbeat switches at once; Hold (4/3) and Land (4/6, flown as
+Hold) are ACCEPTED too, other modes DENIED. ARM (400, param1 1) is ACCEPTED (the vehicle
+is armed), SET_MESSAGE_INTERVAL (511) ACCEPTED without changing ``--rate``; other commands
+are UNSUPPORTED. Every command id received is counted (``commands``).
 
 The measured window starts at the first estimate after the switch to OFFBOARD and lasts
 ``--duration`` s. Each estimate is stamped just before ``sendto`` and each setpoint whose
@@ -74,6 +77,7 @@ from tools import mavframe as mf  # noqa: E402
 
 PX4_HOLD = 0x03040000
 PX4_OFFBOARD = 0x00060000
+PX4_LAND = 0x06040000
 BOOT_MS0 = 5000  # the vehicle "booted" 5 s before the bench's first estimate
 FOREIGN_MS0 = 0xF0000000  # time_boot_ms of the other vehicle's estimates (never ours)
 ACCEL_BITS = 64 | 128 | 256
@@ -182,6 +186,19 @@ def kernel_arrival(anc: list[tuple[int, int, bytes]]) -> int:
     return 0
 
 
+def px4_mode_of(param1: float, param2: float, param3: float) -> int | None:
+    """The custom_mode a DO_SET_MODE asks for, if the bench's vehicle flies it (OFFBOARD,
+    Hold, or Land, flown as Hold); None otherwise (non-finite values included)."""
+    if not all(math.isfinite(x) for x in (param1, param2, param3)) or not int(param1) & 1:
+        return None
+    main, sub = int(param2), int(param3)
+    if main == 6:
+        return PX4_OFFBOARD
+    if main == 4 and sub in (3, 6):
+        return PX4_HOLD if sub == 3 else PX4_LAND
+    return None
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -271,6 +288,8 @@ def stop_controller(proc: subprocess.Popen[bytes]) -> int | None:
 
 
 def run_one(cfg: RunConfig) -> dict[str, Any]:
+    """One run: starts the controller, flies the warm-up and the window, stops it, and
+    returns every figure (``ok`` and ``error`` say whether the run counts)."""
     if not 1 <= cfg.rate <= MAX_RATE:
         raise ValueError(f"rate must be 1..{MAX_RATE} Hz")
     period_ns = 1_000_000_000 // cfg.rate
@@ -310,12 +329,19 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                               "mode_rejected": 0, "bench_skipped_slots": 0,
                               "background_sent": 0, "background_shortfall": 0}
     by_msgid: dict[int, int] = {}
+    commands: dict[int, int] = {}
     masks: dict[str, int] = {}
     statustext: list[str] = []
     ctrl_hb: dict[str, int] | None = None
 
-    with open(log_path, "wb") as log:
-        proc = start_controller(cfg, port, log)
+    try:
+        with open(log_path, "wb") as log:
+            proc = start_controller(cfg, port, log)
+    except (OSError, ValueError) as e:  # no such program, bad quoting
+        veh_sock.close()
+        bg_sock.close()
+        res["error"] = f"cannot start the controller: {e}"
+        return res
     t_start = time.perf_counter_ns()
     wait_bound(port, proc, cfg.warmup_timeout)
     t0 = time.perf_counter_ns()
@@ -374,20 +400,31 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
             elif msgid == 76:
                 p = mf.field(payload, _CMD, 0)
                 command = p[7]
-                result = 3
+                commands[command] = commands.get(command, 0) + 1
+                new_mode = None
                 if command == 176:
                     counts["mode_requests"] += 1
-                    if int(p[0]) & 1 and int(p[1]) == 6:
+                    new_mode = px4_mode_of(p[0], p[1], p[2])
+                    if new_mode is None:
+                        result = 2  # DENIED: not a mode this vehicle flies
+                    elif new_mode == PX4_OFFBOARD:
                         streamed = first_sp_ns is not None and now - first_sp_ns >= 1_000_000_000
-                        result = 0 if streamed else 1
+                        result = 0 if streamed else 1  # TEMPORARILY_REJECTED without a stream
                     else:
-                        result = 2
+                        result = 0
                     if result:
                         counts["mode_rejected"] += 1
+                elif command == 400 and p[0] == 1.0:
+                    result = 0  # already armed
+                elif command == 511:
+                    result = 0  # acknowledged; the bench keeps its own --rate
+                else:
+                    result = 3  # UNSUPPORTED
                 veh_sock.sendto(veh.ack(command, result, (sysid, compid)), target)
-                if command == 176 and result == 0 and veh.mode != PX4_OFFBOARD:
-                    veh.mode = PX4_OFFBOARD
-                    offboard_ns = now
+                if result == 0 and new_mode is not None and new_mode != veh.mode:
+                    veh.mode = new_mode
+                    if new_mode == PX4_OFFBOARD and offboard_ns is None:
+                        offboard_ns = now
                     veh_sock.sendto(veh.heartbeat(), target)
             elif msgid == 0 and ctrl_hb is None:
                 custom, typ, autopilot, base, status, _v = mf.field(payload, _HB_IN, 0)
@@ -500,6 +537,8 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                                if offboard_ns is not None else None)
     res["received_by_msgid"] = {str(k): v for k, v in sorted(by_msgid.items())}
     res["setpoint_masks"] = masks
+    res["commands"] = {str(k): v for k, v in sorted(commands.items())}
+    res["final_mode"] = f"0x{veh.mode:08X}"
     res["statustext"] = statustext
     res["controller_heartbeat"] = ctrl_hb
     res["estimates_sent_total"] = sum(1 for k in range(slot) if send_ns[k])

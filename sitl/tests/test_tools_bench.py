@@ -105,3 +105,19 @@ def test_bad_arguments_exit_2() -> None:
         with pytest.raises(SystemExit) as e:
             bench.main(args)
         assert e.value.code == 2, args
+
+
+def test_a_controller_that_cannot_start_fails_the_run() -> None:
+    r = bench.run_one(bench.RunConfig(rate=50, background=0, duration=1.0,
+                                      controller_cmd="/nonexistent/fxtrack {port}"))
+    assert not r["ok"] and r["error"].startswith("cannot start the controller")
+
+
+def test_mode_requests_are_decoded_safely() -> None:
+    nan, inf = float("nan"), float("inf")
+    assert bench.px4_mode_of(1, 6, 0) == bench.PX4_OFFBOARD
+    assert bench.px4_mode_of(129, 6, 0) == bench.PX4_OFFBOARD
+    assert bench.px4_mode_of(1, 4, 3) == bench.PX4_HOLD
+    assert bench.px4_mode_of(1, 4, 6) == bench.PX4_LAND
+    for bad in ((0, 6, 0), (nan, 6, 0), (1, inf, 0), (1, 6, nan), (1, 2, 0), (1, 4, 2)):
+        assert bench.px4_mode_of(*bad) is None, bad
