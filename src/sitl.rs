@@ -1,7 +1,8 @@
 //! Finds or bootstraps the Python environment of the SITL stub (`sitl/`) and launches it.
 //!
 //! The environment is a virtual environment at `target/sitl-venv` built from
-//! `sitl/requirements.txt` the first time it is needed (by `fxtrack demo` or a test), so a
+//! `sitl/requirements.txt` (the stub) and `sitl/requirements-bench.txt` (numpy, for the
+//! Python baseline of the benchmarks) the first time it is needed (by `fxtrack demo` or a test), so a
 //! fresh clone needs nothing installed beyond Rust and Python 3 with pip. A stamp file
 //! records the requirements it was built from; editing them rebuilds it. Concurrent users
 //! (parallel tests) serialise on a lock file. Set `FXTRACK_PYTHON` to use another
@@ -130,12 +131,17 @@ pub fn ensure_python(root: &Path) -> Result<PathBuf, SitlError> {
         })?;
         return Ok(python);
     }
-    let requirements_path = root.join("sitl/requirements.txt");
-    let requirements =
-        std::fs::read_to_string(&requirements_path).map_err(|source| SitlError::Io {
-            path: requirements_path.display().to_string(),
+    // requirements-bench.txt includes requirements.txt and adds numpy for the Python
+    // baseline the benchmarks (and their tests) compare against; the stamp covers both.
+    let requirements_path = root.join("sitl/requirements-bench.txt");
+    let mut requirements = String::new();
+    for file in ["sitl/requirements.txt", "sitl/requirements-bench.txt"] {
+        let path = root.join(file);
+        requirements += &std::fs::read_to_string(&path).map_err(|source| SitlError::Io {
+            path: path.display().to_string(),
             source,
         })?;
+    }
     let target = root.join("target");
     std::fs::create_dir_all(&target).map_err(|source| SitlError::Io {
         path: target.display().to_string(),
@@ -193,7 +199,7 @@ pub fn ensure_python(root: &Path) -> Result<PathBuf, SitlError> {
         })?;
     if !out.status.success() {
         return Err(SitlError::Setup {
-            step: "pip install -r sitl/requirements.txt",
+            step: "pip install -r sitl/requirements-bench.txt",
             detail: tail(&out.stderr),
         });
     }

@@ -387,6 +387,8 @@ impl Controller {
 }
 
 /// The next state of the law, computed by a step and committed at its end.
+// A short-lived stack value; boxing the large variant would allocate every step.
+#[allow(clippy::large_enum_variant)]
 enum NextLaw {
     Adp {
         observer: Observer,
