@@ -368,12 +368,14 @@ impl ControllerConfig {
             // the exact-sign law chatters by (k2 + lambda2) dt per step, so k2 is halved
             // (still above the paper disturbance's rate of change, 3.5 m/s^3), a thin
             // boundary layer removes most of the remaining chatter, and the gains are
-            // bounded because their printed growth (mu > 0) lets lambda1 h~ widen the
-            // estimation error over time.
+            // bounded tightly: in discrete time lambda1 h~ opens a dead zone of width about
+            // lambda1 r in which Delta^ stops correcting, so their printed growth (mu > 0)
+            // widens the estimation error over time (flight sim, 6-20 s: 0.11 m/s^2 max
+            // error with the bound at 0.1, 0.02 at 0.01, at 1 kHz).
             observer: ObserverGains {
                 k2: 5.0,
                 eps: 0.003,
-                lambda_max: Some(0.1),
+                lambda_max: Some(0.01),
                 ..paper.observer
             },
             critic: CriticGains {

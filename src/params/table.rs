@@ -789,7 +789,7 @@ pub static PARAMS: [ParamDef; 70] = [
         id: "FXT_OBS_LAM_MAX",
         key: "observer.lambda_max",
         kind: ParamKind::Real,
-        default: 0.1,
+        default: 0.01,
         min: 0.0,
         max: 1000.0,
         off: Some((LAMBDA_UNBOUNDED, "no bound")),
