@@ -295,6 +295,7 @@ fn has_truth(ctx: &Ctx<'_>) -> bool {
 fn disturbance(ctx: &Ctx<'_>) -> Result<Figure, String> {
     no_records(ctx)?;
     let mut panels = ctx.per_log_axes(|a| format!("Δ_{} (m/s²)", a), |r| Some(r.output.delta_hat));
+    drop_without_estimate(ctx, &mut panels);
     // The truth of the first log that has one; in a comparison on one plant the runs'
     // disturbances differ only through the drag term.
     let truth = ctx
@@ -335,16 +336,40 @@ fn disturbance(ctx: &Ctx<'_>) -> Result<Figure, String> {
     })
 }
 
+/// Removes the lines of logs that carry no disturbance estimate at all (a law without an
+/// observer, such as PID, logs zeros): a flat zero line would read as a perfect estimate.
+/// `panels` hold one line per log, in log order.
+fn drop_without_estimate(ctx: &Ctx<'_>, panels: &mut [Panel]) {
+    if !ctx.multi() {
+        return;
+    }
+    let without: Vec<usize> = ctx
+        .logs
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, _, recs))| recs.iter().all(|r| r.output.delta_hat == Vec3::zeros()))
+        .map(|(i, _)| i)
+        .collect();
+    for panel in panels.iter_mut() {
+        for &i in without.iter().rev() {
+            if i < panel.lines.len() {
+                panel.lines.remove(i);
+            }
+        }
+    }
+}
+
 /// (5) Disturbance estimation error.
 fn estimation_error(ctx: &Ctx<'_>) -> Result<Figure, String> {
     no_records(ctx)?;
     if !has_truth(ctx) {
         return Err("no log holds the true disturbance (delta_x..z are empty)".to_owned());
     }
-    let panels = ctx.per_log_axes(
+    let mut panels = ctx.per_log_axes(
         |a| format!("Δ_{0} - Δ_est,{0} (m/s²)", a),
         |r| r.delta_true.map(|d| d - r.output.delta_hat),
     );
+    drop_without_estimate(ctx, &mut panels);
     Ok(Figure {
         name: "estimation_error",
         title: format!("Disturbance estimation error Δ - Δ_est{}", ctx.frame_note()),
