@@ -266,6 +266,9 @@ pub struct VehicleMachine {
     events: Vec<VehicleEvent>,
     landed_at_start: Option<bool>,
     tracking_done: bool,
+    /// The estimate-rate request (SET_MESSAGE_INTERVAL): next send and attempts left, until
+    /// the vehicle acknowledges it. Kept apart from `pending`, which sequences the modes.
+    interval_request: Option<(Duration, u32)>,
 }
 
 impl VehicleMachine {
@@ -288,6 +291,7 @@ impl VehicleMachine {
             events: Vec::new(),
             landed_at_start: None,
             tracking_done: false,
+            interval_request: None,
         }
     }
 
@@ -406,6 +410,7 @@ impl VehicleMachine {
                     Phase::WaitEstimate,
                     format!("{ap:?} vehicle {sysid}/{component_id} found"),
                 );
+                self.interval_request = Some((now, 3));
             }
             Some(_) if sysid != self.system_id || component_id != self.component_id => return,
             Some(_) => {}
@@ -500,6 +505,12 @@ impl VehicleMachine {
 
     /// A COMMAND_ACK from the vehicle.
     pub fn handle_ack(&mut self, now: Duration, ack: &CommandAck) {
+        if ack.command == cmd::SET_MESSAGE_INTERVAL {
+            // Accepted or not, asking again will not change the answer; the estimates that
+            // arrive (or not) are what the supervisor acts on.
+            self.interval_request = None;
+            return;
+        }
         let Some(p) = &mut self.pending else { return };
         if p.command.command != ack.command {
             return;
@@ -598,6 +609,19 @@ impl VehicleMachine {
 
     /// Advances timers: mode-request retries, the prestream, vehicle loss.
     pub fn handle_timeout(&mut self, now: Duration) {
+        if let Some((due, left)) = self.interval_request
+            && now >= due
+        {
+            // LOCAL_POSITION_NED (32) at the configured rate; resent twice if unanswered.
+            let interval_us = 1e6 / self.settings.estimate_rate.max(1.0);
+            self.outbox.push(CommandLong {
+                target: self.target(),
+                command: cmd::SET_MESSAGE_INTERVAL,
+                confirmation: (3 - left.min(3)) as u8,
+                params: [32.0, interval_us as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+            });
+            self.interval_request = (left > 1).then(|| (now + Duration::from_secs(2), left - 1));
+        }
         if let Some(last) = self.last_heartbeat
             && !self.lost
             && now.saturating_sub(last) > VEHICLE_TIMEOUT
@@ -655,6 +679,9 @@ impl VehicleMachine {
     /// The next deadline the machine needs `handle_timeout` at.
     pub fn poll_timeout(&self) -> Option<Duration> {
         let mut t: Option<Duration> = self.pending.map(|p| p.next_send);
+        if let Some((due, _)) = self.interval_request {
+            t = Some(t.map_or(due, |x| x.min(due)));
+        }
         if self.phase == Phase::Prestream {
             let due = self.phase_since + secs(self.settings.prestream);
             t = Some(t.map_or(due, |x| x.min(due)));
@@ -717,8 +744,11 @@ mod tests {
         Duration::from_millis(v)
     }
 
+    /// The commands sent, without the estimate-rate requests (tested on their own).
     fn drain(m: &mut VehicleMachine) -> Vec<CommandLong> {
-        std::iter::from_fn(|| m.poll_command()).collect()
+        std::iter::from_fn(|| m.poll_command())
+            .filter(|c| c.command != cmd::SET_MESSAGE_INTERVAL)
+            .collect()
     }
 
     /// A PX4 vehicle in Hold, estimates valid, up to the first OFFBOARD request.
@@ -840,6 +870,40 @@ mod tests {
         assert_eq!(drain(&mut m)[0].params[..2], [1.0, 5.0], "LOITER");
         m.handle_heartbeat(ms(25_500), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
         assert_eq!(m.phase(), Phase::Done);
+    }
+
+    #[test]
+    fn requests_the_estimate_rate_until_acknowledged() {
+        let mut m = VehicleMachine::new(FlightSettings::default());
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        m.handle_timeout(ms(0));
+        let sent: Vec<_> = std::iter::from_fn(|| m.poll_command()).collect();
+        assert_eq!(sent.len(), 1);
+        assert_eq!(sent[0].command, cmd::SET_MESSAGE_INTERVAL);
+        assert_eq!(
+            sent[0].params[..2],
+            [32.0, 20_000.0],
+            "LOCAL_POSITION_NED at 50 Hz"
+        );
+        m.handle_timeout(ms(2000));
+        assert_eq!(
+            std::iter::from_fn(|| m.poll_command()).count(),
+            1,
+            "resent without an ACK"
+        );
+        m.handle_ack(
+            ms(2100),
+            &CommandAck {
+                command: cmd::SET_MESSAGE_INTERVAL,
+                result: CommandResult::Accepted,
+            },
+        );
+        m.handle_heartbeat(ms(3000), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        m.handle_timeout(ms(4000));
+        m.handle_timeout(ms(9000));
+        assert!(
+            std::iter::from_fn(|| m.poll_command()).all(|c| c.command != cmd::SET_MESSAGE_INTERVAL)
+        );
     }
 
     #[test]

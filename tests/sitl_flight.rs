@@ -275,3 +275,41 @@ fn negative_z_acceleration_climbs() {
     println!("climb: z from {z0:.2} to {z_end:.2} (NED)");
     assert!((z_end - (z0 - 3.0)).abs() < 0.1, "z = {z_end}");
 }
+
+#[test]
+fn shutdown_stops_the_stream_and_commands_hold() {
+    // The injected shutdown (Ctrl-C in the binary) fires while tracking a long hover.
+    let mut f = Flight::new(
+        "shutdown",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(300.0),
+        30.0,
+    );
+    f.wall_limit = 0.5;
+    let o = fly(f);
+    let (_, last, why) = o.report.phases.last().expect("phases").clone();
+    assert_eq!(last, "done", "{:?}", o.report.phases);
+    assert!(why.contains("operator"), "{why}");
+    assert!(
+        o.report.phases.iter().any(|(_, p, _)| p == "tracking"),
+        "was tracking when stopped"
+    );
+    let hold: Vec<_> = mode_commands(&o)
+        .into_iter()
+        .filter(|c| c.1 == 4.0 && c.2 == 3.0)
+        .collect();
+    let t_hold = hold.first().expect("Hold commanded").0;
+    let after = o
+        .events_of("lockstep_engaged")
+        .into_iter()
+        .filter(|e| e["t"].as_f64().unwrap_or(0.0) > t_hold + 0.05)
+        .count();
+    assert_eq!(after, 0, "setpoints after the stop");
+    assert_eq!(
+        o.stub
+            .summary
+            .as_ref()
+            .and_then(|s| s["final"]["mode"].as_str()),
+        Some("HOLD")
+    );
+}
