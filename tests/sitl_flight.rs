@@ -283,7 +283,7 @@ fn shutdown_stops_the_stream_and_commands_hold() {
         "shutdown",
         Trajectory::Hover { altitude: 0.0 },
         Some(300.0),
-        30.0,
+        15.0,
     );
     f.wall_limit = 0.5;
     let o = fly(f);
