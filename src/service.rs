@@ -382,6 +382,17 @@ impl Service {
         // Before the vehicle is identified every peer may introduce it; afterwards only the
         // locked address speaks for the vehicle.
         let trusted = vehicle_link && (self.vehicle.peer().is_none() || inc.from_locked_peer);
+        // A `udpin` ground-station link has no peer until someone speaks: answer the ground
+        // station that spoke last (as PX4 does on its UDP links), or PARAM_VALUEs and
+        // telemetry would never leave. The lock only decides where replies go, never what is
+        // accepted (requests on this link are served from anyone who passes its signing
+        // policy), so following the last speaker widens nothing.
+        if !vehicle_link
+            && !inc.from_locked_peer
+            && let (Some(g), Some(src)) = (&self.gcs, inc.source)
+        {
+            g.lock_peer(src);
+        }
         self.pilot.handle_received(now, &inc.received, trusted);
         while let Some(ev) = self.pilot.poll_event() {
             if let PilotEvent::LockVehicle { system_id, .. } = &ev {
