@@ -416,7 +416,10 @@ impl Pilot {
             self.counts.unsigned_dropped += 1;
             return;
         }
-        let in_control = self.vehicle.phase().in_control();
+        // A PX4 takeoff is flown by fxtrack's engaged controller too: structural changes
+        // (which rebuild the learner or the law) must wait for it as for tracking.
+        let phase = self.vehicle.phase();
+        let in_control = phase.in_control() || self.climbing_in_offboard(phase);
         let Some(change) = self.params.handle_request(rx.link, req, in_control) else {
             return;
         };
