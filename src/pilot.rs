@@ -224,6 +224,14 @@ pub struct Pilot {
     last_stamp: Option<(Duration, u64)>,
 }
 
+/// The next tick of a periodic timer that was due at `due` and ran at `now`: on the grid of
+/// `due` (so waking late, as in lockstep where time advances one estimate at a time, does not
+/// slow the rate), or one period from `now` after a gap (no burst to catch up).
+fn next_tick(due: Duration, period: Duration, now: Duration) -> Duration {
+    let next = due + period;
+    if next > now { next } else { now + period }
+}
+
 /// Quintic smoothstep `b(s)` on `[0, 1]` and its first two derivatives in `s`.
 fn smoothstep(s: f64) -> (f64, f64, f64) {
     if s <= 0.0 {
@@ -464,7 +472,7 @@ impl Pilot {
         self.supervisor.handle_timeout(now);
         self.after_event(now);
         if now >= self.next_heartbeat {
-            self.next_heartbeat = now + Duration::from_secs(1);
+            self.next_heartbeat = next_tick(self.next_heartbeat, Duration::from_secs(1), now);
             if self.system_id != 0 {
                 let system_status = match self.vehicle.phase() {
                     Phase::Failsafe => 5,
@@ -479,7 +487,11 @@ impl Pilot {
         }
         let rate = self.cfg.settings.flight.telemetry_rate;
         if rate > 0.0 && now >= self.next_telemetry {
-            self.next_telemetry = now + Duration::from_secs_f64(1.0 / rate);
+            self.next_telemetry = next_tick(
+                self.next_telemetry,
+                Duration::from_secs_f64(1.0 / rate),
+                now,
+            );
             self.telemetry();
         }
     }
@@ -770,5 +782,38 @@ impl Pilot {
     /// The next event for the service.
     pub fn poll_event(&mut self) -> Option<PilotEvent> {
         self.events.pop_front()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    #[test]
+    fn periodic_timers_keep_their_grid_when_woken_late() {
+        // Due at 1000 ms, run at 1019 ms (the next 20 ms estimate): the next tick stays at
+        // 1100 ms, so ten ticks still take one second.
+        assert_eq!(next_tick(ms(1000), ms(100), ms(1019)), ms(1100));
+        // Estimates every 30 ms for one second: ten 0.1 s ticks (now + period would give
+        // nine, each one late by up to a step).
+        let mut due = ms(0);
+        let mut ticks = 0;
+        for step in 0..34u64 {
+            let now = ms(step * 30);
+            if now >= due {
+                due = next_tick(due, ms(100), now);
+                ticks += 1;
+            }
+        }
+        assert_eq!(ticks, 10);
+    }
+
+    #[test]
+    fn a_periodic_timer_does_not_burst_after_a_gap() {
+        assert_eq!(next_tick(ms(1000), ms(100), ms(1500)), ms(1600));
     }
 }
