@@ -287,3 +287,63 @@ pub fn fly(mut flight: Flight) -> Outcome {
         }
     })
 }
+
+/// Which port a ground-station client talks to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GcsRoute {
+    /// The stub's ground-station port: requests reach fxtrack through the vehicle's
+    /// forwarding, as on a real drone.
+    Forwarded,
+    /// fxtrack's own `--gcs` link, directly.
+    Direct,
+}
+
+impl GcsRoute {
+    /// The port of this route, if the flight configured it.
+    pub fn port(self, ports: &Ports) -> Option<u16> {
+        match self {
+            GcsRoute::Forwarded => ports.stub_gcs,
+            GcsRoute::Direct => ports.fxtrack_gcs,
+        }
+    }
+}
+
+/// Runs `sitl/gcs_client.py --connect udpout:127.0.0.1:PORT ARGS` to completion and
+/// returns `{"exit": code, "out": its JSON (null if it printed none), "stderr": text}`.
+pub fn run_gcs_client(port: u16, args: &[String]) -> serde_json::Value {
+    let root = project_root();
+    let out = std::process::Command::new(python())
+        .arg(root.join("sitl/gcs_client.py"))
+        .arg("--connect")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .args(args)
+        .current_dir(&root)
+        .output()
+        .expect("run gcs_client.py");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let parsed: serde_json::Value = stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .and_then(|l| serde_json::from_str(l).ok())
+        .unwrap_or(serde_json::Value::Null);
+    serde_json::json!({
+        "exit": out.status.code(),
+        "out": parsed,
+        "stderr": String::from_utf8_lossy(&out.stderr),
+    })
+}
+
+/// A [`Flight::client`] that runs `gcs_client.py ARGS` against `route` once both sides are
+/// up (see [`run_gcs_client`]).
+pub fn gcs_client_hook(
+    route: GcsRoute,
+    args: Vec<String>,
+) -> Box<dyn FnOnce(Ports) -> std::thread::JoinHandle<serde_json::Value> + Send> {
+    Box::new(move |ports: Ports| {
+        let port = route
+            .port(&ports)
+            .unwrap_or_else(|| panic!("the flight has no {route:?} ground-station port"));
+        std::thread::spawn(move || run_gcs_client(port, &args))
+    })
+}
