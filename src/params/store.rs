@@ -276,14 +276,19 @@ impl ParamStore {
         s
     }
 
-    /// Writes the file atomically (see the module docs).
+    /// Writes the file atomically (see the module docs), creating its directory first: the
+    /// shipped SITL configurations keep the file under `out/`, which a fresh checkout lacks.
     pub fn save(&self) -> Result<(), StoreError> {
         let text = self.render();
-        write_atomic(&self.path, |f| f.write_all(text.as_bytes())).map_err(|source| {
-            StoreError::Write {
-                path: self.path.clone(),
-                source,
+        let write = || {
+            if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                fs::create_dir_all(dir)?;
             }
+            write_atomic(&self.path, |f| f.write_all(text.as_bytes()))
+        };
+        write().map_err(|source| StoreError::Write {
+            path: self.path.clone(),
+            source,
         })
     }
 }
@@ -642,6 +647,22 @@ pub(crate) mod tests {
         assert!(err.to_string().contains("blocked"), "{err}");
         assert_eq!(dir.names(), ["blocked", "p.toml"]);
         assert_eq!(fs::read(&path).expect("read"), before);
+    }
+
+    #[test]
+    fn save_creates_the_missing_directory() {
+        let dir = TempDir::new("mkdir");
+        let path = dir.file("out").join("sitl").join("p.toml");
+        let mut store = ParamStore::new(&path);
+        store.set(idx("FXT_OBS_K1"), 12.0).expect("valid");
+        store
+            .save()
+            .expect("save into a directory that did not exist");
+        let reread = ParamStore::open(&path).expect("open");
+        assert_eq!(
+            reread.overrides().collect::<Vec<_>>(),
+            [(idx("FXT_OBS_K1"), 12.0)]
+        );
     }
 
     #[test]
