@@ -24,7 +24,8 @@
 //!   component explicitly (with component 0 the id may belong to another component).
 //! - SET is checked (known id, MAVLink type matching the parameter, finite, integral for
 //!   integers, within range, not structural while in control, and the resulting [`Settings`]
-//!   valid). Accepted: the new value is announced on every link. Rejected: the unchanged
+//!   valid). On ArduPilot systems an integer parameter also accepts REAL32, as ArduPilot
+//!   does (MAVProxy sends every value as REAL32). Accepted: the new value is announced on every link. Rejected: the unchanged
 //!   value goes back on the requesting link (clients detect the failure by the mismatch)
 //!   with a STATUSTEXT warning such as `FXT_OBS_K1 rejected: 5000 > max 1000`. A value equal
 //!   to the current one (for REAL32: equal as `f32`, so a ground station writing back a
@@ -388,7 +389,14 @@ impl ParamServer {
                 Ok(f64::from(raw))
             }
             ParamKind::Int | ParamKind::Bool | ParamKind::Enum(_) => {
-                if ty != ParamType::Int32 {
+                // ArduPilot's own server ignores the type of a PARAM_SET and reads the
+                // number, and its tools rely on that: MAVProxy sends every value as REAL32.
+                // On ArduPilot systems the float is the number either way, so both types
+                // are accepted; on PX4 systems a REAL32 would be ambiguous (PX4 takes the
+                // bits), so only INT32 is.
+                let c_cast_real =
+                    ty == ParamType::Real32 && self.encoding == IntEncoding::CCastArduPilot;
+                if ty != ParamType::Int32 && !c_cast_real {
                     return Err(format!("type {}, expected INT32", type_name(ty)));
                 }
                 self.encoding
@@ -1109,6 +1117,39 @@ mod tests {
             set(11.5, ParamType::Int32, "FXT_RETRY_N"),
             false,
             "11.5 is not an integer",
+        );
+    }
+
+    #[test]
+    fn ardupilot_systems_take_integers_sent_as_real32() {
+        // What MAVProxy sends for `param set FXT_RETRY_N 11` on an ArduPilot system.
+        let mut s = server();
+        s.set_encoding(IntEncoding::CCastArduPilot);
+        let change = s
+            .handle_request(
+                LinkId::Vehicle,
+                &set(11.0, ParamType::Real32, "FXT_RETRY_N"),
+                false,
+            )
+            .expect("accepted");
+        assert_eq!(change.value, 11.0);
+        let v = values(&drain(&mut s, Duration::from_secs(1)));
+        assert_eq!(v.len(), 1);
+        // Echoed as the INT32 it is, C-cast: the 11.0 MAVProxy compares with.
+        assert_eq!((v[0].1.ty, v[0].1.value), (ParamType::Int32, 11.0));
+        assert_rejected(
+            &mut s,
+            set(11.5, ParamType::Real32, "FXT_RETRY_N"),
+            false,
+            "11.5 is not an integer",
+        );
+        // On PX4 systems the same message stays refused.
+        let mut s = server();
+        assert_rejected(
+            &mut s,
+            set(11.0, ParamType::Real32, "FXT_RETRY_N"),
+            false,
+            "type REAL32, expected INT32",
         );
     }
 
