@@ -779,3 +779,52 @@ fn a_structural_change_is_refused_during_a_px4_takeoff_climb() {
     assert!(texts(set).iter().any(|t| t.contains("structural")), "{set}");
     assert!(o.records.iter().all(|r| r.output.w.len == 21));
 }
+
+#[test]
+fn ardupilot_integers_travel_c_cast_and_accept_real32_sets() {
+    // On an ArduPilot system fxtrack follows ArduPilot's convention: integers as plain
+    // numbers, and a REAL32 PARAM_SET (what MAVProxy sends for every parameter) accepted.
+    let _serial = serial();
+    let mut f = parked_flight("params-ardupilot", PARK, 5.0).stub(&["--autopilot", "ardupilot"]);
+    f.stub_gcs = true;
+    let settings = f.settings;
+    let mut args = client_args(&[
+        "list",
+        "set",
+        "FXT_RETRY_N",
+        "9",
+        "set",
+        "FXT_FS_INVALID",
+        "7",
+        "--type",
+        "real32",
+        "read-id",
+        "FXT_FS_INVALID",
+    ]);
+    args.splice(0..0, ["--encoding".to_string(), "ardupilot".to_string()]);
+    f.client = Some(gcs_client_hook(GcsRoute::Forwarded, args));
+    let o = fly(f);
+    let out = client_out(&o);
+    assert_full_list(action(out, 0, "list"), &settings);
+    let list = action(out, 0, "list");
+    let (n, _) = by_id("FXT_RETRY_N").expect("id");
+    assert_eq!(
+        list["params"][n]["raw"].as_f64(),
+        Some(8.0),
+        "C cast on the wire"
+    );
+    let int = action(out, 1, "set");
+    assert_eq!(int["result"], "accepted", "{int}");
+    assert_eq!(int["type"], "INT32");
+    let real = action(out, 2, "set");
+    assert_eq!(real["result"], "accepted", "{real}");
+    assert_eq!(real["type"], "REAL32");
+    assert_eq!(real["echo_type"], "INT32");
+    assert_eq!(real["echo"].as_f64(), Some(7.0));
+    let back = action(out, 3, "read-id");
+    assert_eq!(back["value"].as_f64(), Some(7.0));
+    assert_eq!(back["raw"].as_f64(), Some(7.0), "C cast on the wire");
+    assert_eq!(o.report.autopilot.as_deref(), Some("ArduPilot"));
+    assert_eq!(o.report.counts.param_changes, 2);
+    assert!(o.report.succeeded(), "{:?}", o.report.phases);
+}
