@@ -283,9 +283,10 @@ fn shutdown_stops_the_stream_and_commands_hold() {
         "shutdown",
         Trajectory::Hover { altitude: 0.0 },
         Some(300.0),
-        15.0,
+        40.0,
     );
-    f.wall_limit = 0.5;
+    // Lockstep runs 20-40x real time: 0.3 s of wall time lands well inside the 40 s flight.
+    f.wall_limit = 0.3;
     let o = fly(f);
     let (_, last, why) = o.report.phases.last().expect("phases").clone();
     assert_eq!(last, "done", "{:?}", o.report.phases);
