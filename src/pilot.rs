@@ -373,19 +373,22 @@ impl Pilot {
     /// A frame received at `now`. `from_vehicle_peer` is false for datagrams from an address
     /// other than the locked vehicle's: those never change the vehicle state.
     pub fn handle_received(&mut self, now: Duration, rx: &Received, from_vehicle_peer: bool) {
-        if let Inbound::Estimate(est) = &rx.message
-            && rx.link == LinkId::Vehicle
-            && from_vehicle_peer
-        {
-            self.track_vehicle_clock(now, est.time_us);
-        }
-        let now = self.clock(now);
         let (vs, vc) = self.vehicle.vehicle_ids();
         let identified = self.vehicle.autopilot().is_some();
         let from_vehicle = rx.link == LinkId::Vehicle
             && from_vehicle_peer
             && (!identified
                 || (rx.header.system_id == u32::from(vs) && rx.header.component_id == vc));
+        // Only the identified vehicle's own stamps pace the flight clock: another system's
+        // clock behind the same address (a router forwarding two vehicles) would leap it
+        // forward by up to a second and trip the staleness failsafe.
+        if let Inbound::Estimate(est) = &rx.message
+            && from_vehicle
+            && identified
+        {
+            self.track_vehicle_clock(now, est.time_us);
+        }
+        let now = self.clock(now);
         match &rx.message {
             Inbound::Heartbeat(hb) if rx.link == LinkId::Vehicle && from_vehicle_peer => {
                 self.vehicle
