@@ -4,10 +4,15 @@
 
 #![allow(dead_code)] // each test binary uses a different part
 
+pub mod fake_px4;
+pub mod frames;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Duration;
 
+use fxtrack::control::config::Limits;
+use fxtrack::control::types::Vec3;
 use fxtrack::flightlog::{LogRecord, TruthRow, merge_truth, read_truth};
 use fxtrack::link::parse_endpoint;
 use fxtrack::link::signing::SigningConfig;
@@ -173,7 +178,13 @@ impl Outcome {
 }
 
 /// Runs one flight: fxtrack's service on an ephemeral port, the stub in lockstep.
-pub fn fly(mut flight: Flight) -> Outcome {
+pub fn fly(flight: Flight) -> Outcome {
+    fly_with(flight, |_| {})
+}
+
+/// [`fly`], with `tweak` adjusting fxtrack's service configuration before it opens (for
+/// example a longer linger after a failsafe).
+pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> Outcome {
     let python = python().to_path_buf();
     let dir = scratch(&flight.name);
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -197,7 +208,7 @@ pub fn fly(mut flight: Flight) -> Outcome {
             }
             None => (flight.settings, None),
         };
-        let cfg = ServiceConfig {
+        let mut cfg = ServiceConfig {
             vehicle: parse_endpoint("udpin:127.0.0.1:0", None).expect("endpoint"),
             gcs: flight
                 .fxtrack_gcs
@@ -217,6 +228,7 @@ pub fn fly(mut flight: Flight) -> Outcome {
             linger: Duration::from_secs(2),
             params_store,
         };
+        tweak(&mut cfg);
         let service = Service::open(cfg).await.expect("service");
         let port = service.vehicle_addr().expect("bound").port();
         let truth_path = dir.join("truth.csv");
@@ -286,4 +298,88 @@ pub fn fly(mut flight: Flight) -> Outcome {
             dir,
         }
     })
+}
+
+/// The scratch directory [`fly`] gives a flight named `name` (not created here), so that a
+/// client can watch the stub's events file while the flight runs.
+pub fn scratch_path(name: &str) -> PathBuf {
+    project_root()
+        .join("target")
+        .join("test-scratch")
+        .join(format!("{name}-{}", std::process::id()))
+}
+
+/// Polls the stub's events file in `dir` (wall time) until an event of `kind` appears;
+/// false if none did within `timeout`.
+pub fn wait_for_event(dir: &Path, kind: &str, timeout: Duration) -> bool {
+    let start = std::time::Instant::now();
+    let needle = format!("\"event\": \"{kind}\"");
+    while start.elapsed() < timeout {
+        if std::fs::read_to_string(dir.join("events.jsonl"))
+            .is_ok_and(|s| s.contains(&needle) || s.contains(&needle.replace(": ", ":")))
+        {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    false
+}
+
+/// Why the kinematic NED acceleration `a` (m/s^2) breaks the output limits, if it does
+/// (`tol` absorbs the f32 narrowing on the wire and the stub's 6-decimal truth log).
+pub fn limit_violation(a: &Vec3, limits: &Limits, gravity: f64, tol: f64) -> Option<String> {
+    if !a.iter().all(|x| x.is_finite()) {
+        return Some(format!("non-finite {a:?}"));
+    }
+    let up = -a.z;
+    if up > limits.a_up_max + tol || up < -limits.a_down_max - tol {
+        return Some(format!("vertical {up}"));
+    }
+    let h = a.xy().norm();
+    if h > limits.a_h_max + tol {
+        return Some(format!("horizontal {h}"));
+    }
+    if (h / (gravity + up)).atan() > limits.tilt_max + tol {
+        return Some(format!("tilt {} rad", (h / (gravity + up)).atan()));
+    }
+    None
+}
+
+/// A writer into a shared buffer (for [`capture_logs`]).
+#[derive(Clone, Default)]
+pub struct SharedBuf(pub std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for SharedBuf {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Runs `f` with every tracing event of this thread, down to TRACE, formatted into a buffer;
+/// returns `f`'s result and the text. [`fly`] runs the service on the calling thread, so a
+/// flight inside `f` is captured.
+pub fn capture_logs<T>(f: impl FnOnce() -> T) -> (T, String) {
+    let buf = SharedBuf::default();
+    let writer = buf.clone();
+    let subscriber = tracing_subscriber::fmt()
+        .with_max_level(tracing::Level::TRACE)
+        .with_ansi(false)
+        .with_writer(move || writer.clone())
+        .finish();
+    let out = tracing::subscriber::with_default(subscriber, f);
+    let text = String::from_utf8_lossy(
+        &buf.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    )
+    .into_owned();
+    (out, text)
 }
