@@ -535,8 +535,15 @@ impl VehicleMachine {
         }
     }
 
-    /// Estimates are flowing (`true`) or have stopped (`false`).
+    /// Estimates are flowing (`true`) or have stopped (`false`). A valid estimate from the
+    /// identified vehicle is proof of life like a heartbeat (it does not end a loss: only a
+    /// heartbeat rediscovers the vehicle).
     pub fn handle_estimates(&mut self, now: Duration, valid: bool) {
+        // On a lossy link three 1 Hz heartbeats in a row go missing long before a 50 Hz
+        // estimate stream stalls for the stale timeout; the vehicle is not silent then.
+        if valid && !self.lost && self.last_heartbeat.is_some_and(|t| t < now) {
+            self.last_heartbeat = Some(now);
+        }
         if valid && self.phase == Phase::WaitEstimate {
             self.set_phase(
                 now,
@@ -871,6 +878,22 @@ mod tests {
         m.handle_heartbeat(ms(10), 2, 1, &hb(AutopilotKind::Px4, POSCTL, true));
         assert_eq!(m.vehicle_ids(), (1, 1));
         assert_eq!(m.mode_name().as_deref(), Some("HOLD"));
+    }
+
+    #[test]
+    fn valid_estimates_are_proof_of_life_between_lost_heartbeats() {
+        let mut m = px4_to_request();
+        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::Px4, OFFBOARD, true));
+        // Five seconds of lost heartbeats while the estimates keep arriving.
+        for t in (1400..6400).step_by(20) {
+            m.handle_estimates(ms(t), true);
+            m.handle_timeout(ms(t));
+        }
+        assert_eq!(m.phase(), Phase::Tracking);
+        // Invalid estimates are no proof of life; total silence is a loss.
+        m.handle_estimates(ms(8000), false);
+        m.handle_timeout(ms(6380 + 3001));
+        assert_eq!(m.phase(), Phase::Failsafe);
     }
 
     #[test]
