@@ -102,17 +102,30 @@ pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
 /// Tracks the settle time of one signal against a band fixed at the end of the run.
 ///
 /// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
-/// or above any threshold is the newest kept sample at or above it. The stack stays short
-/// for signals that decay.
+/// or above any threshold is the newest kept sample at or above it. With the band known
+/// from the start (position and velocity) only the newest sample at or above it is kept,
+/// so memory is constant however long the run. Without it (the disturbance band, a
+/// fraction of the final max |Delta|) a slowly decaying signal adds one entry per sample,
+/// none exceeding an earlier one; only simulations know the true `Delta`.
 #[derive(Debug, Clone, Default)]
 struct SettleTracker {
     /// `(t, |signal|)` of the kept samples, values strictly decreasing bottom to top.
     stack: Vec<(f64, f64)>,
     /// For each stack entry, the time of the sample that followed it.
     next_t: Vec<Option<f64>>,
+    /// The band, when known from the start: samples below it are never the answer.
+    band: Option<f64>,
 }
 
 impl SettleTracker {
+    /// A tracker for a band known from the start.
+    fn with_band(band: f64) -> Self {
+        Self {
+            band: Some(band),
+            ..Self::default()
+        }
+    }
+
     fn push(&mut self, t: f64, magnitude: f64) {
         // The sample before this one now has a successor.
         if let Some(slot) = self.next_t.last_mut()
@@ -125,6 +138,14 @@ impl SettleTracker {
         } else {
             magnitude
         };
+        if let Some(band) = self.band {
+            if m < band {
+                return;
+            }
+            // Only the newest sample at or above a known band can be the answer.
+            self.stack.clear();
+            self.next_t.clear();
+        }
         while let Some(&(_, v)) = self.stack.last() {
             if v <= m {
                 self.stack.pop();
@@ -191,8 +212,8 @@ impl MetricsAccumulator {
             settle_delta: Default::default(),
             delta_max: [0.0; 3],
             delta_known: false,
-            settle_pos: Default::default(),
-            settle_vel: Default::default(),
+            settle_pos: std::array::from_fn(|_| SettleTracker::with_band(opts.pos_band)),
+            settle_vel: std::array::from_fn(|_| SettleTracker::with_band(opts.vel_band)),
             j_e: 0.0,
             j_v: 0.0,
             j_10: 0.0,
@@ -381,6 +402,50 @@ mod tests {
             (compute(&mid, MetricOptions::default()).settle_pos[0].expect("settles") - 6.1).abs()
                 < 1e-9
         );
+    }
+
+    #[test]
+    fn settle_trackers_stay_small_on_a_slow_decay_and_agree_with_the_definition() {
+        // |e| decays monotonically through the band over 100 000 samples, |Delta - Delta^|
+        // too, with a late excursion on one channel: position and velocity trackers keep
+        // one entry each.
+        let n = 100_000;
+        let recs: Vec<_> = (0..=n)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let mut r = record(
+                    t,
+                    0.5 * (-t / 300.0).exp(),
+                    Some(1.0),
+                    1.0 - (-t / 300.0).exp(),
+                );
+                if k == 90_000 {
+                    r.output.e[4] = 0.2;
+                }
+                r
+            })
+            .collect();
+        let mut acc = MetricsAccumulator::new(MetricOptions::default());
+        recs.iter().for_each(|r| acc.push(r));
+        let kept: usize = acc
+            .settle_pos
+            .iter()
+            .chain(&acc.settle_vel)
+            .map(|s| s.stack.len())
+            .sum();
+        assert!(kept <= 6, "{kept} entries kept");
+        // The definition: the first sample after the last one at or above the band.
+        let naive = |f: &dyn Fn(&LogRecord) -> f64, band: f64| {
+            let last = recs.iter().rposition(|r| f(r) >= band);
+            last.map_or(Some(0.0), |i| recs.get(i + 1).map(|r| r.t))
+        };
+        let m = acc.finish();
+        let pos = naive(&|r| r.output.e[0].abs(), 0.1).expect("settles");
+        assert!((m.settle_pos[0].expect("settles") - pos).abs() < 1e-9);
+        let vel = naive(&|r| r.output.e[4].abs(), 0.1).expect("settles");
+        assert!((m.settle_vel[1].expect("settles") - vel).abs() < 1e-9);
+        let delta = naive(&|r| (1.0 - r.output.delta_hat[0]).abs(), 0.05).expect("settles");
+        assert!((m.settle_delta[0].expect("settles") - delta).abs() < 1e-9);
     }
 
     #[test]
