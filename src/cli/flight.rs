@@ -17,7 +17,7 @@ use crate::params::Settings;
 use crate::params::store::ParamStore;
 use crate::pilot::{EndAction, PilotConfig};
 use crate::service::{FlightReport, Service, ServiceConfig};
-use crate::sim::metrics::{MetricOptions, Metrics, compute};
+use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
 use crate::trajectory::Trajectory;
 
@@ -122,29 +122,60 @@ fn settings(
     Ok((file, base, settings, warning))
 }
 
+/// Metrics of the tracked part of a flight (from tracking start, in its own time),
+/// accumulated as the records arrive, so a long flight needs no stored history.
+#[derive(Debug, Clone)]
+pub struct TrackingMetrics {
+    acc: MetricsAccumulator,
+    /// Time of the first tracking record.
+    t0: Option<f64>,
+}
+
+impl TrackingMetrics {
+    /// Metrics with the flight's cost weights; RMS errors over `window` s of tracking.
+    pub fn new(settings: &Settings, window: Option<(f64, f64)>) -> Self {
+        Self {
+            acc: MetricsAccumulator::new(MetricOptions {
+                q: settings.controller.critic.q,
+                r: settings.controller.critic.r,
+                rms_window: window,
+                ..MetricOptions::default()
+            }),
+            t0: None,
+        }
+    }
+
+    /// Adds the next record; only tracking and ending records from the first tracking one
+    /// on count.
+    pub fn push(&mut self, r: &LogRecord) {
+        if self.t0.is_none() && r.phase == "tracking" {
+            self.t0 = Some(r.t);
+        }
+        if let Some(t0) = self.t0
+            && (r.phase == "tracking" || r.phase == "ending")
+        {
+            self.acc.push(&LogRecord {
+                t: r.t - t0,
+                ..r.clone()
+            });
+        }
+    }
+
+    /// The metrics, `None` if the flight never tracked.
+    pub fn finish(&self) -> Option<Metrics> {
+        self.t0.map(|_| self.acc.finish())
+    }
+}
+
 /// Metrics of the tracked part of a flight (from tracking start, in its own time).
 pub fn tracking_metrics(
     records: &[LogRecord],
     settings: &Settings,
     window: Option<(f64, f64)>,
 ) -> Option<Metrics> {
-    let start = records.iter().position(|r| r.phase == "tracking")?;
-    let t0 = records[start].t;
-    let tracked: Vec<LogRecord> = records[start..]
-        .iter()
-        .filter(|r| r.phase == "tracking" || r.phase == "ending")
-        .map(|r| LogRecord {
-            t: r.t - t0,
-            ..r.clone()
-        })
-        .collect();
-    let opts = MetricOptions {
-        q: settings.controller.critic.q,
-        r: settings.controller.critic.r,
-        rms_window: window,
-        ..MetricOptions::default()
-    };
-    Some(compute(&tracked, opts))
+    let mut m = TrackingMetrics::new(settings, window);
+    records.iter().for_each(|r| m.push(r));
+    m.finish()
 }
 
 fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) {
@@ -285,8 +316,17 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         linger: Duration::from_secs(3),
         params_store: Some((store, base)),
     };
+    // Records go to the log as they are produced: a long flight keeps none of them in
+    // memory (at 50 Hz they would grow it by about 130 MB an hour), and a flight that ends
+    // badly still leaves its log behind.
+    if let Some(dir) = log_path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+    }
+    let mut writer = LogWriter::create(&log_path)?;
+    let mut metrics = TrackingMetrics::new(&settings, None);
+    let mut write_error = None;
     let rt = runtime()?;
-    let (report, records) = rt.block_on(async {
+    let report = rt.block_on(async {
         let service = Service::open(cfg)
             .await
             .map_err(|e| CliError::Usage(e.to_string()))?;
@@ -294,15 +334,22 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
             "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
             service.vehicle_addr()
         );
-        let mut records = Vec::new();
         let shutdown = async {
             let _ = tokio::signal::ctrl_c().await;
         };
-        let report = service
-            .run(shutdown, |r| records.push(r))
+        service
+            .run(shutdown, |r| {
+                metrics.push(&r);
+                // A full disk must not end the flight: keep flying, report it at the end.
+                if write_error.is_none()
+                    && let Err(e) = writer.write(&r)
+                {
+                    tracing::error!("flight log: {e}");
+                    write_error = Some(e);
+                }
+            })
             .await
-            .map_err(|e| CliError::Usage(e.to_string()))?;
-        Ok::<_, CliError>((report, records))
+            .map_err(|e| CliError::Usage(e.to_string()))
     })?;
     let mut sidecar = Sidecar::new(
         Source::Fly,
@@ -314,8 +361,12 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
     }
-    write_log(&log_path, &records, &sidecar)?;
-    let metrics = tracking_metrics(&records, &settings, None);
+    if let Some(e) = write_error {
+        return Err(e.into());
+    }
+    writer.finish()?;
+    sidecar.write_next_to(&log_path)?;
+    let metrics = metrics.finish();
     print_summary("fxtrack fly", &report, metrics.as_ref());
     println!("   log: {}", log_path.display());
     Ok(match report.phase.as_str() {
