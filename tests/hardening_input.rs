@@ -710,6 +710,59 @@ mod hostile {
         }
     }
 
+    /// Follows the vehicle's clock from fxtrack's live telemetry on its ground-station
+    /// link (NAMED_VALUE_FLOAT stamped with the last estimate's time_boot_ms), so that the
+    /// traffic is spread over simulated time, however fast the lockstep runs on this machine.
+    pub struct VehicleClock {
+        socket: UdpSocket,
+        first_ms: Option<u32>,
+        last_ms: u32,
+        buf: Vec<u8>,
+    }
+
+    impl VehicleClock {
+        /// Binds the socket fxtrack's `--gcs udpout:` link sends to.
+        pub fn bind() -> Self {
+            let socket = UdpSocket::bind("127.0.0.1:0").expect("telemetry socket");
+            socket.set_nonblocking(true).expect("nonblocking");
+            Self {
+                socket,
+                first_ms: None,
+                last_ms: 0,
+                buf: vec![0; 65_536],
+            }
+        }
+
+        pub fn port(&self) -> u16 {
+            self.socket.local_addr().expect("bound").port()
+        }
+
+        /// Vehicle seconds since the first telemetry, after reading whatever has arrived
+        /// (`None` before any).
+        pub fn seconds(&mut self) -> Option<f64> {
+            use mavlink::Message;
+            use mavlink::dialects::ardupilotmega::MavMessage;
+            let mut rejected = Rejected::default();
+            while let Ok(n) = self.socket.recv(&mut self.buf) {
+                let mut rest = &self.buf[..n];
+                while let fxtrack::link::frame::Scan::Frame { skipped, len } =
+                    fxtrack::link::frame::scan(rest, true, &mut rejected)
+                {
+                    if let Some(f) = fxtrack::link::frame::frame_at(&rest[skipped..skipped + len])
+                        && let Ok(MavMessage::NAMED_VALUE_FLOAT(d)) =
+                            MavMessage::parse(f.version(), f.message_id(), f.payload())
+                    {
+                        self.first_ms.get_or_insert(d.time_boot_ms);
+                        self.last_ms = self.last_ms.max(d.time_boot_ms);
+                    }
+                    rest = &rest[skipped + len..];
+                }
+            }
+            self.first_ms
+                .map(|f| f64::from(self.last_ms.saturating_sub(f)) * 1e-3)
+        }
+    }
+
     /// What the hostile client did.
     #[derive(Debug, Default)]
     pub struct Sent {
@@ -721,67 +774,89 @@ mod hostile {
         /// Datagrams fxtrack sent to any hostile socket (must stay 0).
         pub replies: u64,
         pub wall_s: f64,
+        /// Vehicle seconds the traffic took.
+        pub vehicle_s: f64,
+        /// The trajectory had ended before the traffic did.
         pub tracking_ended: bool,
     }
 
-    /// Waits for fxtrack to stream (it has locked onto the stub), then sends at `rate`
-    /// datagrams/s, with floods, until `at_least` went out, the stub leaves OFFBOARD (the
-    /// trajectory ended) or `max_wall` passes.
-    pub fn run(
+    /// Sends `total` datagrams from `next` (kind, socket index, bytes) spread evenly over
+    /// `span` s of vehicle time from fxtrack's first telemetry (so only once it has locked
+    /// onto the stub and receives estimates), one at a time at the rate the vehicle clock
+    /// currently advances, with a flood now and then: 100-200 datagrams back to back, ahead
+    /// of the pace. Gives up after `max_wall`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn send(
         target: SocketAddr,
+        sockets: usize,
+        mut clock: VehicleClock,
         dir: &Path,
-        seed: u64,
-        rate: f64,
-        at_least: u64,
+        total: u64,
+        span: f64,
         max_wall: Duration,
+        mut next: impl FnMut() -> Option<(&'static str, usize, Vec<u8>)>,
     ) -> Sent {
-        let sockets: Vec<UdpSocket> = (0..=SPOOFER)
+        let sockets: Vec<UdpSocket> = (0..sockets)
             .map(|_| UdpSocket::bind("127.0.0.1:0").expect("hostile socket"))
             .collect();
         let mut sent = Sent::default();
-        if !common::wait_for_event(dir, "lockstep_engaged", Duration::from_secs(60)) {
-            return sent;
-        }
-        let mut traffic = Hostile::new(seed);
-        let mut rng = Rng::new(seed ^ 0xF100D);
+        let mut rng = Rng::new(0xF100D);
         let mut rejected = Rejected::default();
         let start = Instant::now();
-        let events = dir.join("events.jsonl");
-        loop {
-            if sent.datagrams.is_multiple_of(2048) {
-                let ended = std::fs::read_to_string(&events)
-                    .is_ok_and(|s| s.contains("\"from\": \"OFFBOARD\""));
-                if ended {
-                    sent.tracking_ended = true;
-                }
-                if sent.datagrams >= at_least || ended || start.elapsed() > max_wall {
-                    break;
-                }
-            }
-            // A flood now and then: a burst sent back to back, ahead of the pace.
-            let burst = if rng.below(400) == 0 {
-                sent.floods += 1;
-                100 + rng.below(100)
-            } else {
-                1
-            };
-            for _ in 0..burst {
-                let (kind, socket, bytes) = traffic.datagram();
-                sent.valid_frames +=
-                    decode_datagram(&bytes, LinkId::Vehicle, &mut rejected).len() as u64;
-                if sockets[socket].send_to(&bytes, target).is_ok() {
-                    sent.datagrams += 1;
-                    *sent.by_kind.entry(kind).or_default() += 1;
-                }
-            }
-            let due = Duration::from_secs_f64(sent.datagrams as f64 / rate);
-            if let Some(wait) = due.checked_sub(start.elapsed())
-                && wait > Duration::from_micros(200)
+        // The last clock reading, and the vehicle's pace (vehicle s per wall s) measured
+        // over at least 50 ms, to interpolate between readings.
+        let mut reading: Option<(Instant, f64)> = None;
+        let mut pace_from: Option<(Instant, f64)> = None;
+        let mut pace = 0.0;
+        let mut burst = 0;
+        while sent.datagrams < total && start.elapsed() < max_wall {
+            if let Some(v) = clock.seconds()
+                && reading.is_none_or(|(_, last)| v > last)
             {
-                std::thread::sleep(wait);
+                let now = Instant::now();
+                reading = Some((now, v));
+                match pace_from {
+                    Some((t, v0)) if now - t >= Duration::from_millis(50) => {
+                        pace = (v - v0) / (now - t).as_secs_f64();
+                        pace_from = Some((now, v));
+                    }
+                    None => pace_from = Some((now, v)),
+                    _ => {}
+                }
+            }
+            let Some((at, v)) = reading else {
+                std::thread::sleep(Duration::from_millis(1));
+                continue;
+            };
+            // Never run more than 0.2 vehicle s ahead of the last reading.
+            let v_now = v + (pace * at.elapsed().as_secs_f64()).min(0.2);
+            sent.vehicle_s = v_now;
+            let due = ((v_now / span).min(1.0) * total as f64) as u64;
+            if burst == 0 && sent.datagrams < due && rng.below(400) == 0 {
+                sent.floods += 1;
+                burst = 100 + rng.below(100);
+            }
+            if sent.datagrams >= due && burst == 0 {
+                std::thread::sleep(Duration::from_micros(200));
+                continue;
+            }
+            burst = burst.saturating_sub(1);
+            let Some((kind, socket, bytes)) = next() else {
+                break;
+            };
+            sent.valid_frames +=
+                decode_datagram(&bytes, LinkId::Vehicle, &mut rejected).len() as u64;
+            if sockets[socket % sockets.len()]
+                .send_to(&bytes, target)
+                .is_ok()
+            {
+                sent.datagrams += 1;
+                *sent.by_kind.entry(kind).or_default() += 1;
             }
         }
         sent.wall_s = start.elapsed().as_secs_f64();
+        sent.tracking_ended = std::fs::read_to_string(dir.join("events.jsonl"))
+            .is_ok_and(|s| s.contains("\"from\": \"OFFBOARD\""));
         // Anything fxtrack sent to a hostile address would be waiting in these sockets.
         let mut buf = [0u8; 2048];
         for s in &sockets {
@@ -793,66 +868,95 @@ mod hostile {
         sent
     }
 
-    #[test]
-    fn hostile_traffic_during_a_paper_flight() {
-        const NAME: &str = "hostile-paper";
-        let mut f = Flight::new(NAME, Trajectory::Paper, Some(100.0), 106.0).stub(&[
+    impl Sent {
+        fn json(&self) -> serde_json::Value {
+            serde_json::json!({
+                "datagrams": self.datagrams,
+                "valid_frames": self.valid_frames,
+                "floods": self.floods,
+                "replies": self.replies,
+                "wall_s": self.wall_s,
+                "vehicle_s": self.vehicle_s,
+                "tracking_ended": self.tracking_ended,
+                "by_kind": self.by_kind,
+            })
+        }
+    }
+
+    /// The two hostile flights run one at a time: together they would overload a 2-core
+    /// machine (two stubs, two fxtracks and two senders).
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    /// Hostile datagrams per flight (at least 100 000 must reach fxtrack; the kernel drops
+    /// a few percent when floods meet a busy receiver).
+    const TOTAL: u64 = 120_000;
+    /// Vehicle seconds the traffic is spread over: engagement, the 6-20 s gate window and
+    /// well beyond, ending before the 100 s of tracking do.
+    const SPAN: f64 = 70.0;
+
+    /// The paper flight of the tracking gate, 100 s long so that it carries the traffic,
+    /// fxtrack's telemetry going to `clock`, and the traffic from `next`.
+    fn hostile_flight(
+        name: &str,
+        sockets: usize,
+        next: impl FnMut() -> Option<(&'static str, usize, Vec<u8>)> + Send + 'static,
+    ) -> common::Outcome {
+        let clock = VehicleClock::bind();
+        let mut f = Flight::new(name, Trajectory::Paper, Some(100.0), 106.0).stub(&[
             "--model",
             "pointmass",
             "--disturbance",
             "paper",
         ]);
         f.wall_limit = 120.0;
-        let dir = common::scratch_path(NAME);
+        f.fxtrack_gcs = Some(format!("udpout:127.0.0.1:{}", clock.port()));
+        let dir = common::scratch_path(name);
         f.client = Some(Box::new(move |ports: common::Ports| {
             std::thread::spawn(move || {
                 let target: SocketAddr = ([127, 0, 0, 1], ports.fxtrack_vehicle).into();
-                let s = run(
-                    target,
-                    &dir,
-                    0x5EED,
-                    40_000.0,
-                    115_000,
-                    Duration::from_secs(90),
-                );
-                serde_json::json!({
-                    "datagrams": s.datagrams,
-                    "valid_frames": s.valid_frames,
-                    "floods": s.floods,
-                    "replies": s.replies,
-                    "wall_s": s.wall_s,
-                    "tracking_ended": s.tracking_ended,
-                    "by_kind": s.by_kind,
-                })
+                let max = Duration::from_secs(90);
+                send(target, sockets, clock, &dir, TOTAL, SPAN, max, next).json()
             })
         }));
-        let o = common::fly(f);
+        let _turn = ONE_AT_A_TIME
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        common::fly(f)
+    }
+
+    /// What every hostile flight must show.
+    fn assert_unharmed(o: &common::Outcome) {
         let c = o.client.clone().expect("client ran");
+        println!("hostile client: {c}");
+        println!("phases: {:?}", o.report.phases);
         let link = o.report.vehicle_link;
         let counts = o.report.counts;
-        println!("hostile client: {c}");
         println!("vehicle link: {link:?}");
         println!("pilot counts: {counts:?}");
         println!("stub summary: {:?}", o.stub.summary);
         let rms = o.rms_position(6.0, 20.0);
         println!("RMS 6-20 s under hostile traffic: {rms:.4} m");
 
-        // Enough traffic, all through the flight, and fxtrack never answered it.
+        // All of it while fxtrack tracked, and fxtrack read it: every datagram minus the
+        // stub's own (one frame each). It never answered any.
         let sent = c["datagrams"].as_u64().unwrap_or(0);
-        assert!(sent >= 100_000, "only {sent} hostile datagrams sent");
-        assert_eq!(
-            c["tracking_ended"], false,
-            "the trajectory ended before the traffic did (a faster machine? lengthen the flight)"
-        );
+        assert!(sent >= TOTAL, "only {sent} hostile datagrams sent");
+        assert_eq!(c["tracking_ended"], false, "the trajectory ended first");
         assert_eq!(
             c["replies"], 0,
             "fxtrack sent something to a hostile address"
         );
-        // fxtrack read them: every datagram minus the stub's own (one frame each).
         let from_stub = link.delivered - link.from_unlocked_peer;
         let hostile_received = link.datagrams - from_stub;
         println!("hostile datagrams received by fxtrack: {hostile_received} of {sent}");
         assert!(hostile_received >= 100_000, "{hostile_received}");
+        // Nearly every frame that decodes reached the pilot flagged as a stranger's.
+        let valid = c["valid_frames"].as_u64().unwrap_or(0);
+        assert!(
+            link.from_unlocked_peer as f64 >= 0.9 * valid as f64,
+            "{} of {valid} valid hostile frames counted",
+            link.from_unlocked_peer
+        );
 
         // No panic, no exit: the session ran to its normal end and met the tracking gate.
         assert!(o.report.succeeded(), "{:?}", o.report.phases);
@@ -886,19 +990,13 @@ mod hostile {
         assert!(o.events_of("setpoint_rejected").is_empty());
 
         // The spoofer never redirected the stream: the stub kept receiving setpoints (one
-        // per estimate fxtrack answered), and everything from other addresses was counted.
+        // per estimate fxtrack answered), and what came from elsewhere was counted.
         let stub = o.stub.summary.clone().expect("stub summary");
         let accepted = stub["setpoints_accepted"].as_u64().unwrap_or(0);
         assert!(
             accepted as f64 >= 0.98 * counts.setpoints as f64,
             "stub accepted {accepted} of {} setpoints",
             counts.setpoints
-        );
-        let valid = c["valid_frames"].as_u64().unwrap_or(0);
-        assert!(
-            link.from_unlocked_peer as f64 >= 0.9 * valid as f64,
-            "{} of {valid} valid hostile frames counted",
-            link.from_unlocked_peer
         );
         assert!(counts.foreign_estimates > 0);
         assert!(counts.untrusted_param_requests > 0);
@@ -907,6 +1005,74 @@ mod hostile {
         // Decode problems counted and reported.
         assert!(link.bad_crc > 0 && link.truncated > 0 && link.unknown_message > 0);
         assert!(link.v1_frames > 0 && link.bytes_skipped > 0 && link.parse_errors > 0);
+    }
+
+    /// fxtrack's own generator above: four sockets, the fourth a spoofer with the vehicle's
+    /// ids.
+    #[test]
+    fn hostile_traffic_during_a_paper_flight() {
+        let mut traffic = Hostile::new(0x5EED);
+        let o = hostile_flight("hostile-paper", SPOOFER + 1, move || {
+            Some(traffic.datagram())
+        });
+        assert_unharmed(&o);
         let _ = (frames::v2, Mutation::FixCrc, HOLD);
+    }
+
+    /// The team's generator, `sitl/hostile.py` (random bytes, truncated, bad CRC, wrong
+    /// lengths, unknown ids, bad signatures, MAVLink 1, extreme positions, PARAM_SET,
+    /// COMMAND_LONG, setpoints, foreign autopilots, heartbeats and estimates spoofed with the
+    /// vehicle's id, floods): its seeded stream is dumped first (`--dump`, the replayable
+    /// fixture format: socket index, u32 length, datagram) and replayed from its three
+    /// sockets on the vehicle's clock, which Python could not keep pace with here.
+    #[test]
+    fn hostile_py_traffic_during_a_paper_flight() {
+        let dir = common::scratch("hostile-py-dump");
+        let dump = dir.join("stream.bin");
+        let out = std::process::Command::new(common::python())
+            .arg(fxtrack::sitl::project_root().join("sitl/hostile.py"))
+            .args([
+                "--dry-run",
+                "--count",
+                &TOTAL.to_string(),
+                "--seed",
+                "7",
+                "--sockets",
+                "3",
+            ])
+            .arg("--dump")
+            .arg(&dump)
+            .output()
+            .expect("hostile.py runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        println!(
+            "hostile.py: {}",
+            String::from_utf8_lossy(&out.stdout).trim()
+        );
+        let bytes = std::fs::read(&dump).expect("dump");
+        let mut stream = Vec::new();
+        let mut at = 0;
+        while at + 5 <= bytes.len() {
+            let socket = usize::from(bytes[at]);
+            let len =
+                u32::from_le_bytes([bytes[at + 1], bytes[at + 2], bytes[at + 3], bytes[at + 4]])
+                    as usize;
+            stream.push((socket, bytes[at + 5..at + 5 + len].to_vec()));
+            at += 5 + len;
+        }
+        assert_eq!(stream.len() as u64, TOTAL, "dump parsed");
+        let mut stream = stream.into_iter();
+        let o = hostile_flight("hostile-py-paper", 3, move || {
+            stream
+                .next()
+                .map(|(socket, bytes)| ("hostile.py", socket, bytes))
+        });
+        assert_unharmed(&o);
+        // hostile.py signs some frames with a key nobody holds: with no key configured they
+        // are delivered unverified, and then ignored like any other stranger's frame.
     }
 }
