@@ -28,15 +28,14 @@ use fxtrack::sitl::project_root;
 use fxtrack::trajectory::Trajectory;
 use fxtrack::vehicle::Phase;
 
-/// 32 key bytes that differ per test run, from a seeded xorshift.
-fn key_bytes(salt: u64) -> [u8; 32] {
-    let mut x = timestamp_now() ^ (u64::from(std::process::id()) << 20) ^ salt;
-    std::array::from_fn(|_| {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 32) as u8
-    })
+/// 32 fresh random key bytes.
+fn key_bytes() -> [u8; 32] {
+    use std::io::Read;
+    let mut key = [0u8; 32];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut key))
+        .expect("random key");
+    key
 }
 
 /// Writes a raw key file with `mode`.
@@ -81,7 +80,7 @@ fn key_dir(name: &str) -> PathBuf {
 #[test]
 fn key_files_open_to_others_are_refused_and_errors_never_show_the_key() {
     let dir = key_dir("files");
-    let key = key_bytes(1);
+    let key = key_bytes();
     let path = dir.join("key.bin");
     for mode in [0o644, 0o640, 0o604, 0o660] {
         write_key(&path, &key, mode);
@@ -167,7 +166,7 @@ fn signing_timestamps_survive_restarts_and_never_go_backwards() {
     drop(store);
     // The same through the configuration fxtrack uses, with the real clock.
     let key_path = dir.join("key.bin");
-    write_key(&key_path, &key_bytes(2), 0o600);
+    write_key(&key_path, &key_bytes(), 0o600);
     let a = SigningConfig::from_key_file(&key_path, 0).expect("config");
     let first: Vec<u64> = (0..100)
         .map(|_| a.timestamps.next(timestamp_now()).expect("next"))
@@ -255,7 +254,7 @@ fn signed_param_flight(
     let key_path = dir.join("key.bin");
     let wrong_path = dir.join("wrong.bin");
     write_key(&key_path, key, 0o600);
-    write_key(&wrong_path, &key_bytes(99), 0o600);
+    write_key(&wrong_path, &key_bytes(), 0o600);
     let params = dir.join("params.toml");
     let mut child = Command::new(common::python())
         .arg(project_root().join("sitl/hardening_param_client.py"))
@@ -295,7 +294,7 @@ fn signed_param_flight(
 }
 
 fn check_signed_param_flight(name: &str, accept_unsigned_telemetry: bool) {
-    let key = key_bytes(name.len() as u64);
+    let key = key_bytes();
     let (o, result, logs, params) = signed_param_flight(name, &key, accept_unsigned_telemetry);
     let gcs = o.report.gcs_link.expect("gcs link");
     println!("client: {result}");
@@ -349,8 +348,8 @@ fn vehicle_telemetry_must_be_signed_with_our_key_unless_configured() {
     let dir = key_dir("telemetry");
     let key_path = dir.join("key.bin");
     let other_path = dir.join("other.bin");
-    write_key(&key_path, &key_bytes(3), 0o600);
-    write_key(&other_path, &key_bytes(4), 0o600);
+    write_key(&key_path, &key_bytes(), 0o600);
+    write_key(&other_path, &key_bytes(), 0o600);
     let run = |name: &str, stub_key: Option<&Path>, accept: bool| {
         let mut f = Flight::new(name, Trajectory::Hover { altitude: 0.0 }, Some(3.0), 8.0);
         if let Some(k) = stub_key {
