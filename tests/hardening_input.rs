@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::fake_px4::{FakePx4, HOLD, OFFBOARD, PERIOD_MS, pilot, rx_from};
+use common::fake_px4::{FakePx4, OFFBOARD, PERIOD_MS, pilot, rx_from};
 use fxtrack::control::types::Vec3;
 use fxtrack::link::messages::{Estimate, Inbound};
 use fxtrack::params::Settings;
@@ -251,7 +251,6 @@ fn estimates_of_another_system_behind_the_vehicle_address_change_nothing() {
     assert_eq!(p.phase(), Phase::Tracking, "{:?}", p.counts());
     assert_eq!(v.setpoints.len(), before + 100);
     assert_eq!(v.mode, OFFBOARD);
-    let _ = HOLD;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -435,7 +434,7 @@ mod hostile {
 
     use common::Flight;
     use common::frames::{
-        self, Mutation, PX4_HOLD, PX4_OFFBOARD, PX4_POSCTL, SPECIAL_F32, command_ack, command_long,
+        Mutation, PX4_HOLD, PX4_OFFBOARD, PX4_POSCTL, SPECIAL_F32, command_ack, command_long,
         corpus, decode_datagram, heartbeat, local_position, mutate, odometry, param_set,
         px4_heartbeat, v1, v2,
     };
@@ -1016,7 +1015,6 @@ mod hostile {
             Some(traffic.datagram())
         });
         assert_unharmed(&o);
-        let _ = (frames::v2, Mutation::FixCrc, HOLD);
     }
 
     /// The team's generator, `sitl/hostile.py` (random bytes, truncated, bad CRC, wrong

@@ -70,10 +70,11 @@ fn twenty_percent_loss_both_ways_keeps_tracking_bounded() {
     let rms = o.rms_position(6.0, 20.0);
     let stub = o.stub.summary.clone().expect("summary");
     println!(
-        "20 % loss: RMS 6-20 s {rms:.4} m; stub dropped {} in / {} out; supervisor {:?}; \
-         link lost {} frames",
+        "20 % loss: RMS 6-20 s {rms:.4} m; stub dropped {} in / {} out, {} lockstep misses; \
+         supervisor {:?}; link lost {} frames",
         stub["dropped_in"],
         stub["dropped_out"],
+        stub["lockstep_misses"],
         o.report.counts.supervisor,
         o.report.vehicle_link.sequence_lost
     );
@@ -86,6 +87,11 @@ fn twenty_percent_loss_both_ways_keeps_tracking_bounded() {
         "the stub dropped {lost_in} of its datagrams"
     );
     assert!(stub["dropped_in"].as_f64().unwrap_or(0.0) > 0.1 * est);
+    // A lost datagram leaves a period without an estimate on the wire, which the stub paces
+    // instead of waiting out its lockstep timeout; fxtrack then sees a 40 ms step, far from
+    // its 0.2 s stale timeout (ten losses in a row, 0.2^10 per period).
+    assert!(stub["lockstep_misses"].as_u64().unwrap_or(u64::MAX) < 20);
+    assert_eq!(o.report.counts.supervisor.gaps, 0);
     // Bound: the lossless gate. A lost estimate skips one step (dt 40 ms, still below
     // dt_max), a lost setpoint holds the previous one for one more 20 ms period; the paper
     // disturbance (at most 4 rad/s) barely changes in either.
@@ -101,7 +107,12 @@ fn fifty_ms_latency_with_jitter_keeps_tracking_bounded() {
     );
     let rms = o.rms_position(6.0, 20.0);
     println!(
-        "50 ms latency + 20 ms jitter each way: RMS 6-20 s {rms:.4} m; supervisor {:?}",
+        "50 ms latency + 20 ms jitter each way: RMS 6-20 s {rms:.4} m; {} lockstep misses; \
+         supervisor {:?}",
+        o.stub
+            .summary
+            .as_ref()
+            .map_or(serde_json::Value::Null, |s| s["lockstep_misses"].clone()),
         o.report.counts.supervisor
     );
     assert!(o.report.succeeded(), "{:?}", o.report.phases);

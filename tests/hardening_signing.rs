@@ -13,7 +13,6 @@ mod common;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::Duration;
 
 use common::fake_px4::{FakePx4, pilot_with, rx};
 use common::{Flight, fly};
@@ -107,6 +106,13 @@ fn key_files_open_to_others_are_refused_and_errors_never_show_the_key() {
     let e = SigningKey::from_file(&short).expect_err("31 bytes");
     assert!(matches!(e, SigningError::Format { len: 31, .. }), "{e}");
     assert!(leaks(e.to_string().as_bytes(), &key).is_empty());
+    // No parameter can carry it: the table has no key or signing entry.
+    assert!(
+        fxtrack::params::PARAMS
+            .iter()
+            .all(|p| !p.id.contains("KEY") && !p.id.contains("SIGN") && !p.key.contains("sign")),
+        "a parameter about signing"
+    );
     // A SETUP_SIGNING message's Debug redacts its key too.
     let setup = SetupSigning {
         target: Target {
@@ -375,5 +381,4 @@ fn vehicle_telemetry_must_be_signed_with_our_key_unless_configured() {
     // Unsigned telemetry accepted by configuration: the unsigned vehicle flies.
     let o = run("telemetry-unsigned-accepted", None, true);
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
-    let _ = Duration::ZERO;
 }
