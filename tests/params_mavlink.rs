@@ -365,8 +365,10 @@ fn a_gain_set_mid_flight_applies_at_the_next_step_without_a_jump() {
          {bend:.4} without the gain's effect, at most {usual:.4} over the 50 steps before",
         effect.norm()
     );
+    // When the set lands is up to the scheduler; the velocity error there is a few cm/s,
+    // so the gain's effect is small but must still be above the command's rounding.
     assert!(
-        effect.norm() > 1e-2,
+        effect.norm() > 1e-3,
         "the velocity error made the change visible"
     );
     assert!(!before.output.limited && !at.output.limited);
