@@ -363,16 +363,22 @@ impl Pilot {
         now + self.clock_lead
     }
 
-    fn track_vehicle_clock(&mut self, now: Duration, time_us: u64) {
-        if let Some((local, stamp)) = self.last_stamp
-            && time_us > stamp
-        {
-            let vehicle = Duration::from_micros(time_us - stamp).min(Duration::from_secs(1));
-            let elapsed = now.saturating_sub(local);
-            if vehicle > elapsed {
-                self.clock_lead += vehicle - elapsed;
+    /// The flight clock's lead once the vehicle stamp `time_us`, received at local `now`, is
+    /// taken into account (the vehicle's time since its last stamp, capped at 1 s, beyond the
+    /// local time elapsed). Nothing changes until [`Self::commit_vehicle_clock`].
+    fn lead_with_stamp(&self, now: Duration, time_us: u64) -> Duration {
+        match self.last_stamp {
+            Some((local, stamp)) if time_us > stamp => {
+                let vehicle = Duration::from_micros(time_us - stamp).min(Duration::from_secs(1));
+                let elapsed = now.saturating_sub(local);
+                self.clock_lead + vehicle.saturating_sub(elapsed)
             }
+            _ => self.clock_lead,
         }
+    }
+
+    fn commit_vehicle_clock(&mut self, now: Duration, time_us: u64, lead: Duration) {
+        self.clock_lead = lead;
         if self.last_stamp.is_none_or(|(_, stamp)| time_us > stamp) {
             self.last_stamp = Some((now, time_us));
         }
@@ -387,15 +393,10 @@ impl Pilot {
             && from_vehicle_peer
             && (!identified
                 || (rx.header.system_id == u32::from(vs) && rx.header.component_id == vc));
-        // Only the identified vehicle's own stamps pace the flight clock: another system's
-        // clock behind the same address (a router forwarding two vehicles) would leap it
-        // forward by up to a second and trip the staleness failsafe.
-        if let Inbound::Estimate(est) = &rx.message
-            && from_vehicle
-            && identified
-        {
-            self.track_vehicle_clock(now, est.time_us);
-        }
+        // Only the identified vehicle's own, accepted stamps pace the flight clock (see
+        // `on_estimate`): another system's clock behind the same address, or a glitched
+        // stamp, would leap it forward and trip the staleness failsafe.
+        let local = now;
         let now = self.clock(now);
         match &rx.message {
             Inbound::Heartbeat(hb) if rx.link == LinkId::Vehicle && from_vehicle_peer => {
@@ -404,7 +405,7 @@ impl Pilot {
             }
             Inbound::Estimate(est) => {
                 if from_vehicle && identified {
-                    self.on_estimate(now, est);
+                    self.on_estimate(local, est);
                 } else {
                     self.counts.foreign_estimates += 1;
                 }
@@ -609,11 +610,16 @@ impl Pilot {
         phase == Phase::Takeoff && self.vehicle.autopilot() == Some(Autopilot::Px4)
     }
 
-    fn on_estimate(&mut self, now: Duration, est: &Estimate) {
+    fn on_estimate(&mut self, local: Duration, est: &Estimate) {
+        // The clock as this stamp would pace it; kept only if the supervisor accepts the
+        // estimate, so a glitched stamp cannot leap the flight clock.
+        let lead = self.lead_with_stamp(local, est.time_us);
+        let now = local + lead;
         let dt = match self.supervisor.check(now, est) {
             Verdict::Accept { dt } => dt,
             Verdict::Reject(_) => return,
         };
+        self.commit_vehicle_clock(local, est.time_us, lead);
         self.vehicle.handle_estimates(now, true);
         self.after_event(now);
         let t0 = *self.t0_us.get_or_insert(est.time_us);

@@ -7,8 +7,9 @@
 //!   rejected; `invalid_limit` rejections in a row trip the failsafe (a real EKF reset
 //!   therefore ends offboard control rather than yanking the vehicle);
 //! - an estimate stamped earlier than the last valid one is rejected (time going
-//!   backwards, e.g. an autopilot restart) and counts as invalid; one with the same stamp
-//!   is a duplicate and is ignored without counting against the vehicle;
+//!   backwards, e.g. an autopilot restart) and counts as invalid, and so is one stamped more
+//!   than 1 s later while in control (a clock glitch); one with the same stamp is a
+//!   duplicate and is ignored without counting against the vehicle;
 //! - `dt` is the difference of the vehicle's stamps, clamped to `[dt_min, dt_max]` (a gap
 //!   is counted when clamped down);
 //! - while monitoring (fxtrack streams setpoints), no valid estimate for `stale_timeout`
@@ -21,6 +22,11 @@ use crate::control::types::Vec3;
 use crate::link::messages::Estimate;
 use crate::pilot::FlightSettings;
 
+/// The largest step between two estimate stamps accepted while in control, s. Longer gaps
+/// cannot be genuine then (the 0.2 s staleness failsafe fires first), so such a stamp would
+/// only jump the trajectory's time forward.
+pub const MAX_FORWARD_JUMP: f64 = 1.0;
+
 /// Why an estimate was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejection {
@@ -32,6 +38,9 @@ pub enum Rejection {
     Jump,
     /// Stamped before the last valid estimate.
     TimeBackwards,
+    /// Stamped more than [`MAX_FORWARD_JUMP`] after the last valid one while fxtrack is in
+    /// control: a clock glitch, not a gap (a real gap trips the staleness failsafe first).
+    TimeJump,
     /// Same stamp as the last valid estimate.
     Duplicate,
 }
@@ -82,6 +91,8 @@ pub struct SupervisorCounts {
     pub jumps: u64,
     /// Rejected for time going backwards.
     pub time_backwards: u64,
+    /// Rejected for a stamp far in the future.
+    pub time_jumps: u64,
     /// Ignored duplicates.
     pub duplicates: u64,
     /// Steps whose `dt` was clamped down (a gap in the stream).
@@ -167,6 +178,7 @@ impl Supervisor {
             Rejection::Implausible => self.counts.implausible += 1,
             Rejection::Jump => self.counts.jumps += 1,
             Rejection::TimeBackwards => self.counts.time_backwards += 1,
+            Rejection::TimeJump => self.counts.time_jumps += 1,
             Rejection::Duplicate => {
                 self.counts.duplicates += 1;
                 return Verdict::Reject(r);
@@ -208,6 +220,9 @@ impl Supervisor {
                     return self.reject(Rejection::TimeBackwards);
                 }
                 let raw = (est.time_us - t_prev) as f64 * 1e-6;
+                if raw > MAX_FORWARD_JUMP && self.monitoring_since.is_some() {
+                    return self.reject(Rejection::TimeJump);
+                }
                 let predicted = p_prev + v_prev * raw.min(self.settings.dt_max);
                 if (est.p - predicted).norm() > self.settings.max_jump {
                     return self.reject(Rejection::Jump);
@@ -355,6 +370,27 @@ mod tests {
         }
         assert_eq!(s.poll_trip(), Some(Trip::InvalidEstimates(13)));
         assert_eq!(s.poll_trip(), None, "reported once");
+    }
+
+    #[test]
+    fn far_future_stamp_is_rejected_while_in_control() {
+        let mut s = Supervisor::new(FlightSettings::default());
+        s.check(ms(0), &est(1000, 0.0, 0.0));
+        // Before control a long gap just re-anchors.
+        assert!(matches!(
+            s.check(ms(20), &est(5000, 0.0, 0.0)),
+            Verdict::Accept { .. }
+        ));
+        s.set_monitoring(ms(20), true);
+        assert_eq!(
+            s.check(ms(40), &est(3_600_000, 0.0, 0.0)),
+            Verdict::Reject(Rejection::TimeJump)
+        );
+        assert_eq!(s.counts().time_jumps, 1);
+        assert!(matches!(
+            s.check(ms(40), &est(5020, 0.0, 0.0)),
+            Verdict::Accept { .. }
+        ));
     }
 
     #[test]

@@ -183,23 +183,23 @@ fn a_forward_gap_in_vehicle_time_is_accepted_with_dt_clamped() {
 }
 
 #[test]
-fn a_single_far_future_stamp_fails_safe_through_the_backwards_rule() {
+fn a_single_far_future_stamp_is_rejected_and_the_flight_goes_on() {
     let (mut p, mut v) = tracking();
-    let start = v.now_ms;
-    // One estimate stamped an hour ahead, then the clock carries on as before. The glitch is
-    // a forward gap (accepted, dt clamped); every later estimate is then "backwards", and
-    // `invalid_limit` of those in a row trip the failsafe.
+    let before = v.setpoints.len();
+    // One estimate stamped an hour ahead, then the clock carries on as before. While in
+    // control a step over 1 s cannot be a genuine gap (staleness trips first), so the glitch
+    // is rejected as a time jump: it neither jumps the trajectory's time nor the flight
+    // clock, and the next estimates are accepted as usual.
     let mut est = v.estimate();
     est.time_us += 3_600_000_000;
     v.step(&mut p, Some(est));
-    assert_eq!(p.counts().supervisor.gaps, 1);
-    let limit = u64::from(Settings::flight().flight.invalid_limit);
-    for _ in 0..limit {
-        v.fly(&mut p, 0.02);
-    }
-    assert_eq!(p.phase(), Phase::Failsafe);
-    assert_eq!(p.counts().supervisor.time_backwards, limit);
-    assert!(hold_requested_since(&v, start));
+    assert_eq!(p.counts().supervisor.time_jumps, 1);
+    assert_eq!(p.counts().supervisor.gaps, 0);
+    assert_eq!(v.setpoints.len(), before, "no setpoint answers the glitch");
+    v.fly(&mut p, 1.0);
+    assert_eq!(p.phase(), Phase::Tracking);
+    assert_eq!(p.counts().supervisor.time_backwards, 0);
+    assert!(v.setpoints.len() >= before + 49);
     assert_setpoints_within_limits(&v);
 }
 

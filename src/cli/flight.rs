@@ -221,12 +221,13 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
     );
     let s = &report.counts.supervisor;
     println!(
-        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost",
+        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} time jumps, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost",
         s.accepted,
         s.non_finite,
         s.implausible,
         s.jumps,
         s.time_backwards,
+        s.time_jumps,
         s.duplicates,
         report.vehicle_link.frames_ok,
         report.vehicle_link.bytes_skipped,
