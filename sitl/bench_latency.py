@@ -28,7 +28,11 @@ in user space after ``recvmsg``). Per rate and background level: estimates, setp
 latency p50/p90/p99/max in microseconds, the same over the first and the last 10 s of the
 window (growth shows as a difference), the longest gap between setpoints, and the
 controller's CPU time per setpoint (utime + stime of ``/proc/<pid>/stat`` between the
-window's start and end, all threads, divided by the setpoints received).
+window's start and end, all threads, divided by the setpoints received; 10 ms ticks, so
+``cpu.sched_per_step_us`` gives the same from the per-thread ``schedstat`` run time in ns).
+``rss_kb_start`` / ``rss_kb_end``: the controller's resident memory at the window's start
+and end (growth over a long window shows there). A controller that exits after the window (fxtrack fails safe on the stale estimates once
+the bench stops streaming) is recorded in ``controller_exit_after_window``, not as a death.
 
 ``--background N`` sends N unrelated valid frames per second (ATTITUDE, SYS_STATUS,
 GLOBAL_POSITION_INT, LOCAL_POSITION_NED of another vehicle, sysid 2, and a ground station
@@ -205,6 +209,35 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def proc_sched_ns(pid: int) -> int | None:
+    """CPU time of every live thread of a process, ns (the first field of
+    ``/proc/<pid>/task/<tid>/schedstat``); None when the kernel does not provide it or the
+    process is gone. Nanosecond resolution, where ``/proc/<pid>/stat`` counts 10 ms ticks,
+    so that short windows still give a usable CPU time per step."""
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    total = 0
+    for tid in tids:
+        try:
+            total += int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue  # a thread that ended meanwhile
+    return total or None
+
+
+def proc_rss_kb(pid: int) -> int | None:
+    """Resident set size of a process (``VmRSS`` of ``/proc/<pid>/status``), KiB."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def proc_cpu_ticks(pid: int) -> tuple[int, int] | None:
     """(utime, stime) of a process (all its threads), clock ticks; None once it is gone."""
     try:
@@ -356,12 +389,15 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     window_end_ns: int | None = None
     offboard_ns: int | None = None
     cpu0 = cpu1 = None
+    sched0 = sched1 = None
+    rss0 = rss1 = None
     bench0 = bench1 = 0.0
     wall0 = wall1 = 0
     last_sp_in_window: int | None = None
     max_gap = 0
     max_dev = 0.0
     died: int | None = None
+    exited_after_window: int | None = None
 
     def handle_datagram(data: bytes, now: int, arrived_rt: int) -> None:
         nonlocal first_sp_ns, ctrl_hb, offboard_ns, last_sp_in_window, max_gap, w0, bg_start
@@ -444,7 +480,13 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
             if now >= next_poll_ns:
                 next_poll_ns = now + 100_000_000
                 rc = proc.poll()
-                if rc is not None:
+                if rc is not None and window_end_ns is not None:
+                    # The window is over and the bench has stopped streaming: a controller
+                    # that now fails safe on stale estimates and exits (fxtrack commands
+                    # Hold and exits 1) has done its job; it did not die. Its last setpoints
+                    # are still read until the grace period ends.
+                    exited_after_window = rc
+                elif rc is not None:
                     died = rc
                     res["error"] = f"controller exited with code {rc}"
                     break
@@ -471,10 +513,17 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                 if offboard_ns is not None and w0 < 0:
                     w0, w1 = slot, slot + round(cfg.duration * cfg.rate)
                     cpu0 = proc_cpu_ticks(proc.pid)
+                    sched0 = proc_sched_ns(proc.pid)
+                    rss0 = proc_rss_kb(proc.pid)
                     r = resource.getrusage(resource.RUSAGE_SELF)
                     bench0, wall0 = r.ru_utime + r.ru_stime, now
                 if 0 <= w1 <= slot:
                     window_end_ns = now
+                    # The controller's CPU is read here, with the wall clock, so that the
+                    # grace period (and a controller's shutdown) is not counted.
+                    cpu1 = proc_cpu_ticks(proc.pid)
+                    sched1 = proc_sched_ns(proc.pid)
+                    rss1 = proc_rss_kb(proc.pid)
                     r = resource.getrusage(resource.RUSAGE_SELF)
                     bench1, wall1 = r.ru_utime + r.ru_stime, now
                 else:
@@ -520,8 +569,6 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                     else:
                         counts["misdirected"] += sum(
                             1 for f in mf.iter_frames(data) if f[0] == 84)
-        if window_end_ns is not None:
-            cpu1 = proc_cpu_ticks(proc.pid)
     finally:
         rc = stop_controller(proc)
         veh_sock.close()
@@ -532,6 +579,8 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
     res.update(counts)
     res["loadavg_end"] = list(os.getloadavg())
     res["controller_rc"] = died if died is not None else rc
+    res["controller_exit_after_window"] = exited_after_window
+    res["rss_kb_start"], res["rss_kb_end"] = rss0, rss1
     res["bound_after_s"] = round((t0 - t_start) / 1e9, 3)
     res["offboard_after_s"] = (round((offboard_ns - t0) / 1e9, 3)
                                if offboard_ns is not None else None)
@@ -586,6 +635,12 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
                 "per_step_us": round(cpu_s / len(lat) * 1e6, 1),
                 "core_percent": round(100.0 * cpu_s / window_s, 1),
                 "bench_core_percent": round(100.0 * (bench1 - bench0) / window_s, 1)}
+            if sched0 is not None and sched1 is not None:
+                sched_s = (sched1 - sched0) / 1e9
+                res["cpu"].update({
+                    "sched_s": round(sched_s, 6),
+                    "sched_per_step_us": round(sched_s / len(lat) * 1e6, 2),
+                    "sched_core_percent": round(100.0 * sched_s / window_s, 2)})
         if cfg.background and window_s:
             res["background_achieved_hz"] = round(
                 (counts["background_sent"] - counts["background_shortfall"])
