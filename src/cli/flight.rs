@@ -17,7 +17,7 @@ use crate::params::Settings;
 use crate::params::store::ParamStore;
 use crate::pilot::{EndAction, PilotConfig};
 use crate::service::{FlightReport, Service, ServiceConfig};
-use crate::sim::metrics::{MetricOptions, Metrics, compute};
+use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
 use crate::trajectory::Trajectory;
 
@@ -128,23 +128,50 @@ pub fn tracking_metrics(
     settings: &Settings,
     window: Option<(f64, f64)>,
 ) -> Option<Metrics> {
-    let start = records.iter().position(|r| r.phase == "tracking")?;
-    let t0 = records[start].t;
-    let tracked: Vec<LogRecord> = records[start..]
-        .iter()
-        .filter(|r| r.phase == "tracking" || r.phase == "ending")
-        .map(|r| LogRecord {
-            t: r.t - t0,
-            ..r.clone()
-        })
-        .collect();
-    let opts = MetricOptions {
-        q: settings.controller.critic.q,
-        r: settings.controller.critic.r,
-        rms_window: window,
-        ..MetricOptions::default()
-    };
-    Some(compute(&tracked, opts))
+    let mut acc = TrackingMetrics::new(settings, window);
+    for r in records {
+        acc.push(r.clone());
+    }
+    acc.finish()
+}
+
+/// [`tracking_metrics`] in one pass over records as they arrive, so that a flight of any
+/// length needs no stored history.
+struct TrackingMetrics {
+    acc: MetricsAccumulator,
+    /// Time of the first tracking record, once seen.
+    t0: Option<f64>,
+}
+
+impl TrackingMetrics {
+    fn new(settings: &Settings, window: Option<(f64, f64)>) -> Self {
+        let opts = MetricOptions {
+            q: settings.controller.critic.q,
+            r: settings.controller.critic.r,
+            rms_window: window,
+            ..MetricOptions::default()
+        };
+        Self {
+            acc: MetricsAccumulator::new(opts),
+            t0: None,
+        }
+    }
+
+    fn push(&mut self, mut rec: LogRecord) {
+        if self.t0.is_none() && rec.phase == "tracking" {
+            self.t0 = Some(rec.t);
+        }
+        if let Some(t0) = self.t0
+            && (rec.phase == "tracking" || rec.phase == "ending")
+        {
+            rec.t -= t0;
+            self.acc.push(&rec);
+        }
+    }
+
+    fn finish(&self) -> Option<Metrics> {
+        self.t0.map(|_| self.acc.finish())
+    }
 }
 
 fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) {
@@ -285,8 +312,17 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         linger: Duration::from_secs(3),
         params_store: Some((store, base)),
     };
+    // The log streams to disk during the flight and the metrics accumulate in one pass:
+    // memory stays flat however long the flight (collecting the records grew by about
+    // 0.8 KiB per estimate, 50 MB per minute at 1 kHz), and a crash keeps what was written.
+    if let Some(dir) = log_path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+    }
+    let mut log = LogWriter::create(&log_path)?;
+    let mut log_error = None;
+    let mut tracked = TrackingMetrics::new(&settings, None);
     let rt = runtime()?;
-    let (report, records) = rt.block_on(async {
+    let report = rt.block_on(async {
         let service = Service::open(cfg)
             .await
             .map_err(|e| CliError::Usage(e.to_string()))?;
@@ -294,15 +330,23 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
             "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
             service.vehicle_addr()
         );
-        let mut records = Vec::new();
         let shutdown = async {
             let _ = tokio::signal::ctrl_c().await;
         };
         let report = service
-            .run(shutdown, |r| records.push(r))
+            .run(shutdown, |r| {
+                // A failing log never stops the flight; the first error is reported at
+                // the end.
+                if log_error.is_none()
+                    && let Err(e) = log.write(&r)
+                {
+                    log_error = Some(e);
+                }
+                tracked.push(r);
+            })
             .await
             .map_err(|e| CliError::Usage(e.to_string()))?;
-        Ok::<_, CliError>((report, records))
+        Ok::<_, CliError>(report)
     })?;
     let mut sidecar = Sidecar::new(
         Source::Fly,
@@ -314,8 +358,12 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
     }
-    write_log(&log_path, &records, &sidecar)?;
-    let metrics = tracking_metrics(&records, &settings, None);
+    if let Some(e) = log_error {
+        return Err(e.into());
+    }
+    log.finish()?;
+    sidecar.write_next_to(&log_path)?;
+    let metrics = tracked.finish();
     print_summary("fxtrack fly", &report, metrics.as_ref());
     println!("   log: {}", log_path.display());
     Ok(match report.phase.as_str() {
@@ -517,4 +565,55 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flightlog::testutil::synthetic_log;
+    use crate::sim::metrics::compute;
+
+    #[test]
+    fn one_pass_tracking_metrics_match_the_filtered_log() {
+        let mut records = synthetic_log(4000, 0.01, 2.0, 7);
+        // hold -> tracking -> ending -> done, with a record before tracking that must not
+        // count and records after the end that must not count either.
+        for r in records.iter_mut().skip(3000).take(200) {
+            r.phase = "ending".into();
+        }
+        for r in records.iter_mut().skip(3200) {
+            r.phase = "done".into();
+        }
+        let settings = Settings::flight();
+        let start = records
+            .iter()
+            .position(|r| r.phase == "tracking")
+            .expect("the synthetic log tracks");
+        let t0 = records[start].t;
+        let tracked: Vec<LogRecord> = records[start..]
+            .iter()
+            .filter(|r| r.phase == "tracking" || r.phase == "ending")
+            .map(|r| LogRecord {
+                t: r.t - t0,
+                ..r.clone()
+            })
+            .collect();
+        for window in [None, Some((6.0, 20.0))] {
+            let opts = MetricOptions {
+                q: settings.controller.critic.q,
+                r: settings.controller.critic.r,
+                rms_window: window,
+                ..MetricOptions::default()
+            };
+            let want = compute(&tracked, opts);
+            assert_eq!(tracking_metrics(&records, &settings, window), Some(want));
+            let mut streamed = TrackingMetrics::new(&settings, window);
+            for r in &records {
+                streamed.push(r.clone());
+            }
+            assert_eq!(streamed.finish(), Some(compute(&tracked, opts)));
+        }
+        let untracked: Vec<LogRecord> = records[..start].to_vec();
+        assert_eq!(tracking_metrics(&untracked, &settings, None), None);
+    }
 }
