@@ -31,8 +31,9 @@ controller's CPU time per setpoint (utime + stime of ``/proc/<pid>/stat`` betwee
 window's start and end, all threads, divided by the setpoints received; 10 ms ticks, so
 ``cpu.sched_per_step_us`` gives the same from the per-thread ``schedstat`` run time in ns).
 ``rss_kb_start`` / ``rss_kb_end``: the controller's resident memory at the window's start
-and end (growth over a long window shows there). A controller that exits after the window (fxtrack fails safe on the stale estimates once
-the bench stops streaming) is recorded in ``controller_exit_after_window``, not as a death.
+and end (growth over a long window shows there). A controller that exits after the window
+(fxtrack fails safe on the stale estimates once the bench stops streaming) is recorded in
+``controller_exit_after_window``, not as a death.
 
 ``--background N`` sends N unrelated valid frames per second (ATTITUDE, SYS_STATUS,
 GLOBAL_POSITION_INT, LOCAL_POSITION_NED of another vehicle, sysid 2, and a ground station

@@ -1,53 +1,27 @@
 //! Criterion benches of the control core: one control step per observer and basis, the PID
-//! baseline, the learning update alone, and offline simulation throughput.
+//! baseline, the learning update alone (learner step, and the critic's weight law without
+//! the basis), and offline simulation throughput (the paper's 20 s scenario at dt = 1 ms).
+//!
+//! `cargo bench --bench control -- --noplot`; `sitl/bench_all.py` runs it and reads the
+//! medians from `target/criterion/<group>/<case>/new/estimates.json`. The same cases are
+//! counted in instructions by `tests/benches/instructions.rs` under callgrind.
+
+mod cases;
 
 use std::hint::black_box;
 
-use criterion::{Criterion, criterion_group, criterion_main};
-use fxtrack::control::Controller;
-use fxtrack::control::config::{BasisKind, ControllerConfig, Scheme};
-use fxtrack::control::learner::AnyLearner;
-use fxtrack::control::types::{Engagement, Reference, StateEstimate, StepInput, Vec3, Vec6};
-use fxtrack::sim::{SimSpec, simulate};
-
-fn inputs(n: usize) -> Vec<StepInput> {
-    (0..n)
-        .map(|k| {
-            let t = k as f64 * 0.02;
-            StepInput {
-                state: StateEstimate {
-                    p: Vec3::new(t.sin(), t.cos(), -1.0),
-                    v: Vec3::new(t.cos(), -t.sin(), 0.1),
-                },
-                reference: Reference::hold(Vec3::zeros()),
-                dt: 0.02,
-                engagement: Engagement::Engaged,
-            }
-        })
-        .collect()
-}
+use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
+use fxtrack::control::config::Scheme;
+use fxtrack::control::learner::{AnyLearner, FilteredCritic, LearningLaw};
+use fxtrack::control::types::Engagement;
+use fxtrack::sim::simulate;
+use nalgebra::SVector;
 
 fn control_step(c: &mut Criterion) {
-    let data = inputs(1024);
+    let data = cases::inputs(cases::RING);
     let mut group = c.benchmark_group("control_step");
-    for (label, scheme, basis) in [
-        (
-            "afxdo-adp/quadratic",
-            Scheme::AfxdoAdp,
-            BasisKind::Quadratic,
-        ),
-        ("afxdo-adp/gaussian", Scheme::AfxdoAdp, BasisKind::Gaussian),
-        ("fido-adp/quadratic", Scheme::FidoAdp, BasisKind::Quadratic),
-        ("fido-adp/gaussian", Scheme::FidoAdp, BasisKind::Gaussian),
-        ("eso-adp/quadratic", Scheme::EsoAdp, BasisKind::Quadratic),
-        ("eso-adp/gaussian", Scheme::EsoAdp, BasisKind::Gaussian),
-        ("adp2/quadratic", Scheme::Adp2, BasisKind::Quadratic),
-        ("afxdo-nolearn", Scheme::AfxdoNolearn, BasisKind::Quadratic),
-        ("pid", Scheme::Pid, BasisKind::Quadratic),
-    ] {
-        let mut cfg = ControllerConfig::flight().with_scheme(scheme);
-        cfg.critic.basis = basis;
-        let mut ctl = Controller::new(cfg).expect("valid config");
+    for (label, scheme, basis) in cases::STEP_CASES {
+        let mut ctl = cases::controller(scheme, basis);
         let mut k = 0;
         group.bench_function(label, |b| {
             b.iter(|| {
@@ -61,18 +35,18 @@ fn control_step(c: &mut Criterion) {
 
 fn learning_update(c: &mut Criterion) {
     let mut group = c.benchmark_group("learning_update");
-    for basis in [BasisKind::Quadratic, BasisKind::Gaussian] {
-        let mut cfg = ControllerConfig::flight();
+    for (label, basis) in cases::BASES {
+        let mut cfg = cases::flight_config();
         cfg.critic.basis = basis;
         let mut learner = AnyLearner::new(&cfg).expect("learner");
-        let mut t = 0.0f64;
-        group.bench_function(format!("{basis:?}").to_lowercase(), |b| {
+        let mut k = 0;
+        group.bench_function(label, |b| {
             b.iter(|| {
-                t += 0.02;
-                let e = Vec6::new(t.sin(), t.cos(), 0.3, -0.2 * t.sin(), 0.1, 0.05);
+                k += 1;
+                let e = cases::learner_error(k);
                 black_box(
                     learner
-                        .step(black_box(&e), 0.02, Engagement::Engaged, &cfg)
+                        .step(black_box(&e), cases::DT, Engagement::Engaged, &cfg)
                         .expect("learn"),
                 )
             })
@@ -81,15 +55,58 @@ fn learning_update(c: &mut Criterion) {
     group.finish();
 }
 
-fn sim_throughput(c: &mut Criterion) {
-    let mut group = c.benchmark_group("sim_paper_20s_dt1ms");
-    group.sample_size(10);
-    let spec = SimSpec::paper();
-    group.bench_function("afxdo-adp", |b| {
-        b.iter(|| black_box(simulate(&spec, Scheme::AfxdoAdp, |_| {}).expect("sim")))
+/// The critic's weight law alone (filters, implicit Cholesky step, commit), without the
+/// basis evaluation: the part of the learning update that grows with `P^3`.
+fn critic_law<const P: usize>(c: &mut Criterion, label: &str) {
+    let cfg = cases::flight_config();
+    let mut law = FilteredCritic::<P>::new(SVector::zeros());
+    let mut k = 0;
+    c.benchmark_group("critic_law").bench_function(label, |b| {
+        b.iter(|| {
+            k += 1;
+            let phi = SVector::<f64, P>::from_fn(|i, _| (k as f64 * cases::DT + i as f64).sin());
+            let e2 = cases::learner_error(k).norm_squared();
+            let u = law
+                .propose(black_box(&phi), e2, e2, cases::DT, &cfg.critic)
+                .expect("spd");
+            law.commit(&u);
+            black_box(law.critic_weights()[0])
+        })
     });
+}
+
+fn critic_laws(c: &mut Criterion) {
+    critic_law::<21>(c, "quadratic21");
+    critic_law::<15>(c, "gaussian15");
+}
+
+fn sim_throughput(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sim_20s_dt1ms");
+    // A run takes tenths of a second: flat sampling (the same iteration count per sample)
+    // keeps ten samples at ten runs instead of linear sampling's 55.
+    group.sampling_mode(SamplingMode::Flat);
+    group.sample_size(10);
+    for preset in cases::SIM_PRESETS {
+        let spec = cases::sim_spec(preset, 20.0).expect("known preset");
+        // One element = one simulated step: criterion's elements/s / 1000 is the
+        // simulated seconds per wall second.
+        group.throughput(Throughput::Elements(
+            (spec.duration / spec.dt).round() as u64 + 1,
+        ));
+        for scheme in [Scheme::AfxdoAdp, Scheme::Pid] {
+            group.bench_function(format!("{preset}/{}", scheme.name()), |b| {
+                b.iter(|| black_box(simulate(&spec, scheme, |_| {}).expect("sim")))
+            });
+        }
+    }
     group.finish();
 }
 
-criterion_group!(benches, control_step, learning_update, sim_throughput);
+criterion_group!(
+    benches,
+    control_step,
+    learning_update,
+    critic_laws,
+    sim_throughput
+);
 criterion_main!(benches);
