@@ -71,6 +71,7 @@ RMS_WINDOW = (6.0, 20.0)
 STEP_TARGET_NS = 1000.0
 SIM_TARGET_X = 10_000.0
 P99_TARGET_US = 200.0
+STALE_MS = 200.0  # fxtrack's FXT_FS_STALE_T
 RMS_RATIO_TARGET = 0.5
 ENERGY_RATIO_TARGET = 1.1
 
@@ -424,6 +425,10 @@ def latency_row(ctl: str, rate: int, bg: int, r: dict[str, Any]) -> list[str]:
         result += f"; RSS {r['rss_kb_start'] / 1024:.1f} -> {r['rss_kb_end'] / 1024:.1f} MiB"
     if not r.get("ok"):
         result += f"; FAILED: {r.get('error')}"
+        gap = r.get("max_send_gap_ms")
+        if gap is not None and gap >= STALE_MS:
+            result += (f" (the bench itself went silent for {fmt_num(gap)} ms, past the "
+                       f"{STALE_MS:.0f} ms stale timeout: a correct failsafe)")
     target, verdict = "", "-"
     if ctl == "fxtrack":
         target = "p99 <= 200 us, no growth"

@@ -30,7 +30,9 @@ window (growth shows as a difference), the longest gap between setpoints, and th
 controller's CPU time per setpoint (utime + stime of ``/proc/<pid>/stat`` between the
 window's start and end, all threads, divided by the setpoints received; 10 ms ticks, so
 ``cpu.sched_per_step_us`` gives the same from the per-thread ``schedstat`` run time in ns).
-``rss_kb_start`` / ``rss_kb_end``: the controller's resident memory at the window's start
+``max_send_gap_ms`` is the longest silence of the bench's own estimate stream in the window
+(the bench's scheduling on a loaded machine: a silence past a controller's stale timeout
+fails a correct controller safe). ``rss_kb_start`` / ``rss_kb_end``: the controller's resident memory at the window's start
 and end (growth over a long window shows there). A controller that exits after the window
 (fxtrack fails safe on the stale estimates once the bench stops streaming) is recorded in
 ``controller_exit_after_window``, not as a death.
@@ -260,6 +262,19 @@ def percentiles(values: list[int]) -> dict[str, float | None]:
 
     return {"n": len(s), "p50": rank(0.50), "p90": rank(0.90), "p99": rank(0.99),
             "max": round(s[-1] / 1000.0, 1), "mean": round(sum(s) / len(s) / 1000.0, 1)}
+
+
+def max_send_gap(send_ns: Any, a: int, b: int) -> int:
+    """Longest silence of the bench's own estimate stream over slots ``[a, b)``, ns: the
+    bench's scheduling, not the controller's. A silence longer than a controller's stale
+    timeout (fxtrack: 0.2 s) makes a correct controller fail safe."""
+    gap, last = 0, None
+    for k in range(a, b):
+        if send_ns[k]:
+            if last is not None:
+                gap = max(gap, send_ns[k] - last)
+            last = send_ns[k]
+    return gap
 
 
 def slot_ms(slot: int, rate: int) -> int:
@@ -623,6 +638,7 @@ def run_one(cfg: RunConfig) -> dict[str, Any]:
             "send_lateness_us": percentiles([send_ns[k] - (t0 + k * period_ns)
                                              for k in range(w0, end) if send_ns[k]]),
             "max_gap_ms": round(max_gap / 1e6, 3),
+            "max_send_gap_ms": round(max_send_gap(send_ns, w0, slot) / 1e6, 3),
             "hover_max_dev_m": round(max_dev, 4),
             "hover_final_dev_m": round(math.dist(veh.p, start_pos), 4)})
         window_s = (wall1 - wall0) / 1e9 if wall1 else None

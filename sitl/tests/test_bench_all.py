@@ -61,6 +61,9 @@ def canned() -> dict[str, Any]:
             "fxtrack": {"runs": [lat_run(250, 0, 90.0, 150.0, 900.0, 100.0),
                                  lat_run(250, 10000, 50.0, 3700.0, 4000.0, 300.0,
                                          first_p50=50.0, last_p50=80.0)]},
+            "echo": {"runs": [{**lat_run(250, 0, 60.0, 300.0, 500.0, 50.0), "ok": False,
+                               "error": "controller exited with code 1",
+                               "max_send_gap_ms": 312.0}]},
             "baseline": {"runs": [lat_run(250, 0, 540.0, 2000.0, 4000.0, 500.0),
                                   lat_run(250, 10000, 800.0, 4000.0, 6000.0, 1500.0,
                                           ok=False, error="controller exited with code 1")]}}},
@@ -125,6 +128,10 @@ def test_the_quick_table_of_canned_data() -> None:
     b1 = rows["latency :: baseline 250 Hz, bg 10000/s"]
     assert "FAILED: controller exited with code 1" in b1[2] and b1[3] == ""
 
+    echo = rows["latency :: echo 250 Hz, bg 0/s"]
+    assert echo[2].endswith("FAILED: controller exited with code 1 (the bench itself went "
+                            "silent for 312 ms, past the 200 ms stale timeout: a correct "
+                            "failsafe)") and echo[4] == "floor"
     r0 = rows["fxtrack / baseline :: 250 Hz, bg 0/s"]
     assert r0[2] == "p50 0.17x, p99 0.075x, max 0.23x, CPU/step 0.20x"
 

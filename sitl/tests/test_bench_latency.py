@@ -41,6 +41,13 @@ def test_an_exit_inside_the_window_still_fails_the_run() -> None:
     assert r["controller_exit_after_window"] is None
 
 
+def test_the_longest_silence_of_the_estimate_stream() -> None:
+    sends = [0, 10, 20, 0, 0, 50, 60, 0]  # slots 3 and 4 skipped, slot 7 never sent
+    assert bench.max_send_gap(sends, 1, 8) == 30
+    assert bench.max_send_gap(sends, 5, 7) == 10
+    assert bench.max_send_gap(sends, 3, 5) == 0
+
+
 def test_process_probes() -> None:
     assert (bench.proc_sched_ns(os.getpid()) or 0) > 0
     assert (bench.proc_rss_kb(os.getpid()) or 0) > 1000
