@@ -10,6 +10,7 @@ use fxtrack::control::config::{BasisKind, ControllerConfig, Scheme};
 use fxtrack::control::types::{Engagement, Reference, StateEstimate, StepInput, Vec3, Vec6};
 use fxtrack::params::Settings;
 use fxtrack::sim::SimSpec;
+use nalgebra::SVector;
 
 /// Step of the step benches, s: the 50 Hz estimate rate fxtrack asks a vehicle for.
 pub const DT: f64 = 0.02;
@@ -99,6 +100,17 @@ pub fn inputs(n: usize) -> Vec<StepInput> {
 pub fn learner_error(k: usize) -> Vec6 {
     let t = k as f64 * DT;
     Vec6::new(t.sin(), t.cos(), 0.3, -0.2 * t.sin(), 0.1, 0.05)
+}
+
+/// A deterministic ring of regressors `Phi` and targets `psi` for the critic-law cases
+/// (precomputed, so that the law is timed without the trigonometry that builds them).
+pub fn regressors<const P: usize>(n: usize) -> Vec<(SVector<f64, P>, f64)> {
+    (0..n)
+        .map(|k| {
+            let phi = SVector::<f64, P>::from_fn(|i, _| (k as f64 * DT + i as f64).sin());
+            (phi, learner_error(k).norm_squared())
+        })
+        .collect()
 }
 
 /// The simulation of a preset (`paper` or `flight`), `duration` s long at dt = 1 ms.

@@ -39,14 +39,14 @@ fn learning_update(c: &mut Criterion) {
         let mut cfg = cases::flight_config();
         cfg.critic.basis = basis;
         let mut learner = AnyLearner::new(&cfg).expect("learner");
+        let errors: Vec<_> = (0..cases::RING).map(cases::learner_error).collect();
         let mut k = 0;
         group.bench_function(label, |b| {
             b.iter(|| {
-                k += 1;
-                let e = cases::learner_error(k);
+                k = (k + 1) % errors.len();
                 black_box(
                     learner
-                        .step(black_box(&e), cases::DT, Engagement::Engaged, &cfg)
+                        .step(black_box(&errors[k]), cases::DT, Engagement::Engaged, &cfg)
                         .expect("learn"),
                 )
             })
@@ -59,15 +59,15 @@ fn learning_update(c: &mut Criterion) {
 /// basis evaluation: the part of the learning update that grows with `P^3`.
 fn critic_law<const P: usize>(c: &mut Criterion, label: &str) {
     let cfg = cases::flight_config();
+    let data = cases::regressors::<P>(cases::RING);
     let mut law = FilteredCritic::<P>::new(SVector::zeros());
     let mut k = 0;
     c.benchmark_group("critic_law").bench_function(label, |b| {
         b.iter(|| {
-            k += 1;
-            let phi = SVector::<f64, P>::from_fn(|i, _| (k as f64 * cases::DT + i as f64).sin());
-            let e2 = cases::learner_error(k).norm_squared();
+            k = (k + 1) % data.len();
+            let (phi, e2) = &data[k];
             let u = law
-                .propose(black_box(&phi), e2, e2, cases::DT, &cfg.critic)
+                .propose(black_box(phi), *e2, *e2, cases::DT, &cfg.critic)
                 .expect("spd");
             law.commit(&u);
             black_box(law.critic_weights()[0])

@@ -66,11 +66,16 @@ fn run_learner(label: &str, n: u64) -> Result<f64, String> {
     let mut cfg = cases::flight_config();
     cfg.critic.basis = *basis;
     let mut learner = AnyLearner::new(&cfg).map_err(|e| e.to_string())?;
+    let errors: Vec<_> = (0..cases::RING).map(cases::learner_error).collect();
     let mut acc = 0.0;
     for k in 0..n as usize {
-        let e = cases::learner_error(k);
         let s = learner
-            .step(black_box(&e), cases::DT, Engagement::Engaged, &cfg)
+            .step(
+                black_box(&errors[k % errors.len()]),
+                cases::DT,
+                Engagement::Engaged,
+                &cfg,
+            )
             .map_err(|e| e.to_string())?;
         acc += s.v_q[0];
     }
@@ -79,12 +84,12 @@ fn run_learner(label: &str, n: u64) -> Result<f64, String> {
 
 fn run_law<const P: usize>(n: u64) -> Result<f64, String> {
     let cfg = cases::flight_config();
+    let data = cases::regressors::<P>(cases::RING);
     let mut law = FilteredCritic::<P>::new(SVector::zeros());
     for k in 0..n as usize {
-        let phi = SVector::<f64, P>::from_fn(|i, _| (k as f64 * cases::DT + i as f64).sin());
-        let e2 = cases::learner_error(k).norm_squared();
+        let (phi, e2) = &data[k % data.len()];
         let u = law
-            .propose(black_box(&phi), e2, e2, cases::DT, &cfg.critic)
+            .propose(black_box(phi), *e2, *e2, cases::DT, &cfg.critic)
             .map_err(|e| e.to_string())?;
         law.commit(&u);
     }
