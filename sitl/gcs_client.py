@@ -293,6 +293,7 @@ class Session:
         self.vehicle_time: float | None = None
         self.samples: list[Sample] = []
         self.texts: list[dict[str, Any]] = []
+        self.chunks: dict[int, dict[int, str]] = {}
         self.types: dict[str, int] = {}
         self.errors: list[str] = []
 
@@ -350,12 +351,29 @@ class Session:
         elif kind == "DEBUG_VECT":
             s = Sample(wall, stamp, kind, m.name, [float(m.x), float(m.y), float(m.z)])
         else:
-            text = {"wall": round(wall, 6), "vehicle": self.vehicle_time,
-                    "severity": m.severity, "text": m.text}
-            self.texts.append(text)
+            self.record_text(wall, m)
             s = Sample(wall, self.vehicle_time, kind, "", [], {"severity": m.severity,
                                                                "text": m.text})
         self.samples.append(s)
+
+    def record_text(self, wall: float, m: Any) -> None:
+        """Adds one text to ``texts``, reassembling MAVLink 2 chunks as a ground station does:
+        frames with a non-zero ``id`` are joined in ``chunk_seq`` order until one shorter
+        than 50 bytes (the NUL-terminated last chunk)."""
+        chunk_id = getattr(m, "id", 0) or 0
+        if chunk_id == 0:
+            self.texts.append({"wall": round(wall, 6), "vehicle": self.vehicle_time,
+                               "severity": m.severity, "text": m.text, "chunks": 1})
+            return
+        parts = self.chunks.setdefault(chunk_id, {})
+        parts[int(m.chunk_seq)] = m.text
+        if len(m.text.encode("utf-8")) < 50:
+            del self.chunks[chunk_id]
+            complete = all(i in parts for i in range(max(parts) + 1))
+            self.texts.append({"wall": round(wall, 6), "vehicle": self.vehicle_time,
+                               "severity": m.severity,
+                               "text": "".join(parts[i] for i in sorted(parts)),
+                               "chunks": len(parts), "complete": complete})
 
     def texts_since(self, wall: float) -> list[dict[str, Any]]:
         return [t for t in self.texts if t["wall"] >= wall]

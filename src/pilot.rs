@@ -222,6 +222,8 @@ pub struct Pilot {
     clock_lead: Duration,
     /// Caller time and vehicle stamp of the last estimate, for the flight clock.
     last_stamp: Option<(Duration, u64)>,
+    /// Id of the last chunked STATUSTEXT.
+    status_id: u16,
 }
 
 /// The next tick of a periodic timer that was due at `due` and ran at `now`: on the grid of
@@ -294,6 +296,7 @@ impl Pilot {
             counts: PilotCounts::default(),
             clock_lead: Duration::ZERO,
             last_stamp: None,
+            status_id: 0,
             cfg,
         })
     }
@@ -346,10 +349,14 @@ impl Pilot {
     }
 
     fn status(&mut self, severity: Severity, text: String) {
-        self.push(Transmit {
-            link: None,
-            message: Outbound::StatusText(StatusText { severity, text }),
-        });
+        // Chunk ids 1..=32767 are the pilot's, the parameter server's lie above.
+        self.status_id = self.status_id % 0x7fff + 1;
+        for chunk in StatusText::chunks(severity, &text, self.status_id) {
+            self.push(Transmit {
+                link: None,
+                message: Outbound::StatusText(chunk),
+            });
+        }
     }
 
     /// The flight clock at caller time `now`.

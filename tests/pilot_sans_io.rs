@@ -6,7 +6,7 @@ use std::time::Duration;
 use fxtrack::control::types::Vec3;
 use fxtrack::link::messages::{
     AutopilotKind, CommandAck, CommandResult, Estimate, EstimateSource, Header, Heartbeat, Inbound,
-    LinkId, Outbound, Received, cmd,
+    LinkId, Outbound, Received, StatusText, cmd,
 };
 use fxtrack::params::Settings;
 use fxtrack::pilot::{Pilot, PilotConfig};
@@ -27,6 +27,7 @@ struct FakePx4 {
     setpoints: Vec<(u64, Vec3)>,
     mode_requests: Vec<u64>,
     nan_at: Option<u64>,
+    texts: Vec<StatusText>,
 }
 
 fn rx(message: Inbound) -> Received {
@@ -54,6 +55,7 @@ impl FakePx4 {
             setpoints: vec![],
             mode_requests: vec![],
             nan_at: None,
+            texts: vec![],
         }
     }
 
@@ -110,6 +112,7 @@ impl FakePx4 {
                         );
                         pilot.handle_received(now, &self.heartbeat(), true);
                     }
+                    Outbound::StatusText(t) => self.texts.push(t),
                     _ => {}
                 }
             }
@@ -199,6 +202,22 @@ fn takeover_releases_and_never_requests_again() {
         after.is_empty(),
         "{} setpoints after the takeover",
         after.len()
+    );
+    // The pilot is told why, whole: the text is longer than one STATUSTEXT and arrives as
+    // MAVLink 2 chunks that a ground station joins.
+    let id = v
+        .texts
+        .iter()
+        .rev()
+        .find(|t| t.id != 0)
+        .map(|t| t.id)
+        .expect("a chunked text");
+    let chunks: Vec<&StatusText> = v.texts.iter().filter(|t| t.id == id).collect();
+    assert_eq!(chunks.len(), 2, "{chunks:?}");
+    let whole: String = chunks.iter().map(|t| t.text.as_str()).collect();
+    assert_eq!(
+        whole,
+        "fxtrack: vehicle left offboard control (now POSCTL); not taking it back"
     );
 }
 

@@ -27,6 +27,26 @@ CLIENT = str(SITL_DIR / "gcs_client.py")
 # -- pure helpers ------------------------------------------------------------------------------
 
 
+def test_chunked_statustexts_are_reassembled_like_a_ground_station() -> None:
+    from types import SimpleNamespace as M
+    session = gc.Session.__new__(gc.Session)
+    session.texts, session.chunks, session.vehicle_time = [], {}, 1.5
+    session.record_text(0.1, M(id=0, chunk_seq=0, severity=6, text="whole"))
+    long = "".join(chr(ord("a") + i % 26) for i in range(120))
+    for seq, part in enumerate([long[:50], long[50:100], long[100:]]):
+        session.record_text(0.2, M(id=42, chunk_seq=seq, severity=4, text=part))
+    # A text of exactly 100 bytes ends with an empty chunk.
+    for seq, part in enumerate(["x" * 50, "y" * 50, ""]):
+        session.record_text(0.3, M(id=43, chunk_seq=seq, severity=4, text=part))
+    assert [(t["text"], t["chunks"]) for t in session.texts] == [
+        ("whole", 1), (long, 3), ("x" * 50 + "y" * 50, 3)]
+    assert session.chunks == {}
+    # A lost middle chunk is reported, not papered over.
+    session.record_text(0.4, M(id=44, chunk_seq=0, severity=4, text="a" * 50))
+    session.record_text(0.4, M(id=44, chunk_seq=2, severity=4, text="end"))
+    assert session.texts[-1]["complete"] is False
+
+
 @pytest.mark.parametrize("value", [0, 1, 9, 100, -1, -123456, 2**31 - 1, -(2**31)])
 def test_px4_integers_travel_as_their_bits(value: int) -> None:
     bits = struct.pack("<i", value)

@@ -301,6 +301,8 @@ pub fn decode(msg: &MavMessage) -> Result<Inbound, DecodeError> {
             Inbound::StatusText(StatusText {
                 severity: severity(d.severity),
                 text: String::from_utf8_lossy(&d.text[..end]).into_owned(),
+                id: d.id,
+                chunk_seq: d.chunk_seq,
             })
         }
         MavMessage::SETUP_SIGNING(d) => Inbound::SetupSigning(SetupSigning {
@@ -574,8 +576,8 @@ pub fn encode(msg: &Outbound) -> Result<MavMessage, EncodeError> {
             MavMessage::STATUSTEXT(STATUSTEXT_DATA {
                 severity: wire_severity(t.severity),
                 text: CharArray::new(bytes),
-                id: 0,
-                chunk_seq: 0,
+                id: t.id,
+                chunk_seq: t.chunk_seq,
             })
         }
         Outbound::NamedValue(NamedValue {
@@ -966,10 +968,10 @@ mod tests {
     #[test]
     fn statustext_truncates_on_char_boundary() {
         let text = "é".repeat(30); // 60 bytes, 2 per char
-        let wire = encode(&Outbound::StatusText(StatusText {
-            severity: Severity::Warning,
+        let wire = encode(&Outbound::StatusText(StatusText::single(
+            Severity::Warning,
             text,
-        }))
+        )))
         .expect("encodes");
         let Inbound::StatusText(s) = round_trip(&wire) else {
             panic!("not statustext");
@@ -977,10 +979,10 @@ mod tests {
         assert_eq!(s.severity, Severity::Warning);
         assert_eq!(s.text, "é".repeat(25));
         // Three-byte chars: 50 is not a boundary (48 is).
-        let wire = encode(&Outbound::StatusText(StatusText {
-            severity: Severity::Info,
-            text: "€".repeat(20),
-        }))
+        let wire = encode(&Outbound::StatusText(StatusText::single(
+            Severity::Info,
+            "€".repeat(20),
+        )))
         .expect("encodes");
         let Inbound::StatusText(s) = round_trip(&wire) else {
             panic!("not statustext");
@@ -988,10 +990,10 @@ mod tests {
         assert_eq!(s.text, "€".repeat(16));
         // Exactly 50 ASCII bytes: no terminator, nothing lost.
         let fifty = "x".repeat(50);
-        let wire = encode(&Outbound::StatusText(StatusText {
-            severity: Severity::Info,
-            text: fifty.clone(),
-        }))
+        let wire = encode(&Outbound::StatusText(StatusText::single(
+            Severity::Info,
+            fifty.clone(),
+        )))
         .expect("encodes");
         assert!(matches!(round_trip(&wire), Inbound::StatusText(s) if s.text == fifty));
     }

@@ -286,12 +286,88 @@ pub enum Severity {
 }
 
 /// A STATUSTEXT (253); the codec truncates `text` at 50 bytes on a character boundary.
+/// Longer texts are sent as chunks ([`StatusText::chunks`]).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StatusText {
     /// Severity.
     pub severity: Severity,
     /// Text, ASCII preferred.
     pub text: String,
+    /// Chunked-message id (MAVLink 2 extension): 0 for a text sent whole, otherwise the same
+    /// non-zero id on every chunk of one text.
+    pub id: u16,
+    /// Index of this chunk within its text (0 when sent whole).
+    pub chunk_seq: u8,
+}
+
+/// Bytes of text one STATUSTEXT carries.
+pub const STATUSTEXT_CHUNK: usize = 50;
+
+/// Most chunks one text is split into (longer texts are cut, marked with `...`).
+pub const STATUSTEXT_MAX_CHUNKS: usize = 4;
+
+impl StatusText {
+    /// A text that fits one frame (longer ones are truncated by the codec).
+    pub fn single(severity: Severity, text: impl Into<String>) -> Self {
+        Self {
+            severity,
+            text: text.into(),
+            id: 0,
+            chunk_seq: 0,
+        }
+    }
+
+    /// `text` as the STATUSTEXT frames that carry it whole, as MAVLink 2 chunks it: a text of
+    /// at most 50 bytes is one frame with id 0; a longer one is split on character
+    /// boundaries into 50-byte chunks sharing the non-zero `id`, with `chunk_seq` counting up,
+    /// and ends with a chunk shorter than 50 bytes (an empty one if need be) so the receiver
+    /// sees its NUL terminator. At most [`STATUSTEXT_MAX_CHUNKS`] chunks; a text too long for
+    /// them is cut and ends in `...`. Receivers that ignore the extension (MAVLink 1, old
+    /// ground stations) show each chunk as its own line, so nothing is lost either way.
+    pub fn chunks(severity: Severity, text: &str, id: u16) -> Vec<StatusText> {
+        if text.len() <= STATUSTEXT_CHUNK {
+            return vec![Self::single(severity, text)];
+        }
+        let id = id.max(1);
+        let capacity = STATUSTEXT_CHUNK * STATUSTEXT_MAX_CHUNKS - 1;
+        let cut: String;
+        let mut rest = text;
+        if rest.len() > capacity {
+            let mut end = capacity - 3;
+            while !rest.is_char_boundary(end) {
+                end -= 1;
+            }
+            cut = format!("{}...", &rest[..end]);
+            rest = &cut;
+        }
+        let mut out = Vec::with_capacity(STATUSTEXT_MAX_CHUNKS);
+        loop {
+            let mut end = rest.len().min(STATUSTEXT_CHUNK);
+            while !rest.is_char_boundary(end) {
+                end -= 1;
+            }
+            out.push(Self {
+                severity,
+                text: rest[..end].to_owned(),
+                id,
+                chunk_seq: out.len() as u8,
+            });
+            let last_len = end;
+            rest = &rest[end..];
+            if rest.is_empty() {
+                if last_len == STATUSTEXT_CHUNK {
+                    // A full last chunk has no terminator: close the text with an empty one.
+                    out.push(Self {
+                        severity,
+                        text: String::new(),
+                        id,
+                        chunk_seq: out.len() as u8,
+                    });
+                }
+                return out;
+            }
+        }
+    }
 }
 
 /// A SETUP_SIGNING (256) request. Its `Debug` never prints the key.
@@ -426,6 +502,68 @@ pub struct Transmit {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn texts(chunks: &[StatusText]) -> Vec<&str> {
+        chunks.iter().map(|c| c.text.as_str()).collect()
+    }
+
+    #[test]
+    fn short_statustext_is_one_frame_with_id_zero() {
+        let c = StatusText::chunks(Severity::Info, "fxtrack: offboard control engaged", 7);
+        assert_eq!(
+            c,
+            vec![StatusText::single(
+                Severity::Info,
+                "fxtrack: offboard control engaged"
+            )]
+        );
+        let fifty = "x".repeat(50);
+        let c = StatusText::chunks(Severity::Info, &fifty, 7);
+        assert_eq!(
+            (c.len(), c[0].id, c[0].text.as_str()),
+            (1, 0, fifty.as_str())
+        );
+    }
+
+    #[test]
+    fn long_statustext_is_chunked_and_terminated() {
+        let text: String = (0..120)
+            .map(|i| char::from(b'a' + (i % 26) as u8))
+            .collect();
+        let c = StatusText::chunks(Severity::Warning, &text, 9);
+        assert_eq!(texts(&c).concat(), text);
+        assert_eq!(
+            c.iter().map(|c| c.text.len()).collect::<Vec<_>>(),
+            [50, 50, 20]
+        );
+        assert!(
+            c.iter()
+                .all(|c| c.id == 9 && c.severity == Severity::Warning)
+        );
+        assert_eq!(c.iter().map(|c| c.chunk_seq).collect::<Vec<_>>(), [0, 1, 2]);
+        // A multiple of 50 bytes ends with an empty chunk, the receiver's terminator.
+        let c = StatusText::chunks(Severity::Info, &"y".repeat(100), 3);
+        assert_eq!(
+            c.iter().map(|c| c.text.len()).collect::<Vec<_>>(),
+            [50, 50, 0]
+        );
+        // Id 0 is reserved for unchunked texts.
+        assert_eq!(StatusText::chunks(Severity::Info, &text, 0)[0].id, 1);
+    }
+
+    #[test]
+    fn chunks_split_on_char_boundaries_and_cap_the_length() {
+        let text = "€".repeat(30); // 90 bytes, 3 per char: 48 + 42
+        let c = StatusText::chunks(Severity::Info, &text, 1);
+        assert_eq!(texts(&c).concat(), text);
+        assert_eq!(c.iter().map(|c| c.text.len()).collect::<Vec<_>>(), [48, 42]);
+        let huge = "z".repeat(1000);
+        let c = StatusText::chunks(Severity::Info, &huge, 1);
+        assert_eq!(c.len(), STATUSTEXT_MAX_CHUNKS);
+        let all = texts(&c).concat();
+        assert!(all.ends_with("...") && all.len() < STATUSTEXT_CHUNK * STATUSTEXT_MAX_CHUNKS);
+        assert!(c.last().is_some_and(|l| l.text.len() < STATUSTEXT_CHUNK));
+    }
 
     #[test]
     fn setup_signing_debug_hides_the_key() {

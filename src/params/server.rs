@@ -197,7 +197,9 @@ pub struct ParamServer {
     refilled_at: Option<Duration>,
     reads: [IndexSet; 2],
     announce: IndexSet,
-    status: VecDeque<(LinkId, String)>,
+    status: VecDeque<(LinkId, StatusText)>,
+    /// Id of the last chunked warning.
+    status_id: u16,
     lists: [Option<ListCursor>; 2],
     next_list_slot: usize,
     dropped_warnings: u64,
@@ -221,6 +223,7 @@ impl ParamServer {
             reads: [IndexSet::default(); 2],
             announce: IndexSet::default(),
             status: VecDeque::with_capacity(STATUS_QUEUE),
+            status_id: 0,
             lists: [None; 2],
             next_list_slot: 0,
             dropped_warnings: 0,
@@ -424,11 +427,14 @@ impl ParamServer {
     }
 
     fn warn(&mut self, link: LinkId, text: String) {
-        if self.status.len() >= STATUS_QUEUE {
+        // Chunk ids above 32767 are the server's (the pilot's lie below).
+        self.status_id = 0x8000 + (self.status_id.wrapping_add(1) & 0x7fff);
+        let chunks = StatusText::chunks(Severity::Warning, &text, self.status_id);
+        if self.status.len() + chunks.len() > STATUS_QUEUE {
             self.dropped_warnings += 1;
             return;
         }
-        self.status.push_back((link, text));
+        self.status.extend(chunks.into_iter().map(|c| (link, c)));
     }
 
     /// Sends PARAM_VALUE of parameter `index` on every link (a value changed by other means).
@@ -543,10 +549,7 @@ impl ParamServer {
         if let Some((link, text)) = self.status.pop_front() {
             return Some(Transmit {
                 link: Some(link),
-                message: Outbound::StatusText(StatusText {
-                    severity: Severity::Warning,
-                    text,
-                }),
+                message: Outbound::StatusText(text),
             });
         }
         for k in 0..LINKS.len() {
@@ -636,16 +639,19 @@ mod tests {
             .collect()
     }
 
+    /// The warnings sent, chunked ones joined as a ground station joins them.
     fn texts(out: &[(Duration, Transmit)]) -> Vec<String> {
-        out.iter()
-            .filter_map(|(_, t)| match &t.message {
-                Outbound::StatusText(s) => {
-                    assert_eq!(s.severity, Severity::Warning);
-                    Some(s.text.clone())
+        let mut texts: Vec<(u16, String)> = vec![];
+        for (_, t) in out {
+            if let Outbound::StatusText(s) = &t.message {
+                assert_eq!(s.severity, Severity::Warning);
+                match texts.last_mut() {
+                    Some((id, text)) if s.id != 0 && *id == s.id => text.push_str(&s.text),
+                    _ => texts.push((s.id, s.text.clone())),
                 }
-                _ => None,
-            })
-            .collect()
+            }
+        }
+        texts.into_iter().map(|(_, t)| t).collect()
     }
 
     fn set(value: f32, ty: ParamType, name: &str) -> ParamRequest {
