@@ -294,6 +294,7 @@ class Session:
         self.samples: list[Sample] = []
         self.texts: list[dict[str, Any]] = []
         self.chunks: dict[int, dict[int, str]] = {}
+        self.completed: Any = None  # the STATUSTEXT that completed the last text
         self.types: dict[str, int] = {}
         self.errors: list[str] = []
 
@@ -356,6 +357,13 @@ class Session:
                                                                "text": m.text})
         self.samples.append(s)
 
+    def completes_text(self, m: Any, needle: str) -> bool:
+        """True when ``m`` is the target's STATUSTEXT that completes a text (a whole one, or
+        the last chunk of a chunked one) containing ``needle``."""
+        return (m.get_type() == "STATUSTEXT" and self.from_target(m)
+                and self.completed is m and bool(self.texts)
+                and needle in self.texts[-1]["text"])
+
     def record_text(self, wall: float, m: Any) -> None:
         """Adds one text to ``texts``, reassembling MAVLink 2 chunks as a ground station does:
         frames with a non-zero ``id`` are joined in ``chunk_seq`` order until one shorter
@@ -364,6 +372,7 @@ class Session:
         if chunk_id == 0:
             self.texts.append({"wall": round(wall, 6), "vehicle": self.vehicle_time,
                                "severity": m.severity, "text": m.text, "chunks": 1})
+            self.completed = m
             return
         parts = self.chunks.setdefault(chunk_id, {})
         parts[int(m.chunk_seq)] = m.text
@@ -374,6 +383,7 @@ class Session:
                                "severity": m.severity,
                                "text": "".join(parts[i] for i in sorted(parts)),
                                "chunks": len(parts), "complete": complete})
+            self.completed = m
 
     def texts_since(self, wall: float) -> list[dict[str, Any]]:
         return [t for t in self.texts if t["wall"] >= wall]
@@ -440,8 +450,7 @@ class Session:
 
         def want(m: Any) -> bool:
             return self.is_param_value(m) or (
-                stop_text is not None and m.get_type() == "STATUSTEXT"
-                and self.from_target(m) and stop_text in m.text)
+                stop_text is not None and self.completes_text(m, stop_text))
 
         v0 = self.vehicle_time
         retries, interval = self.args.retries, self.args.retry_interval
@@ -647,9 +656,7 @@ class Session:
         if until is None:
             self.pump(t0 + seconds)
         else:
-            m = self.pump(t0 + seconds, lambda m: (m.get_type() == "STATUSTEXT"
-                                                   and self.from_target(m)
-                                                   and until in m.text))
+            m = self.pump(t0 + seconds, lambda m: self.completes_text(m, until))
             if m is not None:
                 stopped_by = "text"
         window = self.samples[first:]
@@ -676,9 +683,7 @@ class Session:
 
     def do_wait_text(self, text: str) -> dict[str, Any]:
         t0 = self.wall()
-        m = self.pump(t0 + self.args.max_time, lambda m: (m.get_type() == "STATUSTEXT"
-                                                          and self.from_target(m)
-                                                          and text in m.text))
+        m = self.pump(t0 + self.args.max_time, lambda m: self.completes_text(m, text))
         if m is None:
             return {"action": "wait-text", "ok": False, "text": text,
                     "error": "no such STATUSTEXT", "texts": self.texts_since(t0)}

@@ -128,7 +128,8 @@ fn check_telemetry(route: GcsRoute) {
         .filter_map(|r| Some(((r.vehicle_time? * 1000.0).round() as u64, r)))
         .collect();
 
-    // The phase texts a ground station shows.
+    // The phase texts a ground station shows; the last is longer than one STATUSTEXT and
+    // arrives whole only if its MAVLink 2 chunks are sent and joined.
     let texts: Vec<&str> = out["texts"]
         .as_array()
         .expect("texts")
@@ -140,7 +141,7 @@ fn check_telemetry(route: GcsRoute) {
         "fxtrack: estimates valid; streaming hold setpoints",
         "fxtrack: offboard control engaged",
         "fxtrack: end of trajectory; requesting Hold",
-        "fxtrack: end of trajectory: vehicle holding",
+        "fxtrack: end of trajectory: vehicle holding or landing",
     ] {
         assert!(
             texts.iter().any(|t| t.starts_with(want)),

@@ -31,6 +31,7 @@ def test_chunked_statustexts_are_reassembled_like_a_ground_station() -> None:
     from types import SimpleNamespace as M
     session = gc.Session.__new__(gc.Session)
     session.texts, session.chunks, session.vehicle_time = [], {}, 1.5
+    session.completed = None
     session.record_text(0.1, M(id=0, chunk_seq=0, severity=6, text="whole"))
     long = "".join(chr(ord("a") + i % 26) for i in range(120))
     for seq, part in enumerate([long[:50], long[50:100], long[100:]]):
@@ -41,6 +42,15 @@ def test_chunked_statustexts_are_reassembled_like_a_ground_station() -> None:
     assert [(t["text"], t["chunks"]) for t in session.texts] == [
         ("whole", 1), (long, 3), ("x" * 50 + "y" * 50, 3)]
     assert session.chunks == {}
+    # Waiting for a text matches the whole of it, on the chunk that completes it.
+    session.from_target = lambda m: True
+    text = "fxtrack: end of trajectory: vehicle holding or landing"
+    first = M(id=45, chunk_seq=0, severity=4, text=text[:50], get_type=lambda: "STATUSTEXT")
+    last = M(id=45, chunk_seq=1, severity=4, text=text[50:], get_type=lambda: "STATUSTEXT")
+    session.record_text(0.5, first)
+    assert not session.completes_text(first, "holding or landing")
+    session.record_text(0.5, last)
+    assert session.completes_text(last, "holding or landing")
     # A lost middle chunk is reported, not papered over.
     session.record_text(0.4, M(id=44, chunk_seq=0, severity=4, text="a" * 50))
     session.record_text(0.4, M(id=44, chunk_seq=2, severity=4, text="end"))
