@@ -366,99 +366,44 @@ pub fn lookup(name: &str) -> Option<(usize, &'static ParamDef)> {
         .find(|(_, d)| d.id.eq_ignore_ascii_case(name) || d.key == name)
 }
 
+// Enum parameters: the names (the wire index is the position) and the values in the same
+// order; `choice!` checks at compile time that the two lists have the same length.
 const LAWS: &[&str] = &["adp", "pid"];
+const LAW_VALUES: &[LawKind] = &[LawKind::Adp, LawKind::Pid];
 const FEEDFORWARDS: &[&str] = &["literal", "pd"];
+const FEEDFORWARD_VALUES: &[Feedforward] = &[Feedforward::Literal, Feedforward::Pd];
 const OBSERVERS: &[&str] = &["none", "afxdo", "fido", "eso"];
+const OBSERVER_VALUES: &[ObserverKind] = &[
+    ObserverKind::None,
+    ObserverKind::Afxdo,
+    ObserverKind::Fido,
+    ObserverKind::Eso,
+];
 const LEARNERS: &[&str] = &["none", "vlr", "frl", "adp2"];
+const LEARNER_VALUES: &[LearnerKind] = &[
+    LearnerKind::None,
+    LearnerKind::Vlr,
+    LearnerKind::Frl,
+    LearnerKind::Adp2,
+];
 const BASES: &[&str] = &["gaussian", "quadratic"];
+const BASIS_VALUES: &[BasisKind] = &[BasisKind::Gaussian, BasisKind::Quadratic];
 const END_ACTIONS: &[&str] = &["hold", "land"];
+const END_ACTION_VALUES: &[EndAction] = &[EndAction::Hold, EndAction::Land];
 
-fn law_index(v: LawKind) -> f64 {
-    match v {
-        LawKind::Adp => 0.0,
-        LawKind::Pid => 1.0,
-    }
+/// The wire index of `value`: its position in `values` (every value is listed).
+fn index_of<T: PartialEq>(values: &[T], value: T) -> f64 {
+    values.iter().position(|v| *v == value).unwrap_or(0) as f64
 }
-fn law_from(v: f64) -> Option<LawKind> {
-    match v as i64 {
-        0 => Some(LawKind::Adp),
-        1 => Some(LawKind::Pid),
-        _ => None,
-    }
+
+/// The value at wire index `index` (truncated, as the integer it was sent as), if any.
+fn value_at<T: Copy>(values: &[T], index: f64) -> Option<T> {
+    usize::try_from(index as i64)
+        .ok()
+        .and_then(|i| values.get(i))
+        .copied()
 }
-fn feedforward_index(v: Feedforward) -> f64 {
-    match v {
-        Feedforward::Literal => 0.0,
-        Feedforward::Pd => 1.0,
-    }
-}
-fn feedforward_from(v: f64) -> Option<Feedforward> {
-    match v as i64 {
-        0 => Some(Feedforward::Literal),
-        1 => Some(Feedforward::Pd),
-        _ => None,
-    }
-}
-fn observer_index(v: ObserverKind) -> f64 {
-    match v {
-        ObserverKind::None => 0.0,
-        ObserverKind::Afxdo => 1.0,
-        ObserverKind::Fido => 2.0,
-        ObserverKind::Eso => 3.0,
-    }
-}
-fn observer_from(v: f64) -> Option<ObserverKind> {
-    match v as i64 {
-        0 => Some(ObserverKind::None),
-        1 => Some(ObserverKind::Afxdo),
-        2 => Some(ObserverKind::Fido),
-        3 => Some(ObserverKind::Eso),
-        _ => None,
-    }
-}
-fn learner_index(v: LearnerKind) -> f64 {
-    match v {
-        LearnerKind::None => 0.0,
-        LearnerKind::Vlr => 1.0,
-        LearnerKind::Frl => 2.0,
-        LearnerKind::Adp2 => 3.0,
-    }
-}
-fn learner_from(v: f64) -> Option<LearnerKind> {
-    match v as i64 {
-        0 => Some(LearnerKind::None),
-        1 => Some(LearnerKind::Vlr),
-        2 => Some(LearnerKind::Frl),
-        3 => Some(LearnerKind::Adp2),
-        _ => None,
-    }
-}
-fn basis_index(v: BasisKind) -> f64 {
-    match v {
-        BasisKind::Gaussian => 0.0,
-        BasisKind::Quadratic => 1.0,
-    }
-}
-fn basis_from(v: f64) -> Option<BasisKind> {
-    match v as i64 {
-        0 => Some(BasisKind::Gaussian),
-        1 => Some(BasisKind::Quadratic),
-        _ => None,
-    }
-}
-fn end_action_index(v: EndAction) -> f64 {
-    match v {
-        EndAction::Hold => 0.0,
-        EndAction::Land => 1.0,
-    }
-}
-fn end_action_from(v: f64) -> Option<EndAction> {
-    match v as i64 {
-        0 => Some(EndAction::Hold),
-        1 => Some(EndAction::Land),
-        _ => None,
-    }
-}
+
 const fn flag(v: bool) -> f64 {
     if v { 1.0 } else { 0.0 }
 }
@@ -583,22 +528,25 @@ macro_rules! count {
 /// An enum parameter with its index conversions.
 macro_rules! choice {
     ($id:literal, $key:literal, $names:expr, $default:expr, $structural:expr, $desc:literal,
-     $to:ident, $from:ident, $($field:ident).+) => {
+     $values:expr, $($field:ident).+) => {
         ParamDef {
             id: $id,
             key: $key,
             kind: ParamKind::Enum($names),
             default: $default,
             min: 0.0,
-            max: ($names.len() - 1) as f64,
+            max: {
+                assert!($names.len() == $values.len(), "one value per name");
+                ($names.len() - 1) as f64
+            },
             off: None,
             unit: "",
             description: $desc,
             structural: $structural,
-            read: |s| $to(s.$($field).+),
+            read: |s| index_of($values, s.$($field).+),
             write: |s, v| {
                 // An unchecked index leaves the value alone rather than inventing one.
-                if let Some(k) = $from(v) {
+                if let Some(k) = value_at($values, v) {
                     s.$($field).+ = k;
                 }
             },
@@ -617,8 +565,7 @@ pub static PARAMS: [ParamDef; 70] = [
         0.0,
         true,
         "Control law: adp = feedforward + observer + critic (the paper), pid = PX4-style cascade",
-        law_index,
-        law_from,
+        LAW_VALUES,
         controller.law
     ),
     // feedforward
@@ -629,8 +576,7 @@ pub static PARAMS: [ParamDef; 70] = [
         1.0,
         true,
         "Feedforward: literal = Sec. 3.1 as printed (no position feedback), pd = with K_p e_p",
-        feedforward_index,
-        feedforward_from,
+        FEEDFORWARD_VALUES,
         controller.feedforward.structure
     ),
     real_xy!(
@@ -681,8 +627,7 @@ pub static PARAMS: [ParamDef; 70] = [
         1.0,
         true,
         "Disturbance observer: none, afxdo (eq. 10-11), fido (finite-time), eso (linear)",
-        observer_index,
-        observer_from,
+        OBSERVER_VALUES,
         controller.observer.kind
     ),
     real!(
@@ -829,8 +774,7 @@ pub static PARAMS: [ParamDef; 70] = [
         1.0,
         true,
         "Critic learning law: none, vlr (eq. 30), frl (fixed rate), adp2 (actor-critic)",
-        learner_index,
-        learner_from,
+        LEARNER_VALUES,
         controller.critic.learner
     ),
     choice!(
@@ -840,8 +784,7 @@ pub static PARAMS: [ParamDef; 70] = [
         1.0,
         true,
         "Critic basis: gaussian (15 terms, eq. 50) or quadratic (21 monomials)",
-        basis_index,
-        basis_from,
+        BASIS_VALUES,
         controller.critic.basis
     ),
     real_xy!(
@@ -1293,8 +1236,7 @@ pub static PARAMS: [ParamDef; 70] = [
         0.0,
         false,
         "At the end of the trajectory: hold (autopilot position hold) or land",
-        end_action_index,
-        end_action_from,
+        END_ACTION_VALUES,
         flight.end_action
     ),
     real!(
@@ -1428,6 +1370,24 @@ mod tests {
                 "{} is not a ParamId",
                 def.id
             );
+        }
+    }
+
+    #[test]
+    fn every_enum_index_writes_and_reads_back() {
+        for def in PARAMS
+            .iter()
+            .filter(|d| matches!(d.kind, ParamKind::Enum(_)))
+        {
+            for i in 0..=def.max as usize {
+                let mut s = Settings::flight();
+                (def.write)(&mut s, i as f64);
+                assert_eq!((def.read)(&s), i as f64, "{} index {i}", def.id);
+            }
+            // An index past the end leaves the value alone.
+            let mut s = Settings::flight();
+            (def.write)(&mut s, def.max + 1.0);
+            assert_eq!((def.read)(&s), def.default, "{}", def.id);
         }
     }
 
