@@ -8,16 +8,18 @@ use common::{Flight, fly};
 use fxtrack::control::config::Scheme;
 use fxtrack::trajectory::Trajectory;
 
-#[test]
-fn px4_paper_trajectory_pointmass_tracks_within_25_cm() {
+/// The paper trajectory with the paper disturbance on the stub's `model`, flown by afxdo-adp
+/// and, for comparison, by pid; prints both RMS position errors over 6-20 s and returns
+/// afxdo-adp's flight and RMS.
+fn paper_against_pid(model: &str) -> (common::Outcome, f64) {
     let run = |scheme: Scheme| {
         let mut f = Flight::new(
-            &format!("paper-pointmass-{}", scheme.name()),
+            &format!("paper-{model}-{}", scheme.name()),
             Trajectory::Paper,
             Some(20.0),
             25.0,
         )
-        .stub(&["--model", "pointmass", "--disturbance", "paper"]);
+        .stub(&["--model", model, "--disturbance", "paper"]);
         f.settings.controller = f.settings.controller.with_scheme(scheme);
         fly(f)
     };
@@ -25,34 +27,23 @@ fn px4_paper_trajectory_pointmass_tracks_within_25_cm() {
     let pid = run(Scheme::Pid);
     let (rms_adp, rms_pid) = (adp.rms_position(6.0, 20.0), pid.rms_position(6.0, 20.0));
     println!(
-        "pointmass, paper disturbance, RMS position error 6-20 s: afxdo-adp {rms_adp:.4} m, pid {rms_pid:.4} m"
+        "{model}, paper disturbance, RMS position error 6-20 s: afxdo-adp {rms_adp:.4} m, pid {rms_pid:.4} m"
     );
-    println!("latency afxdo-adp: {:?}", adp.report.latency);
     assert!(adp.report.succeeded(), "{:?}", adp.report.phases);
+    (adp, rms_adp)
+}
+
+#[test]
+fn px4_paper_trajectory_pointmass_tracks_within_25_cm() {
+    let (adp, rms_adp) = paper_against_pid("pointmass");
+    println!("latency afxdo-adp: {:?}", adp.report.latency);
     assert!(rms_adp <= 0.25, "afxdo-adp RMS {rms_adp}");
     assert_eq!(adp.stub.code, Some(0));
 }
 
 #[test]
 fn px4_paper_trajectory_rigidbody_tracks_within_50_cm() {
-    let run = |scheme: Scheme| {
-        let mut f = Flight::new(
-            &format!("paper-rigidbody-{}", scheme.name()),
-            Trajectory::Paper,
-            Some(20.0),
-            25.0,
-        )
-        .stub(&["--model", "rigidbody", "--disturbance", "paper"]);
-        f.settings.controller = f.settings.controller.with_scheme(scheme);
-        fly(f)
-    };
-    let adp = run(Scheme::AfxdoAdp);
-    let pid = run(Scheme::Pid);
-    let (rms_adp, rms_pid) = (adp.rms_position(6.0, 20.0), pid.rms_position(6.0, 20.0));
-    println!(
-        "rigidbody, paper disturbance, RMS position error 6-20 s: afxdo-adp {rms_adp:.4} m, pid {rms_pid:.4} m"
-    );
-    assert!(adp.report.succeeded(), "{:?}", adp.report.phases);
+    let (_, rms_adp) = paper_against_pid("rigidbody");
     assert!(rms_adp <= 0.5, "afxdo-adp RMS {rms_adp}");
 }
 
