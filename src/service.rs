@@ -79,8 +79,13 @@ impl WaitNotices {
     }
 
     /// The hint due at `now` in `phase`, if any; `rejected` counts the estimates the
-    /// supervisor refused so far.
-    pub fn poll(&mut self, phase: Phase, now: Duration, rejected: u64) -> Option<String> {
+    /// supervisor refused so far (asked only when a hint is due).
+    pub fn poll(
+        &mut self,
+        phase: Phase,
+        now: Duration,
+        rejected: impl FnOnce() -> u64,
+    ) -> Option<String> {
         if phase != self.phase {
             *self = Self {
                 phase,
@@ -101,9 +106,10 @@ impl WaitNotices {
                  udpout, the vehicle must listen at that address)"
             )),
             Phase::WaitEstimate => Some(format!(
-                "vehicle found, but no valid position estimate after {waited} s ({rejected} \
+                "vehicle found, but no valid position estimate after {waited} s ({} \
                  rejected): check the autopilot's estimator (GPS, flow or vision) and that \
-                 LOCAL_POSITION_NED streams"
+                 LOCAL_POSITION_NED streams",
+                rejected()
             )),
             _ => None,
         }
@@ -411,8 +417,7 @@ impl Service {
                     self.flush(None, &mut latency, &mut on_record, &mut phases, start);
                 }
             }
-            let c = self.pilot.counts().supervisor;
-            let rejected = c.non_finite + c.implausible + c.jumps + c.time_backwards + c.time_jumps;
+            let rejected = || self.pilot.counts().supervisor.rejected();
             if let Some(hint) = notices.poll(self.pilot.phase(), start.elapsed(), rejected) {
                 tracing::warn!("{hint}");
             }
@@ -561,26 +566,28 @@ mod tests {
     #[test]
     fn wait_hints_come_after_five_seconds_then_every_ten() {
         let mut n = WaitNotices::new(Duration::ZERO);
-        assert_eq!(n.poll(Phase::WaitVehicle, s(4.9), 0), None);
-        let first = n.poll(Phase::WaitVehicle, s(5.0), 0).expect("first hint");
+        assert_eq!(n.poll(Phase::WaitVehicle, s(4.9), || 0), None);
+        let first = n
+            .poll(Phase::WaitVehicle, s(5.0), || 0)
+            .expect("first hint");
         assert!(
             first.contains("no autopilot HEARTBEAT after 5 s"),
             "{first}"
         );
-        assert_eq!(n.poll(Phase::WaitVehicle, s(14.9), 0), None);
-        assert!(n.poll(Phase::WaitVehicle, s(15.0), 0).is_some());
+        assert_eq!(n.poll(Phase::WaitVehicle, s(14.9), || 0), None);
+        assert!(n.poll(Phase::WaitVehicle, s(15.0), || 0).is_some());
         // A new phase restarts the clock and changes the hint.
-        assert_eq!(n.poll(Phase::WaitEstimate, s(16.0), 0), None);
-        assert_eq!(n.poll(Phase::WaitEstimate, s(20.9), 3), None);
+        assert_eq!(n.poll(Phase::WaitEstimate, s(16.0), || 0), None);
+        assert_eq!(n.poll(Phase::WaitEstimate, s(20.9), || 3), None);
         let est = n
-            .poll(Phase::WaitEstimate, s(21.0), 3)
+            .poll(Phase::WaitEstimate, s(21.0), || 3)
             .expect("estimate hint");
         assert!(
             est.contains("no valid position estimate after 5 s (3 rejected)"),
             "{est}"
         );
         // Flying phases never get a hint.
-        assert_eq!(n.poll(Phase::Tracking, s(22.0), 0), None);
-        assert_eq!(n.poll(Phase::Tracking, s(100.0), 0), None);
+        assert_eq!(n.poll(Phase::Tracking, s(22.0), || 0), None);
+        assert_eq!(n.poll(Phase::Tracking, s(100.0), || 0), None);
     }
 }

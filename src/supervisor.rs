@@ -101,6 +101,13 @@ pub struct SupervisorCounts {
     pub short_steps: u64,
 }
 
+impl SupervisorCounts {
+    /// Estimates rejected as invalid (duplicates are ignored, not rejected).
+    pub fn rejected(&self) -> u64 {
+        self.non_finite + self.implausible + self.jumps + self.time_backwards + self.time_jumps
+    }
+}
+
 /// Supervisor state for logs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Health {
