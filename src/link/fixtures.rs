@@ -28,6 +28,27 @@ macro_rules! fixture {
     };
 }
 
+/// A HEARTBEAT frame as from the vehicle (system 1, component 1) with `sequence`, signed
+/// with `(key, timestamp)` if given: the link's unit tests build their traffic from it.
+pub(crate) fn vehicle_heartbeat(sequence: u8, sign: Option<(&SigningKey, u64)>) -> Vec<u8> {
+    encode_frame(
+        &Outbound::Heartbeat(CompanionHeartbeat { system_status: 4 }),
+        FrameIdentity {
+            system_id: 1,
+            component_id: 1,
+            sequence,
+        },
+        sign.map(|(key, timestamp)| Signature {
+            key,
+            link_id: 0,
+            timestamp,
+        }),
+    )
+    .expect("encodes")
+    .as_bytes()
+    .to_vec()
+}
+
 fn hex(text: &str) -> Vec<u8> {
     let text = text.trim();
     assert!(text.len().is_multiple_of(2), "odd hex length");

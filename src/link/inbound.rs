@@ -216,27 +216,11 @@ mod tests {
     use std::sync::Arc;
 
     use super::*;
-    use crate::link::codec::{FrameIdentity, Signature, encode_frame};
-    use crate::link::messages::{CompanionHeartbeat, Inbound, Outbound};
+    use crate::link::messages::Inbound;
     use crate::link::signing::SigningKey;
 
     fn frame(seq: u8, sign: Option<(&SigningKey, u64)>) -> Vec<u8> {
-        encode_frame(
-            &Outbound::Heartbeat(CompanionHeartbeat { system_status: 4 }),
-            FrameIdentity {
-                system_id: 1,
-                component_id: 1,
-                sequence: seq,
-            },
-            sign.map(|(key, timestamp)| Signature {
-                key,
-                link_id: 0,
-                timestamp,
-            }),
-        )
-        .expect("encodes")
-        .as_bytes()
-        .to_vec()
+        crate::link::fixtures::vehicle_heartbeat(seq, sign)
     }
 
     fn run(decoder: &mut InboundDecoder, stats: &mut LinkStats, bytes: &[u8]) -> Vec<Received> {

@@ -721,7 +721,6 @@ mod tests {
 
     use super::*;
     use crate::control::types::Vec3;
-    use crate::link::codec::{FrameIdentity, Signature, encode_frame};
     use crate::link::frame;
     use crate::link::messages::{AccelSetpoint, CompanionHeartbeat, Inbound, Target};
     use crate::link::signing::{SigningKey, TimestampStore, Verdict, Verifier, timestamp_now};
@@ -734,22 +733,7 @@ mod tests {
     }
 
     fn signed_vehicle_frame(sequence: u8, sign: Option<(&SigningKey, u64)>) -> Vec<u8> {
-        encode_frame(
-            &Outbound::Heartbeat(CompanionHeartbeat { system_status: 4 }),
-            FrameIdentity {
-                system_id: 1,
-                component_id: 1,
-                sequence,
-            },
-            sign.map(|(key, timestamp)| Signature {
-                key,
-                link_id: 0,
-                timestamp,
-            }),
-        )
-        .expect("encodes")
-        .as_bytes()
-        .to_vec()
+        crate::link::fixtures::vehicle_heartbeat(sequence, sign)
     }
 
     fn setpoint() -> Outbound {
