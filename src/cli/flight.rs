@@ -89,6 +89,11 @@ pub struct DemoArgs {
     /// Skip the PID comparison flight.
     #[arg(long)]
     pub no_compare: bool,
+    /// Extra option for the SITL stub, appended after the demo's own (later wins), e.g.
+    /// `--stub-arg=--pos-noise=0.02` or `--stub-arg=--lag=0.15`; repeatable. See
+    /// `sitl/README.md` for the stub's options.
+    #[arg(long = "stub-arg", value_name = "ARG", allow_hyphen_values = true)]
+    pub stub_args: Vec<String>,
 }
 
 /// Loads the configuration, the persisted parameters and the overrides.
@@ -455,6 +460,7 @@ async fn demo_flight(
     if args.autopilot == "ardupilot" {
         stub_args.extend(["--start".into(), "landed:0,0".into()]);
     }
+    stub_args.extend(args.stub_args.iter().cloned());
     let stub = Stub::spawn(&project_root(), python, &stub_args)
         .await
         .map_err(|e| CliError::Usage(e.to_string()))?;

@@ -28,6 +28,9 @@ pub enum ObserverKind {
     Fido,
     /// Linear extended-state observer with bandwidth `w0`.
     Eso,
+    /// Kalman disturbance observer on the measured state (not in the paper; the flight
+    /// default): filters the state the law acts on and estimates `Delta` and its rate.
+    Kalman,
 }
 
 /// Critic learning law (spec "Critic-only ADP" and "Baselines").
@@ -78,13 +81,16 @@ pub enum Scheme {
     Adp2,
     /// AFXDO compensation only, `v_q = 0`.
     AfxdoNolearn,
+    /// Kalman disturbance observer + critic (VLR): the flight default (not in the paper).
+    KfAdp,
     /// PX4-style PID cascade.
     Pid,
 }
 
 impl Scheme {
     /// Every scheme, in the order comparisons report them.
-    pub const ALL: [Scheme; 8] = [
+    pub const ALL: [Scheme; 9] = [
+        Scheme::KfAdp,
         Scheme::AfxdoAdp,
         Scheme::FidoAdp,
         Scheme::EsoAdp,
@@ -105,6 +111,7 @@ impl Scheme {
             Scheme::Adpvlr => "adpvlr",
             Scheme::Adp2 => "adp2",
             Scheme::AfxdoNolearn => "afxdo-nolearn",
+            Scheme::KfAdp => "kf-adp",
             Scheme::Pid => "pid",
         }
     }
@@ -125,6 +132,7 @@ impl Scheme {
             Scheme::Adpfrl => (LawKind::Adp, O::Afxdo, L::Frl),
             Scheme::Adp2 => (LawKind::Adp, O::Afxdo, L::Adp2),
             Scheme::AfxdoNolearn => (LawKind::Adp, O::Afxdo, L::None),
+            Scheme::KfAdp => (LawKind::Adp, O::Kalman, L::Vlr),
             Scheme::Pid => (LawKind::Pid, O::None, L::None),
         }
     }
@@ -172,6 +180,15 @@ pub struct ObserverGains {
     pub dhat0: f64,
     /// ESO bandwidth `w0`, rad/s.
     pub eso_w0: f64,
+    /// Kalman observer: standard deviation of the position estimate's noise, m.
+    pub kf_pos_sd: f64,
+    /// Kalman observer: standard deviation of the velocity estimate's noise, m/s.
+    pub kf_vel_sd: f64,
+    /// Kalman observer: intensity of the white noise driving the disturbance's rate,
+    /// (m/s^3)^2 / (1/s) = m^2/s^5: larger follows faster disturbances, passes more noise.
+    pub kf_jerk_psd: f64,
+    /// Kalman observer: age of the estimate when it arrives (the estimator's own latency), s.
+    pub kf_delay: f64,
 }
 
 /// Critic gains (spec "Critic-only ADP").
@@ -323,6 +340,10 @@ impl ControllerConfig {
                 lambda_max: None,
                 dhat0: 0.0,
                 eso_w0: 8.0,
+                kf_pos_sd: 0.02,
+                kf_vel_sd: 0.05,
+                kf_jerk_psd: 100.0,
+                kf_delay: 0.0,
             },
             critic: CriticGains {
                 learner: LearnerKind::Vlr,
@@ -372,7 +393,11 @@ impl ControllerConfig {
             // lambda1 r in which Delta^ stops correcting, so their printed growth (mu > 0)
             // widens the estimation error over time (flight sim, 6-20 s: 0.11 m/s^2 max
             // error with the bound at 0.1, 0.02 at 0.01, at 1 kHz).
+            // The observer that flies by default is the Kalman one (see
+            // `observer::KalmanObserver` for why); the AFXDO gains above stay tuned for
+            // `--scheme afxdo-adp`.
             observer: ObserverGains {
+                kind: ObserverKind::Kalman,
                 k2: 5.0,
                 eps: 0.003,
                 lambda_max: Some(0.01),
@@ -384,6 +409,12 @@ impl ControllerConfig {
                 warm_start: true,
                 w_max: 1e3,
                 ..paper.critic
+            },
+            // PX4 low-passes the derivative of its velocity error at MPC_VELD_LP = 5 Hz; the
+            // baseline does the same in flight so that it is compared fairly under noise.
+            pid: PidGains {
+                d_cutoff_hz: 5.0,
+                ..paper.pid
             },
             limits: Limits::flight(),
             model: PlantModel {
@@ -487,6 +518,30 @@ impl ControllerConfig {
         }
         check("observer.dhat0", o.dhat0, true, "must be finite")?;
         check("observer.eso_w0", o.eso_w0, o.eso_w0 > 0.0, "must be > 0")?;
+        check(
+            "observer.kf_pos_sd",
+            o.kf_pos_sd,
+            o.kf_pos_sd > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "observer.kf_vel_sd",
+            o.kf_vel_sd,
+            o.kf_vel_sd > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "observer.kf_jerk_psd",
+            o.kf_jerk_psd,
+            o.kf_jerk_psd > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "observer.kf_delay",
+            o.kf_delay,
+            (0.0..=0.5).contains(&o.kf_delay),
+            "must be in [0, 0.5] s",
+        )?;
         c.q.iter()
             .try_for_each(|&x| check("critic.q", x, x > 0.0, "must be > 0"))?;
         each3("critic.r", &c.r, f64::MIN_POSITIVE, "must be > 0")?;

@@ -16,7 +16,7 @@ use super::learner::{AnyLearner, BuildError, LearnError, PendingUpdate};
 use super::limits::Limiter;
 use super::observer::{DisturbanceObserver, Observer};
 use super::pid::Pid;
-use super::types::{Engagement, StepInput, StepOutput, Vec3, Vec6, Weights};
+use super::types::{Engagement, StateEstimate, StepInput, StepOutput, Vec3, Vec6, Weights};
 
 /// Why a step was refused. The controller state is unchanged after any of these.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -261,16 +261,28 @@ impl Controller {
         let (u_raw, mut out, mut next) = match &self.state.law {
             Law::Adp { observer, learner } => {
                 let mut observer = observer.clone();
-                let obs = observer.update(&e, dt, input.engagement, &cfg.observer);
+                // The Kalman observer filters the state itself: the law then acts on the
+                // filtered error. The others estimate Delta from the measured error.
+                let (e, delta_hat, lambda1, lambda2) = match &mut observer {
+                    Observer::Kalman(k) => {
+                        let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
+                        let filtered = StateEstimate { p: est.p, v: est.v };
+                        (error(&filtered, r), est.d, Vec6::zeros(), Vec6::zeros())
+                    }
+                    other => {
+                        let obs = other.update(&e, dt, input.engagement, &cfg.observer);
+                        let d = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
+                        (e, d, obs.lambda1, obs.lambda2)
+                    }
+                };
                 let (learn, pending) = learner.propose(&e, dt, input.engagement, cfg)?;
-                let delta_hat = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
                 let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
                 let u_q = learn.v_q - delta_hat;
                 let out = partial_output(
                     e,
                     delta_hat,
-                    obs.lambda1,
-                    obs.lambda2,
+                    lambda1,
+                    lambda2,
                     u_f,
                     u_q,
                     learn.v_q,
@@ -327,7 +339,13 @@ impl Controller {
         }
 
         // The observer propagates with the command actually applied.
-        if let NextLaw::Adp { observer, .. } = &mut next {
+        if let NextLaw::Adp {
+            observer: Observer::Kalman(k),
+            ..
+        } = &mut next
+        {
+            k.set_input(&(f0_v + u));
+        } else if let NextLaw::Adp { observer, .. } = &mut next {
             let known = Vec6::new(
                 e[3],
                 e[4],
@@ -340,7 +358,7 @@ impl Controller {
         }
 
         // Running cost (eq. 17), left rectangle rule like the metrics.
-        let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * e[i] * e[i]).sum();
+        let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * out.e[i] * out.e[i]).sum();
         let rate_v: f64 = (0..3)
             .map(|i| cfg.critic.r[i] * out.v_q[i] * out.v_q[i])
             .sum();

@@ -270,6 +270,10 @@ mod tests {
                     lambda_max: None,
                     dhat0: nan,
                     eso_w0: nan,
+                    kf_pos_sd: nan,
+                    kf_vel_sd: nan,
+                    kf_jerk_psd: nan,
+                    kf_delay: nan,
                 },
                 critic: CriticGains {
                     learner: LearnerKind::Adp2,

@@ -372,12 +372,13 @@ const LAWS: &[&str] = &["adp", "pid"];
 const LAW_VALUES: &[LawKind] = &[LawKind::Adp, LawKind::Pid];
 const FEEDFORWARDS: &[&str] = &["literal", "pd"];
 const FEEDFORWARD_VALUES: &[Feedforward] = &[Feedforward::Literal, Feedforward::Pd];
-const OBSERVERS: &[&str] = &["none", "afxdo", "fido", "eso"];
+const OBSERVERS: &[&str] = &["none", "afxdo", "fido", "eso", "kf"];
 const OBSERVER_VALUES: &[ObserverKind] = &[
     ObserverKind::None,
     ObserverKind::Afxdo,
     ObserverKind::Fido,
     ObserverKind::Eso,
+    ObserverKind::Kalman,
 ];
 const LEARNERS: &[&str] = &["none", "vlr", "frl", "adp2"];
 const LEARNER_VALUES: &[LearnerKind] = &[
@@ -556,7 +557,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 70] = [
+pub static PARAMS: [ParamDef; 74] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -624,9 +625,9 @@ pub static PARAMS: [ParamDef; 70] = [
         "FXT_OBS_KIND",
         "observer.kind",
         OBSERVERS,
-        1.0,
+        4.0,
         true,
-        "Disturbance observer: none, afxdo (eq. 10-11), fido (finite-time), eso (linear)",
+        "Disturbance observer: none, afxdo (eq. 10-11), fido (finite-time), eso (linear), kf (Kalman, filters the state too)",
         OBSERVER_VALUES,
         controller.observer.kind
     ),
@@ -765,6 +766,46 @@ pub static PARAMS: [ParamDef; 70] = [
         "rad/s",
         "Bandwidth w0 of the extended-state observer",
         controller.observer.eso_w0
+    ),
+    real!(
+        "FXT_KF_POS_SD",
+        "observer.kf_pos_sd",
+        0.02,
+        0.0001,
+        10.0,
+        "m",
+        "Kalman observer: noise (std dev) of the position estimate it is fed",
+        controller.observer.kf_pos_sd
+    ),
+    real!(
+        "FXT_KF_VEL_SD",
+        "observer.kf_vel_sd",
+        0.05,
+        0.0001,
+        10.0,
+        "m/s",
+        "Kalman observer: noise (std dev) of the velocity estimate it is fed",
+        controller.observer.kf_vel_sd
+    ),
+    real!(
+        "FXT_KF_JERK_PSD",
+        "observer.kf_jerk_psd",
+        100.0,
+        0.001,
+        1.0e7,
+        "m^2/s^5",
+        "Kalman observer: intensity of the noise driving the disturbance rate (larger = faster, noisier)",
+        controller.observer.kf_jerk_psd
+    ),
+    real!(
+        "FXT_KF_DELAY",
+        "observer.kf_delay",
+        0.0,
+        0.0,
+        0.5,
+        "s",
+        "Kalman observer: age of the estimate on arrival (the estimator's latency), undone by prediction",
+        controller.observer.kf_delay
     ),
     // critic
     choice!(
@@ -1042,11 +1083,11 @@ pub static PARAMS: [ParamDef; 70] = [
     real!(
         "FXT_PID_D_CUT",
         "pid.d_cutoff_hz",
-        0.0,
+        5.0,
         0.0,
         500.0,
         "Hz",
-        "Cut-off of the derivative filter; 0 = unfiltered",
+        "Cut-off of the derivative filter (PX4 MPC_VELD_LP: 5 Hz); 0 = unfiltered",
         controller.pid.d_cutoff_hz
     ),
     // limits

@@ -267,7 +267,13 @@ impl MetricsAccumulator {
             Some((a, b)) => rec.t - t0 >= a && rec.t - t0 < b,
         };
         if in_window {
-            self.sum_ep2 += o.e.fixed_rows::<3>(0).norm_squared() * dt;
+            // Judged by the truth where the log has it (SITL): the controller's own error is
+            // computed from the estimate it was fed (or, with the Kalman observer, filtered).
+            let ep2 = match rec.p_true {
+                Some(p) => (p - rec.reference.p).norm_squared(),
+                None => o.e.fixed_rows::<3>(0).norm_squared(),
+            };
+            self.sum_ep2 += ep2 * dt;
             self.sum_ev2 += o.e.fixed_rows::<3>(3).norm_squared() * dt;
             self.rms_time += dt;
         }

@@ -9,9 +9,11 @@
 
 mod afxdo;
 mod eso;
+mod kalman;
 
 pub use afxdo::Afxdo;
 pub use eso::Eso;
+pub use kalman::{HISTORY as KALMAN_HISTORY, KalmanEstimate, KalmanObserver};
 
 use super::config::{ObserverGains, ObserverKind};
 use super::types::{Engagement, Vec6};
@@ -51,6 +53,10 @@ pub enum Observer {
     Afxdo(Afxdo),
     /// Extended-state observer.
     Eso(Eso),
+    /// Kalman disturbance observer. It works on the measured state, not the error, so the
+    /// controller steps it through [`KalmanObserver::update`]; through this trait it only
+    /// reports its current disturbance estimate.
+    Kalman(KalmanObserver),
 }
 
 impl Observer {
@@ -61,6 +67,7 @@ impl Observer {
             ObserverKind::Afxdo => Observer::Afxdo(Afxdo::new(false, gains)),
             ObserverKind::Fido => Observer::Afxdo(Afxdo::new(true, gains)),
             ObserverKind::Eso => Observer::Eso(Eso::new(gains)),
+            ObserverKind::Kalman => Observer::Kalman(KalmanObserver::new(gains)),
         }
     }
 }
@@ -81,6 +88,14 @@ impl DisturbanceObserver for Observer {
             },
             Observer::Afxdo(o) => o.update(e, dt, engagement, gains),
             Observer::Eso(o) => o.update(e, dt, engagement, gains),
+            Observer::Kalman(o) => {
+                let d = o.current(gains).d;
+                ObserverOutput {
+                    delta_hat: Vec6::new(0.0, 0.0, 0.0, d[0], d[1], d[2]),
+                    lambda1: Vec6::zeros(),
+                    lambda2: Vec6::zeros(),
+                }
+            }
         }
     }
 
@@ -89,6 +104,8 @@ impl DisturbanceObserver for Observer {
             Observer::None => {}
             Observer::Afxdo(o) => o.set_known_dynamics(g),
             Observer::Eso(o) => o.set_known_dynamics(g),
+            // The Kalman observer takes the kinematic input, not G: see `set_input`.
+            Observer::Kalman(_) => {}
         }
     }
 }

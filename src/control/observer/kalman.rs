@@ -1,0 +1,572 @@
+//! The Kalman disturbance observer (`kf`, not in the paper; the flight default): a per-axis
+//! linear Kalman filter whose state carries the disturbance and its rate, run on the measured
+//! position and velocity with the command actually applied as its input, and a predictor that
+//! undoes a known estimate delay.
+//!
+//! # Why (what it replaces in flight)
+//!
+//! The AFXDO of eq. 10-11 corrects `Delta^` at a fixed slew rate `k2 + lambda2` in the direction
+//! of `sign(e~)`. With exact estimates that is a fast, accurate tracker; with the centimetre
+//! noise of a real EKF the sign of `e~` is decided by the noise, the estimate stops following
+//! the disturbance and the tracking error grows tenfold (0.017 m to 0.2-0.36 m RMS on the SITL
+//! point mass with 0.005-0.05 m of position noise). A linear observer degrades gracefully, and
+//! the Kalman filter is the linear observer whose gains follow from the noise it is told about
+//! instead of being chosen by hand. It also filters the state the feedback acts on: the
+//! feedforward's `K_p e_p + K_v e_v` and the critic see the filtered error, so raw velocity
+//! noise no longer goes straight into the command.
+//!
+//! # Model (per axis, identical and independent on each axis)
+//!
+//! ```text
+//! p' = v
+//! v' = b + d          b = f0_v + u_applied (the known kinematic acceleration, held over a step)
+//! d' = s              d = Delta, the lumped unknown dynamics (the quantity eq. 12 cancels)
+//! s' = w,   E[w w] = q_j delta(t)      (the disturbance rate is a random walk)
+//! measured: p + n_p, v + n_v,   n_p ~ N(0, sigma_p^2), n_v ~ N(0, sigma_v^2)
+//! ```
+//!
+//! The disturbance as an integrated random walk (constant-rate model) makes the filter track a
+//! ramp without lag and a sinusoid with an error that falls as the cube of its bandwidth
+//! (`|s^3 / (s + w)^3|` for the estimate error), against the square for a constant-disturbance
+//! ESO, so a lower bandwidth (less noise) reaches the same accuracy. `q_j` sets the bandwidth:
+//! larger follows faster disturbances and lets more noise through. The filter is discretised
+//! exactly (the transition is a polynomial in `dt`; `Q` is the exact integral of the
+//! continuous noise), the covariance is propagated every step (so an irregular estimate rate
+//! is handled exactly), and the update uses the Joseph form, which keeps the covariance
+//! symmetric and positive in floating point.
+//!
+//! # Estimate delay
+//!
+//! An EKF publishes its estimate some time `tau` after the instant it describes. With
+//! `tau = delay > 0` the filter runs in the measurement's own (delayed) time: its prediction
+//! uses the command that was applied `tau` ago (kept in a fixed ring of recent commands), and
+//! its output is then predicted forward over the last `tau` with the commands applied since
+//! and the estimated disturbance. That is the state now, on which the law acts. A `tau` larger
+//! than the ring holds (64 steps) is clamped to the ring's span.
+//!
+//! # Engagement
+//!
+//! While frozen (fxtrack not in control) the command fxtrack computes is not the one flown, so
+//! the input is unknown: the filter re-anchors on the measurement every step and holds its
+//! disturbance estimate, as the AFXDO does. The covariance restarts from its initial value, so
+//! the first engaged steps converge at the filter's own pace.
+//!
+//! Cost: three independent 4-state filters (about 400 floating-point operations per step),
+//! no allocation, deterministic.
+
+use crate::control::config::ObserverGains;
+use crate::control::types::{Engagement, Vec3};
+
+/// Capacity of the command history behind the delay predictor, in steps.
+pub const HISTORY: usize = 64;
+
+/// Initial standard deviation of the disturbance estimate, m/s^2.
+const SIGMA_D0: f64 = 2.0;
+/// Initial standard deviation of the disturbance rate, m/s^3.
+const SIGMA_S0: f64 = 2.0;
+
+type M4 = [[f64; 4]; 4];
+
+/// One axis: state `[p, v, d, s]` and its covariance, at the measurement's time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Axis {
+    x: [f64; 4],
+    p: M4,
+}
+
+fn initial_covariance(g: &ObserverGains) -> M4 {
+    let mut p = [[0.0; 4]; 4];
+    p[0][0] = g.kf_pos_sd * g.kf_pos_sd;
+    p[1][1] = g.kf_vel_sd * g.kf_vel_sd;
+    p[2][2] = SIGMA_D0 * SIGMA_D0;
+    p[3][3] = SIGMA_S0 * SIGMA_S0;
+    p
+}
+
+/// Propagates a state `[p, v, d, s]` over `dt` with the known input `b` (exact: the model is
+/// a chain of integrators).
+#[inline]
+fn propagate(x: &[f64; 4], b: f64, dt: f64) -> [f64; 4] {
+    let dt2 = dt * dt / 2.0;
+    let dt3 = dt2 * dt / 3.0;
+    let acc = b + x[2];
+    [
+        x[0] + dt * x[1] + dt2 * acc + dt3 * x[3],
+        x[1] + dt * acc + dt2 * x[3],
+        x[2] + dt * x[3],
+        x[3],
+    ]
+}
+
+impl Axis {
+    fn anchored(p: f64, v: f64, d: f64, g: &ObserverGains) -> Self {
+        Self {
+            x: [p, v, d, 0.0],
+            p: initial_covariance(g),
+        }
+    }
+
+    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`.
+    fn predict(&mut self, b: f64, dt: f64, q_j: f64) {
+        self.x = propagate(&self.x, b, dt);
+        // F = [[1, t, t^2/2, t^3/6], [0, 1, t, t^2/2], [0, 0, 1, t], [0, 0, 0, 1]].
+        let t = dt;
+        let t2 = t * t / 2.0;
+        let t3 = t2 * t / 3.0;
+        let f: M4 = [
+            [1.0, t, t2, t3],
+            [0.0, 1.0, t, t2],
+            [0.0, 0.0, 1.0, t],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        // F P (upper-triangular F: skip the zeros).
+        let mut fp = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in 0..4 {
+                let mut s = 0.0;
+                for k in i..4 {
+                    s += f[i][k] * self.p[k][j];
+                }
+                fp[i][j] = s;
+            }
+        }
+        // (F P) F' + Q, symmetric: fill the upper triangle and mirror.
+        let q = process_noise(dt, q_j);
+        for i in 0..4 {
+            for j in i..4 {
+                let mut s = 0.0;
+                for k in j..4 {
+                    s += fp[i][k] * f[j][k];
+                }
+                let v = s + q[i][j];
+                self.p[i][j] = v;
+                self.p[j][i] = v;
+            }
+        }
+    }
+
+    /// Measurement update with position `zp` and velocity `zv` (Joseph form).
+    fn correct(&mut self, zp: f64, zv: f64, rp: f64, rv: f64) {
+        let p = &self.p;
+        // S = H P H' + R with H selecting p and v.
+        let s00 = p[0][0] + rp;
+        let s01 = p[0][1];
+        let s11 = p[1][1] + rv;
+        let det = s00 * s11 - s01 * s01;
+        if !(det.is_finite() && det > 0.0) {
+            return;
+        }
+        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+        // K = P H' S^-1 (4 x 2).
+        let mut k = [[0.0; 2]; 4];
+        for (i, row) in k.iter_mut().enumerate() {
+            let (a, b) = (p[i][0], p[i][1]);
+            row[0] = a * i00 + b * i01;
+            row[1] = a * i01 + b * i11;
+        }
+        let (y0, y1) = (zp - self.x[0], zv - self.x[1]);
+        for (x, row) in self.x.iter_mut().zip(&k) {
+            *x += row[0] * y0 + row[1] * y1;
+        }
+        // Joseph form: P = (I - K H) P (I - K H)' + K R K'.
+        let mut a = [[0.0; 4]; 4]; // I - K H
+        for i in 0..4 {
+            a[i][i] = 1.0;
+            a[i][0] -= k[i][0];
+            a[i][1] -= k[i][1];
+        }
+        let mut ap = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in 0..4 {
+                ap[i][j] = (0..4).map(|m| a[i][m] * p[m][j]).sum();
+            }
+        }
+        let mut out = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in i..4 {
+                let apa: f64 = (0..4).map(|m| ap[i][m] * a[j][m]).sum();
+                let v = apa + k[i][0] * rp * k[j][0] + k[i][1] * rv * k[j][1];
+                out[i][j] = v;
+                out[j][i] = v;
+            }
+        }
+        self.p = out;
+    }
+}
+
+/// The exact discrete process noise of white noise of intensity `q` driving `s' = w`:
+/// `Q = q int_0^dt phi(t) phi(t)' dt` with `phi = [t^3/6, t^2/2, t, 1]`.
+fn process_noise(dt: f64, q: f64) -> M4 {
+    // int t^(a+b) / (n_a! n_b!) with phi_i = t^(3-i) / (3-i)!.
+    let fact = [6.0, 2.0, 1.0, 1.0];
+    let pow = [3, 2, 1, 0];
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            let n = pow[i] + pow[j] + 1;
+            out[i][j] = q * dt.powi(n) / (n as f64 * fact[i] * fact[j]);
+        }
+    }
+    out
+}
+
+/// A fixed ring of the recent known inputs `b` and the steps they were held for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct History {
+    b: [Vec3; HISTORY],
+    dt: [f64; HISTORY],
+    /// Index of the newest entry.
+    head: usize,
+    len: usize,
+}
+
+impl History {
+    fn new() -> Self {
+        Self {
+            b: [Vec3::zeros(); HISTORY],
+            dt: [0.0; HISTORY],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    fn push(&mut self, b: Vec3, dt: f64) {
+        self.head = (self.head + 1) % HISTORY;
+        self.b[self.head] = b;
+        self.dt[self.head] = dt;
+        self.len = (self.len + 1).min(HISTORY);
+    }
+
+    /// The `n`-th newest entry (0 = newest).
+    fn get(&self, n: usize) -> (Vec3, f64) {
+        let i = (self.head + HISTORY - n % HISTORY) % HISTORY;
+        (self.b[i], self.dt[i])
+    }
+
+    /// The input that was applied `age` seconds before the newest entry's end, if the ring
+    /// reaches that far back.
+    fn at_age(&self, age: f64) -> Option<Vec3> {
+        let mut t = 0.0;
+        for n in 0..self.len {
+            let (b, dt) = self.get(n);
+            t += dt;
+            if t > age {
+                return Some(b);
+            }
+        }
+        None
+    }
+}
+
+/// The Kalman disturbance observer: the filtered position, velocity and disturbance now.
+#[derive(Debug, Clone)]
+pub struct KalmanObserver {
+    started: bool,
+    axes: [Axis; 3],
+    /// The known input over the current step (set once the step's command is known).
+    input: Vec3,
+    /// Inputs of the previous steps, newest first, for the delay.
+    history: History,
+}
+
+/// What the Kalman observer reports for the current time (delay undone).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KalmanEstimate {
+    /// Filtered position, m.
+    pub p: Vec3,
+    /// Filtered velocity, m/s.
+    pub v: Vec3,
+    /// Disturbance estimate `Delta^` (velocity rows), m/s^2.
+    pub d: Vec3,
+    /// Standard deviation of the disturbance estimate per axis, m/s^2 (from the covariance).
+    pub d_sd: Vec3,
+}
+
+impl KalmanObserver {
+    /// A fresh observer; `Delta^(0) = dhat0`.
+    pub fn new(g: &ObserverGains) -> Self {
+        let axis = Axis::anchored(0.0, 0.0, g.dhat0, g);
+        Self {
+            started: false,
+            axes: [axis; 3],
+            input: Vec3::zeros(),
+            history: History::new(),
+        }
+    }
+
+    /// Takes the measured position `p` and velocity `v` of this step, `dt` after the previous
+    /// one, and returns the estimate for now. Frozen: re-anchors on the measurement.
+    pub fn update(
+        &mut self,
+        p: &Vec3,
+        v: &Vec3,
+        dt: f64,
+        engagement: Engagement,
+        g: &ObserverGains,
+    ) -> KalmanEstimate {
+        if !self.started || engagement == Engagement::Frozen {
+            self.started = true;
+            for i in 0..3 {
+                let d = self.axes[i].x[2];
+                self.axes[i] = Axis::anchored(p[i], v[i], d, g);
+            }
+            self.history = History::new();
+            return self.estimate(g);
+        }
+        // The input held over the step just ended, recorded for the delay predictor.
+        self.history.push(self.input, dt);
+        let delay = g.kf_delay;
+        // The filter's own clock is `delay` behind: over its last step the vehicle flew the
+        // input that was applied `delay` ago (the current one when there is no delay).
+        let b = if delay > 0.0 {
+            self.history
+                .at_age(delay + 0.5 * dt)
+                .unwrap_or_else(|| self.history.get(self.history.len.saturating_sub(1)).0)
+        } else {
+            self.input
+        };
+        let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
+        for i in 0..3 {
+            let axis = &mut self.axes[i];
+            axis.predict(b[i], dt, g.kf_jerk_psd);
+            axis.correct(p[i], v[i], rp, rv);
+        }
+        self.estimate(g)
+    }
+
+    /// Records the known kinematic acceleration `b = f0_v + u_applied` of this step, once the
+    /// applied command is known; the next update propagates with it.
+    pub fn set_input(&mut self, b: &Vec3) {
+        self.input = *b;
+    }
+
+    /// The estimate now, without a new measurement.
+    pub fn current(&self, g: &ObserverGains) -> KalmanEstimate {
+        self.estimate(g)
+    }
+
+    /// The estimate now: the filter's state, predicted over the delay with the inputs since.
+    fn estimate(&self, g: &ObserverGains) -> KalmanEstimate {
+        let mut out = KalmanEstimate {
+            p: Vec3::zeros(),
+            v: Vec3::zeros(),
+            d: Vec3::zeros(),
+            d_sd: Vec3::zeros(),
+        };
+        for i in 0..3 {
+            let a = &self.axes[i];
+            let mut x = a.x;
+            if g.kf_delay > 0.0 {
+                x = self.predict_over_delay(i, x, g.kf_delay);
+            }
+            out.p[i] = x[0];
+            out.v[i] = x[1];
+            out.d[i] = x[2];
+            out.d_sd[i] = a.p[2][2].max(0.0).sqrt();
+        }
+        out
+    }
+
+    /// Predicts axis `i`'s state `x` forward over the last `delay` seconds, oldest input first.
+    fn predict_over_delay(&self, i: usize, mut x: [f64; 4], delay: f64) -> [f64; 4] {
+        // Walk back to find how many entries the delay spans, then replay them forwards.
+        let mut covered = 0.0;
+        let mut n = 0;
+        while n < self.history.len && covered < delay {
+            covered += self.history.get(n).1;
+            n += 1;
+        }
+        let mut remaining = delay.min(covered);
+        for k in (0..n).rev() {
+            let (b, dt) = self.history.get(k);
+            // The oldest entry is only partly inside the delay window.
+            let span = if k == n - 1 {
+                dt - (covered - remaining).min(dt)
+            } else {
+                dt
+            };
+            let span = span.min(remaining);
+            if span > 0.0 {
+                x = propagate(&x, b[i], span);
+                remaining -= span;
+            }
+        }
+        // Any delay beyond the ring's reach: the newest input.
+        if remaining > 0.0 {
+            x = propagate(&x, self.input[i], remaining);
+        }
+        x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::config::{ControllerConfig, ObserverKind};
+
+    fn gains() -> ObserverGains {
+        let mut g = ControllerConfig::flight().observer;
+        g.kind = ObserverKind::Kalman;
+        g
+    }
+
+    /// A deterministic standard normal stream (SplitMix64 + Box-Muller).
+    struct Normal(u64);
+    impl Normal {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        fn next(&mut self) -> f64 {
+            let (a, b) = (self.uniform(), self.uniform());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        }
+    }
+
+    /// Flies a double integrator `v' = u + d(t)` at 50 Hz under a hover command, with the
+    /// measurement `delay_steps` steps old and noise of the given sizes; returns the RMS error
+    /// of the disturbance estimate and of the filtered position over 5-20 s, and the mean
+    /// disturbance error (bias).
+    fn run(
+        g: &ObserverGains,
+        d: impl Fn(f64) -> f64,
+        sp: f64,
+        sv: f64,
+        delay_steps: usize,
+    ) -> (f64, f64, f64) {
+        let dt = 0.02;
+        let mut o = KalmanObserver::new(g);
+        let mut rng = Normal(7);
+        let (mut p, mut v) = (0.0, 0.0);
+        let mut past = vec![(0.0, 0.0); delay_steps + 1];
+        let (mut sd2, mut sp2, mut bias, mut n) = (0.0, 0.0, 0.0, 0.0);
+        let mut u = 0.0;
+        for k in 0..1000 {
+            let t = k as f64 * dt;
+            past.rotate_right(1);
+            past[0] = (p, v);
+            let (mp, mv) = past[delay_steps];
+            let est = o.update(
+                &Vec3::new(mp + sp * rng.next(), 0.0, 0.0),
+                &Vec3::new(mv + sv * rng.next(), 0.0, 0.0),
+                dt,
+                Engagement::Engaged,
+                g,
+            );
+            if t >= 5.0 {
+                let e = est.d[0] - d(t);
+                sd2 += e * e;
+                bias += e;
+                sp2 += (est.p[0] - p) * (est.p[0] - p);
+                n += 1.0;
+            }
+            // A stiff PD keeps the vehicle near 0 with the estimate (the test's own law).
+            u = -4.0 * est.p[0] - 3.0 * est.v[0] - est.d[0];
+            o.set_input(&Vec3::new(u, 0.0, 0.0));
+            // Exact plant step with the disturbance sampled mid-step.
+            let a = u + d(t + 0.5 * dt);
+            p += v * dt + 0.5 * a * dt * dt;
+            v += a * dt;
+        }
+        let _ = u;
+        ((sd2 / n).sqrt(), (sp2 / n).sqrt(), bias / n)
+    }
+
+    #[test]
+    fn a_constant_disturbance_is_estimated_without_bias() {
+        let g = gains();
+        let (rms, _, bias) = run(&g, |_| 1.5, 0.0, 0.0, 0);
+        assert!(rms < 1e-3, "rms {rms}");
+        let (rms, _, bias_noisy) = run(&g, |_| 1.5, 0.02, 0.05, 0);
+        assert!(bias.abs() < 1e-4, "noise-free bias {bias}");
+        // With noise the estimate scatters but stays centred (bias << scatter).
+        assert!(bias_noisy.abs() < 0.2 * rms, "bias {bias_noisy} vs rms {rms}");
+    }
+
+    #[test]
+    fn a_ramp_is_tracked_without_lag() {
+        // The constant-rate model follows a ramp with no steady error.
+        let (rms, _, _) = run(&gains(), |t| 0.3 * t, 0.0, 0.0, 0);
+        assert!(rms < 1e-3, "rms {rms}");
+    }
+
+    #[test]
+    fn the_paper_disturbance_is_tracked_closely() {
+        // wp_x(t)/m of the paper (m = 2): 1.5 m/s^2 peak, up to 4 rad/s.
+        let d = |t: f64| ((4.0 * t).sin() + (2.0 * t).cos() - t.sin()) / 2.0;
+        let (rms, _, _) = run(&gains(), d, 0.0, 0.0, 0);
+        assert!(rms < 0.05, "noise-free rms {rms}");
+    }
+
+    #[test]
+    fn noise_gain_is_bounded_and_falls_with_the_told_noise() {
+        // Disturbance-estimate scatter per unit of velocity noise, for the default tuning
+        // and for a filter told of ten times the noise (it must then trust the model more).
+        let g = gains();
+        let (rms, rms_p, _) = run(&g, |_| 0.0, 0.02, 0.05, 0);
+        assert!(rms < 0.35, "disturbance scatter {rms} m/s^2 at 0.02 m / 0.05 m/s");
+        // The filtered position is better than the raw measurement.
+        assert!(rms_p < 0.02, "filtered position scatter {rms_p} m");
+        let mut told = g;
+        told.kf_pos_sd *= 10.0;
+        told.kf_vel_sd *= 10.0;
+        let (rms_told, _, _) = run(&told, |_| 0.0, 0.02, 0.05, 0);
+        assert!(rms_told < 0.5 * rms, "{rms_told} vs {rms}");
+    }
+
+    #[test]
+    fn a_known_delay_is_undone() {
+        // Measurements 2 steps (40 ms) old: told of the delay, the filter's position error
+        // (against the true state now) is far smaller than untold.
+        let d = |t: f64| ((4.0 * t).sin() + (2.0 * t).cos() - t.sin()) / 2.0;
+        let mut g = gains();
+        let (_, untold, _) = run(&g, d, 0.0, 0.0, 2);
+        g.kf_delay = 0.04;
+        let (rms_d, told, _) = run(&g, d, 0.0, 0.0, 2);
+        assert!(told < 0.2 * untold, "told {told} m vs untold {untold} m");
+        assert!(rms_d < 0.1, "disturbance rms with the delay undone: {rms_d}");
+    }
+
+    #[test]
+    fn frozen_reanchors_and_holds_the_estimate() {
+        let g = gains();
+        let mut o = KalmanObserver::new(&g);
+        let z = Vec3::zeros();
+        o.update(&z, &z, 0.02, Engagement::Engaged, &g);
+        for _ in 0..200 {
+            o.set_input(&z);
+            o.update(&z, &Vec3::new(0.0, 0.0, 0.0), 0.02, Engagement::Engaged, &g);
+        }
+        // Drive a disturbance estimate, then freeze at another place.
+        let mut v = 0.0;
+        for _ in 0..200 {
+            v += 0.02;
+            o.update(&z, &Vec3::new(v, 0.0, 0.0), 0.02, Engagement::Engaged, &g);
+        }
+        let before = o.estimate(&g).d;
+        let p = Vec3::new(3.0, -1.0, 2.0);
+        let est = o.update(&p, &z, 0.02, Engagement::Frozen, &g);
+        assert_eq!(est.d, before);
+        assert_eq!(est.p, p);
+    }
+
+    #[test]
+    fn the_history_finds_inputs_by_age() {
+        let mut h = History::new();
+        for k in 0..10 {
+            h.push(Vec3::repeat(k as f64), 0.02);
+        }
+        assert_eq!(h.at_age(0.01), Some(Vec3::repeat(9.0)));
+        assert_eq!(h.at_age(0.03), Some(Vec3::repeat(8.0)));
+        assert_eq!(h.at_age(1.0), None);
+        for k in 0..100 {
+            h.push(Vec3::repeat(k as f64), 0.02);
+        }
+        assert_eq!(h.len, HISTORY);
+        assert_eq!(h.get(0).0, Vec3::repeat(99.0));
+    }
+}
