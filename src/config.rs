@@ -881,7 +881,8 @@ pub fn documented_toml(settings: &Settings) -> String {
         if section == "controller" {
             s.push_str(
                 "# Shorthand for law + observer.kind + critic.learner, instead of those keys:\n\
-                 # afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.\n\
+                 # kf-adp (the flight default), afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2,\n\
+                 # afxdo-nolearn, pid.\n\
                  # scheme = \"afxdo-adp\"\n",
             );
         }

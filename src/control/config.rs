@@ -189,6 +189,12 @@ pub struct ObserverGains {
     pub kf_jerk_psd: f64,
     /// Kalman observer: age of the estimate when it arrives (the estimator's own latency), s.
     pub kf_delay: f64,
+    /// Kalman observer: time constant of the vehicle's response to an acceleration setpoint
+    /// (attitude and motor dynamics, first order), s; 0 = instantaneous.
+    pub kf_act_lag: f64,
+    /// Kalman observer: lead the command by `kf_act_lag` times the rate of its smooth parts
+    /// (reference acceleration, disturbance cancellation), so a lagging vehicle flies it on time.
+    pub kf_lead: bool,
 }
 
 /// Critic gains (spec "Critic-only ADP").
@@ -342,8 +348,10 @@ impl ControllerConfig {
                 eso_w0: 8.0,
                 kf_pos_sd: 0.02,
                 kf_vel_sd: 0.05,
-                kf_jerk_psd: 100.0,
+                kf_jerk_psd: 30.0,
                 kf_delay: 0.0,
+                kf_act_lag: 0.1,
+                kf_lead: true,
             },
             critic: CriticGains {
                 learner: LearnerKind::Vlr,
@@ -541,6 +549,12 @@ impl ControllerConfig {
             o.kf_delay,
             (0.0..=0.5).contains(&o.kf_delay),
             "must be in [0, 0.5] s",
+        )?;
+        check(
+            "observer.kf_act_lag",
+            o.kf_act_lag,
+            (0.0..=2.0).contains(&o.kf_act_lag),
+            "must be in [0, 2] s",
         )?;
         c.q.iter()
             .try_for_each(|&x| check("critic.q", x, x > 0.0, "must be > 0"))?;

@@ -263,20 +263,21 @@ impl Controller {
                 let mut observer = observer.clone();
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
-                let (e, delta_hat, lambda1, lambda2) = match &mut observer {
+                let (e, delta_hat, lambda1, lambda2, lead) = match &mut observer {
                     Observer::Kalman(k) => {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
+                        let lead = k.lead(r, &est, dt, &cfg.observer, &cfg.feedforward);
                         let filtered = StateEstimate { p: est.p, v: est.v };
-                        (error(&filtered, r), est.d, Vec6::zeros(), Vec6::zeros())
+                        (error(&filtered, r), est.d, Vec6::zeros(), Vec6::zeros(), lead)
                     }
                     other => {
                         let obs = other.update(&e, dt, input.engagement, &cfg.observer);
                         let d = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
-                        (e, d, obs.lambda1, obs.lambda2)
+                        (e, d, obs.lambda1, obs.lambda2, Vec3::zeros())
                     }
                 };
                 let (learn, pending) = learner.propose(&e, dt, input.engagement, cfg)?;
-                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
+                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e) + lead;
                 let u_q = learn.v_q - delta_hat;
                 let out = partial_output(
                     e,

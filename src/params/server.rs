@@ -933,7 +933,7 @@ mod tests {
                 "FXT_OBS_KIND",
             ),
             false,
-            "7 is not 0..3",
+            "7 is not 0..4",
         );
         // Each value in range, but a downward limit above gravity fails validation.
         assert_rejected(

@@ -274,6 +274,8 @@ mod tests {
                     kf_vel_sd: nan,
                     kf_jerk_psd: nan,
                     kf_delay: nan,
+                    kf_act_lag: nan,
+                    kf_lead: false,
                 },
                 critic: CriticGains {
                     learner: LearnerKind::Adp2,

@@ -557,7 +557,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 74] = [
+pub static PARAMS: [ParamDef; 76] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -627,7 +627,7 @@ pub static PARAMS: [ParamDef; 74] = [
         OBSERVERS,
         4.0,
         true,
-        "Disturbance observer: none, afxdo (eq. 10-11), fido (finite-time), eso (linear), kf (Kalman, filters the state too)",
+        "Disturbance observer: none, afxdo (eq. 10-11), fido (finite-time), eso (linear), kf (Kalman)",
         OBSERVER_VALUES,
         controller.observer.kind
     ),
@@ -790,7 +790,7 @@ pub static PARAMS: [ParamDef; 74] = [
     real!(
         "FXT_KF_JERK_PSD",
         "observer.kf_jerk_psd",
-        100.0,
+        30.0,
         0.001,
         1.0e7,
         "m^2/s^5",
@@ -806,6 +806,24 @@ pub static PARAMS: [ParamDef; 74] = [
         "s",
         "Kalman observer: age of the estimate on arrival (the estimator's latency), undone by prediction",
         controller.observer.kf_delay
+    ),
+    real!(
+        "FXT_KF_ACT_LAG",
+        "observer.kf_act_lag",
+        0.1,
+        0.0,
+        2.0,
+        "s",
+        "Kalman observer: time constant of the vehicle's response to a setpoint (first order)",
+        controller.observer.kf_act_lag
+    ),
+    boolean!(
+        "FXT_KF_LEAD",
+        "observer.kf_lead",
+        true,
+        false,
+        "Kalman observer: lead the command by the actuation lag times its smooth parts' rate",
+        controller.observer.kf_lead
     ),
     // critic
     choice!(
@@ -1466,8 +1484,8 @@ mod tests {
         let (_, arm) = by_id("FXT_ARM").expect("arm");
         assert_eq!(arm.check(2.0), Err(ValueError::NotABool(2.0)));
         let (_, obs) = by_id("FXT_OBS_KIND").expect("kind");
-        assert!(matches!(obs.check(4.0), Err(ValueError::NotAnOption(..))));
-        assert!(obs.check(3.0).is_ok());
+        assert!(matches!(obs.check(5.0), Err(ValueError::NotAnOption(..))));
+        assert!(obs.check(4.0).is_ok());
         let (_, lam) = by_id("FXT_OBS_LAM_MAX").expect("lambda");
         assert!(lam.check(-1.0).is_ok());
         assert!(lam.check(-0.5).is_err());

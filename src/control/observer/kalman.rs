@@ -54,8 +54,8 @@
 //! Cost: three independent 4-state filters (about 400 floating-point operations per step),
 //! no allocation, deterministic.
 
-use crate::control::config::ObserverGains;
-use crate::control::types::{Engagement, Vec3};
+use crate::control::config::{Feedforward, FeedforwardGains, ObserverGains};
+use crate::control::types::{Engagement, Reference, Vec3};
 
 /// Capacity of the command history behind the delay predictor, in steps.
 pub const HISTORY: usize = 64;
@@ -263,10 +263,14 @@ impl History {
 pub struct KalmanObserver {
     started: bool,
     axes: [Axis; 3],
-    /// The known input over the current step (set once the step's command is known).
+    /// The command of the current step (set once the step's command is known).
     input: Vec3,
+    /// The acceleration the vehicle is flying, as the actuation-lag model has it.
+    applied: Vec3,
     /// Inputs of the previous steps, newest first, for the delay.
     history: History,
+    /// The reference acceleration of the previous step, for the lead's reference jerk.
+    last_ref_a: Option<Vec3>,
 }
 
 /// What the Kalman observer reports for the current time (delay undone).
@@ -280,6 +284,8 @@ pub struct KalmanEstimate {
     pub d: Vec3,
     /// Standard deviation of the disturbance estimate per axis, m/s^2 (from the covariance).
     pub d_sd: Vec3,
+    /// Rate of the disturbance estimate `d/dt Delta^`, m/s^3.
+    pub s: Vec3,
 }
 
 impl KalmanObserver {
@@ -290,7 +296,9 @@ impl KalmanObserver {
             started: false,
             axes: [axis; 3],
             input: Vec3::zeros(),
+            applied: Vec3::zeros(),
             history: History::new(),
+            last_ref_a: None,
         }
     }
 
@@ -311,10 +319,15 @@ impl KalmanObserver {
                 self.axes[i] = Axis::anchored(p[i], v[i], d, g);
             }
             self.history = History::new();
+            // Whatever flew until now, the next command starts from itself.
+            self.applied = self.input;
             return self.estimate(g);
         }
-        // The input held over the step just ended, recorded for the delay predictor.
-        self.history.push(self.input, dt);
+        // What the vehicle flew over the step just ended: the command through the actuation
+        // lag (its mean over the step), recorded for the delay predictor.
+        let (mean, end) = lag_step(&self.applied, &self.input, dt, g.kf_act_lag);
+        self.applied = end;
+        self.history.push(mean, dt);
         let delay = g.kf_delay;
         // The filter's own clock is `delay` behind: over its last step the vehicle flew the
         // input that was applied `delay` ago (the current one when there is no delay).
@@ -323,7 +336,7 @@ impl KalmanObserver {
                 .at_age(delay + 0.5 * dt)
                 .unwrap_or_else(|| self.history.get(self.history.len.saturating_sub(1)).0)
         } else {
-            self.input
+            mean
         };
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
         for i in 0..3 {
@@ -332,6 +345,38 @@ impl KalmanObserver {
             axis.correct(p[i], v[i], rp, rv);
         }
         self.estimate(g)
+    }
+
+    /// The lead that makes a lagging vehicle fly the acceleration asked of it now:
+    /// `tau (a_d' - Delta^')`, the actuation lag times the rate of change of the two smooth
+    /// parts of the command (the reference acceleration, differenced from the previous step,
+    /// and the disturbance cancellation, whose rate the filter estimates). Zero without a lag
+    /// model or with the lead off.
+    pub fn lead(
+        &mut self,
+        r: &Reference,
+        est: &KalmanEstimate,
+        dt: f64,
+        g: &ObserverGains,
+        ff: &FeedforwardGains,
+    ) -> Vec3 {
+        let jerk = match self.last_ref_a {
+            Some(prev) => (r.a - prev) / dt,
+            None => Vec3::zeros(),
+        };
+        self.last_ref_a = Some(r.a);
+        if !(g.kf_lead && g.kf_act_lag > 0.0) {
+            return Vec3::zeros();
+        }
+        // d/dt of the feedback -K_p e_p - K_v e_v along the model: e_p' = e_v,
+        // e_v' = a_applied + Delta^ - a_d.
+        let e_v = est.v - r.v;
+        let e_v_rate = self.applied + est.d - r.a;
+        let mut rate = jerk - est.s - ff.kv.component_mul(&e_v_rate);
+        if ff.structure == Feedforward::Pd {
+            rate -= ff.kp.component_mul(&e_v);
+        }
+        rate * g.kf_act_lag
     }
 
     /// Records the known kinematic acceleration `b = f0_v + u_applied` of this step, once the
@@ -352,6 +397,7 @@ impl KalmanObserver {
             v: Vec3::zeros(),
             d: Vec3::zeros(),
             d_sd: Vec3::zeros(),
+            s: Vec3::zeros(),
         };
         for i in 0..3 {
             let a = &self.axes[i];
@@ -362,6 +408,7 @@ impl KalmanObserver {
             out.p[i] = x[0];
             out.v[i] = x[1];
             out.d[i] = x[2];
+            out.s[i] = x[3];
             out.d_sd[i] = a.p[2][2].max(0.0).sqrt();
         }
         out
@@ -393,10 +440,22 @@ impl KalmanObserver {
         }
         // Any delay beyond the ring's reach: the newest input.
         if remaining > 0.0 {
-            x = propagate(&x, self.input[i], remaining);
+            x = propagate(&x, self.applied[i], remaining);
         }
         x
     }
+}
+
+/// A first-order actuation lag `a' = (u - a) / tau` over `dt` from `a0` under the command
+/// `u`: the mean of `a` over the step and its value at the end (exact). `tau = 0`: `u`.
+fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64) -> (Vec3, Vec3) {
+    if tau <= 0.0 {
+        return (*u, *u);
+    }
+    let decay = (-dt / tau).exp();
+    let end = u + (a0 - u) * decay;
+    let mean = u + (a0 - u) * (tau / dt * (1.0 - decay));
+    (mean, end)
 }
 
 #[cfg(test)]
@@ -404,9 +463,12 @@ mod tests {
     use super::*;
     use crate::control::config::{ControllerConfig, ObserverKind};
 
+    /// The flight defaults, without the actuation-lag model: the test plant below applies
+    /// its command at once.
     fn gains() -> ObserverGains {
         let mut g = ControllerConfig::flight().observer;
-        g.kind = ObserverKind::Kalman;
+        assert_eq!(g.kind, ObserverKind::Kalman);
+        g.kf_act_lag = 0.0;
         g
     }
 
@@ -497,9 +559,18 @@ mod tests {
     #[test]
     fn the_paper_disturbance_is_tracked_closely() {
         // wp_x(t)/m of the paper (m = 2): 1.5 m/s^2 peak, up to 4 rad/s.
+        // The default (a bandwidth chosen for noisy estimates) follows it within 25 % of its
+        // RMS (0.87 m/s^2); a ten times larger jerk intensity follows it much closer.
         let d = |t: f64| ((4.0 * t).sin() + (2.0 * t).cos() - t.sin()) / 2.0;
-        let (rms, _, _) = run(&gains(), d, 0.0, 0.0, 0);
-        assert!(rms < 0.05, "noise-free rms {rms}");
+        let g = gains();
+        let (rms, _, _) = run(&g, d, 0.0, 0.0, 0);
+        assert!(rms < 0.2, "noise-free rms {rms}");
+        let fast = ObserverGains {
+            kf_jerk_psd: 10.0 * g.kf_jerk_psd,
+            ..g
+        };
+        let (rms_fast, _, _) = run(&fast, d, 0.0, 0.0, 0);
+        assert!(rms_fast < 0.6 * rms, "{rms_fast} vs {rms}");
     }
 
     #[test]
@@ -527,8 +598,8 @@ mod tests {
         let (_, untold, _) = run(&g, d, 0.0, 0.0, 2);
         g.kf_delay = 0.04;
         let (rms_d, told, _) = run(&g, d, 0.0, 0.0, 2);
-        assert!(told < 0.2 * untold, "told {told} m vs untold {untold} m");
-        assert!(rms_d < 0.1, "disturbance rms with the delay undone: {rms_d}");
+        assert!(told < 0.3 * untold, "told {told} m vs untold {untold} m");
+        assert!(rms_d < 0.2, "disturbance rms with the delay undone: {rms_d}");
     }
 
     #[test]
