@@ -75,6 +75,21 @@ def _span(text: str) -> tuple[float, float]:
     return t0, t1
 
 
+def _sigma_tau(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError("use SIGMA,TAU")
+    sigma, tau = _nonneg(parts[0]), _positive(parts[1])
+    return sigma, tau
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError("use N,E,D")
+    return _finite(parts[0]), _finite(parts[1]), _finite(parts[2])
+
+
 def _gcs(text: str) -> str | None:
     return None if text == "none" else text
 
@@ -109,6 +124,21 @@ def build_parser() -> argparse.ArgumentParser:
       help="std dev of published position noise, m (default 0)")
     a("--vel-noise", type=_nonneg, default=0.0, metavar="SIGMA",
       help="std dev of published velocity noise, m/s (default 0)")
+    a("--pos-gm", type=_sigma_tau, default=None, metavar="SIGMA,TAU",
+      help="Gauss-Markov (colored) position error per axis: std m, time constant s (TAU > 0)")
+    a("--vel-gm", type=_sigma_tau, default=None, metavar="SIGMA,TAU",
+      help="Gauss-Markov (colored) velocity error per axis: std m/s, time constant s")
+    a("--pos-drift", type=_nonneg, default=0.0, metavar="SIGMA",
+      help="random-walk position drift per axis, m per sqrt(s) (default 0)")
+    a("--est-delay", type=_nonneg, default=0.0, metavar="SECONDS",
+      help="published estimate = true state of t - SECONDS, stamped t (default 0)")
+    a("--wind", type=_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
+      help="mean wind velocity, m/s NED (default 0,0,0)")
+    a("--gust", type=_nonneg, default=0.0, metavar="SIGMA_W",
+      help="Dryden turbulence, vertical intensity m/s at the start altitude (default 0)")
+    a("--wind-drag", type=_nonneg, default=0.5, metavar="D",
+      help="pointmass: wind force per air speed, N per m/s (default 0.5; rigidbody uses "
+           "its own drag)")
     a("--seed", type=int, default=1, help="seed of every random draw (default 1)")
     a("--drop", type=_fraction, default=0.0, metavar="FRACTION",
       help="offboard link: drop probability per datagram, both directions (default 0)")
@@ -191,7 +221,9 @@ def parse_config(argv: Sequence[str] | None) -> Any:
         duration=ns.duration, truth=ns.truth, events=ns.events, connection=ns.connection,
         gcs=ns.gcs, sysid=ns.sysid, takeover_at=ns.takeover_at, blackout=ns.blackout,
         nan_estimate_at=ns.nan_estimate_at, reject_offboard=ns.reject_offboard,
-        restart_at=ns.restart_at, signing_key=key, allow_unsigned=ns.allow_unsigned)
+        restart_at=ns.restart_at, signing_key=key, allow_unsigned=ns.allow_unsigned,
+        pos_gm=ns.pos_gm, vel_gm=ns.vel_gm, pos_drift=ns.pos_drift, est_delay=ns.est_delay,
+        wind=ns.wind, gust=ns.gust, wind_drag=ns.wind_drag)
 
 
 def _emit(obj: dict[str, Any]) -> None:

@@ -19,6 +19,10 @@ Two models share one interface (``Plant``):
   * ``RigidBody`` is a 6-DOF quadrotor close to PX4's SIH: 4 rotors with first-order motor lag,
     linear drag, angular damping, PX4's mapping of an acceleration setpoint to a thrust vector,
     and the attitude (P) and rate (PID) loops of ``attitude.py`` running at the physics step.
+
+An optional ``wind.Wind`` (mean wind plus Dryden gusts, advanced at the physics step and held
+over each step) adds the force D w to F(t): D = ``wind_drag`` on the point mass (whose -Pi v
+stays as it is), the rigid body's own linear drag on the air-relative velocity v - w.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from .attitude import AttitudeRateController, quat_from_body_z_yaw
+from .wind import Wind
 
 #: Standard gravity, m/s^2 (PX4's CONSTANTS_ONE_G).
 G = 9.80665
@@ -310,9 +315,13 @@ class PointMass:
     """
 
     def __init__(self, params: PointMassParams, disturbance: Disturbance,
-                 pos: Vec3, on_ground: bool, yaw: float = 0.0, t: float = 0.0) -> None:
+                 pos: Vec3, on_ground: bool, yaw: float = 0.0, t: float = 0.0,
+                 wind: Wind | None = None, wind_drag: float = 0.5) -> None:
         self.p = params
         self.dist = disturbance
+        #: Wind (air velocity, NED m/s): adds the force wind_drag * w to the disturbance.
+        self.wind = wind
+        self.wind_drag = wind_drag
         self.mass = params.mass
         self.t = t
         self.pos: Vec3 = (pos[0], pos[1], 0.0 if on_ground else pos[2])
@@ -358,14 +367,19 @@ class PointMass:
         while remaining > 1e-12:
             dt = h if remaining > h * (1.0 + 1e-9) else remaining
             self._step(dt, u, flying)
+            if self.wind is not None:
+                self.wind.advance(dt)  # held over each step, sampled at its start
             remaining -= dt
         self._yaw(duration, cmd)
 
     # -- internals -------------------------------------------------------------------------
 
     def _delta(self, t: float, v: Vec3) -> Vec3:
-        """Delta = -Pi v + F(t)/m (NED, m/s^2)."""
+        """Delta = -Pi v + (F(t) + D w)/m (NED, m/s^2); D w only with a wind."""
         f = self.dist.force(t)
+        if self.wind is not None:
+            w, dw = self.wind.velocity, self.wind_drag
+            f = (f[0] + dw * w[0], f[1] + dw * w[1], f[2] + dw * w[2])
         pi, m = self.p.drag, self.mass
         return (-pi * v[0] + f[0] / m, -pi * v[1] + f[1] / m, -pi * v[2] + f[2] / m)
 
@@ -528,9 +542,12 @@ class RigidBody:
     """
 
     def __init__(self, params: RigidBodyParams, disturbance: Disturbance,
-                 pos: Vec3, on_ground: bool, yaw: float = 0.0, t: float = 0.0) -> None:
+                 pos: Vec3, on_ground: bool, yaw: float = 0.0, t: float = 0.0,
+                 wind: Wind | None = None) -> None:
         self.p = params
         self.dist = disturbance
+        #: Wind (air velocity, NED m/s): the linear drag acts on v - w.
+        self.wind = wind
         self.mass = params.mass
         self.t = t
         self.pos: Vec3 = (pos[0], pos[1], 0.0 if on_ground else pos[2])
@@ -577,13 +594,19 @@ class RigidBody:
         while remaining > 1e-12:
             dt = h if remaining > h * (1.0 + 1e-9) else remaining
             self._step(dt, q_sp, collective, cmd.yaw_rate, active)
+            if self.wind is not None:
+                self.wind.advance(dt)  # held over each step, sampled at its start
             remaining -= dt
 
     # -- internals -------------------------------------------------------------------------
 
     def _delta(self, t: float, v: Vec3) -> Vec3:
+        """Delta = (F(t) - k_v (v - w))/m (NED, m/s^2); w = 0 without a wind."""
         f = self.dist.force(t)
         k, m = self.p.drag, self.mass
+        if self.wind is not None:
+            w = self.wind.velocity
+            f = (f[0] + k * w[0], f[1] + k * w[1], f[2] + k * w[2])
         return ((f[0] - k * v[0]) / m, (f[1] - k * v[1]) / m, (f[2] - k * v[2]) / m)
 
     def _thrust_accel(self) -> Vec3:

@@ -34,9 +34,11 @@ from .autopilot import (ACCEPTED, CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUES
                         Estimate, SetpointMsg, StartState)
 from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMassParams,
                        RigidBody, RigidBodyParams, ThrustLimits)
+from .errors import EstimateErrors
 from .link import Link, LinkFaults, mavlink
 from .px4 import Px4
 from .truth import EventLog, TruthWriter, clean
+from .wind import Wind
 
 MSG_HEARTBEAT = 0
 MSG_SET_MODE = 11
@@ -95,20 +97,37 @@ class Config:
     restart_at: float | None = None
     signing_key: bytes | None = None
     allow_unsigned: bool = False
+    # Estimate errors and wind (NOISE_SPEC.md; all off by default).
+    pos_gm: tuple[float, float] | None = None
+    vel_gm: tuple[float, float] | None = None
+    pos_drift: float = 0.0
+    est_delay: float = 0.0
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust: float = 0.0
+    wind_drag: float = 0.5
 
 
-def build_plant(cfg: Config) -> Plant:
+def build_wind(cfg: Config, rng: random.Random) -> Wind | None:
+    """Mean wind and gusts of ``cfg`` (None when both are off); Dryden altitude = start's."""
+    if cfg.gust <= 0.0 and not any(cfg.wind):
+        return None
+    return Wind(cfg.wind, cfg.gust, -cfg.start.pos[2], rng)
+
+
+def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
     """The airframe model selected by ``cfg`` at the start position."""
     airborne = cfg.start.airborne
     if cfg.model == "rigidbody":
         rp = RigidBodyParams(mass=cfg.mass if cfg.mass is not None else 1.0,
                              tilt_max=math.radians(cfg.tilt_max_deg))
-        return RigidBody(rp, cfg.disturbance, cfg.start.pos, on_ground=not airborne)
+        return RigidBody(rp, cfg.disturbance, cfg.start.pos, on_ground=not airborne,
+                         wind=wind)
     limits = ThrustLimits(hover=1.0 / cfg.max_thrust, max=1.0, min=0.12,
                           tilt_max=math.radians(cfg.tilt_max_deg))
     pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=cfg.lag,
                          limits=limits)
-    return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne)
+    return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne, wind=wind,
+                     wind_drag=cfg.wind_drag)
 
 
 def build_autopilot(cfg: Config) -> Autopilot:
@@ -137,6 +156,10 @@ class Vehicle:
         # Independent streams from the one seed, so unrelated traffic never shifts the noise.
         self.noise_rng = random.Random(master.getrandbits(64))
         seeds = [master.getrandbits(64) for _ in range(4)]
+        # One more stream per estimate-error/wind model (drawn after the ones above, always,
+        # so the existing streams and each other's draws never move): pos GM, vel GM, drift,
+        # gusts.
+        model_rngs = [random.Random(master.getrandbits(64)) for _ in range(4)]
         faults = LinkFaults(drop=cfg.drop, latency=cfg.latency_ms / 1000.0,
                             jitter=cfg.jitter_ms / 1000.0)
         self.default_interval_us = int(round(1e6 / cfg.rate))
@@ -151,7 +174,10 @@ class Vehicle:
                        random.Random(seeds[2]), random.Random(seeds[3]), cfg.signing_key,
                        cfg.allow_unsigned, link_id=1)
             self.gcs = self._add_link(gcs)
-        self.plant = build_plant(cfg)
+        self.plant = build_plant(cfg, build_wind(cfg, model_rngs[3]))
+        min_step_us = max(1, min(MIN_INTERVAL_US, self.default_interval_us))
+        self.est_errors = EstimateErrors(cfg.pos_gm, cfg.vel_gm, cfg.pos_drift, cfg.est_delay,
+                                         min_step_us / 1e6, model_rngs[:3])
         self.ap = build_autopilot(cfg)
         self.truth = TruthWriter(cfg.truth) if cfg.truth else None
         self.events = EventLog(cfg.events)
@@ -558,6 +584,8 @@ class Vehicle:
     def _publish(self, now: float) -> bool:
         """Heartbeat and telemetry due at t_k; True if an estimate reached the offboard wire
         during this step so far (published now, or released by the delay line)."""
+        st = self.plant.state()
+        self.est_errors.record(now, st.pos, st.vel)
         if self.silent():
             return False
         t_us = self.t_us
@@ -566,14 +594,14 @@ class Vehicle:
             self.next_hb_us += 1_000_000
             if self.next_hb_us <= t_us:
                 self.next_hb_us = t_us + 1_000_000
-        st = self.plant.state()
-        pos, vel = st.pos, st.vel
+        pos, vel = self.est_errors.truth(now, st.pos, st.vel)
         cfg = self.cfg
         if cfg.pos_noise > 0.0 or cfg.vel_noise > 0.0:
             g, sp, sv = self.noise_rng.gauss, cfg.pos_noise, cfg.vel_noise
             # Always six draws per period (x, y, z, vx, vy, vz), in this order.
             pos = (pos[0] + g(0.0, sp), pos[1] + g(0.0, sp), pos[2] + g(0.0, sp))
             vel = (vel[0] + g(0.0, sv), vel[1] + g(0.0, sv), vel[2] + g(0.0, sv))
+        pos, vel = self.est_errors.add(now, pos, vel)
         want_nan = (not self.nan_done and cfg.nan_estimate_at is not None
                     and now >= cfg.nan_estimate_at)
         blackout = cfg.blackout is not None and cfg.blackout[0] <= now < cfg.blackout[1]
