@@ -23,6 +23,9 @@ from typing import Sequence
 
 Vec3 = tuple[float, float, float]
 
+#: s: a delayed time this close to a recorded one takes that state exactly.
+SNAP = 1e-9
+
 
 class GaussMarkov:
     """First-order Gauss-Markov process per axis; three draws per ``sample``."""
@@ -106,10 +109,11 @@ class DelayLine:
         if not h:
             raise ValueError("no state recorded yet")
         target = t - self.delay
-        while len(h) >= 2 and h[1][0] <= target:
+        # Within SNAP of a recorded time that state is returned as it is (float times).
+        while len(h) >= 2 and h[1][0] <= target + SNAP:
             h.popleft()
         t0, p0, v0 = h[0]
-        if target <= t0 or len(h) == 1:
+        if target <= t0 + SNAP or len(h) == 1:
             return p0, v0
         t1, p1, v1 = h[1]
         f = (target - t0) / (t1 - t0)
