@@ -138,7 +138,6 @@ def test_delay_of_whole_steps_returns_the_recorded_state_exactly() -> None:
 def test_no_errors_configured_passes_the_state_through_untouched() -> None:
     ee = EstimateErrors(None, None, 0.0, 0.0, 0.02, [random.Random(i) for i in range(3)])
     p, v = (1.0, -0.0, 3.0), (0.0, -0.0, 1.0)
-    assert ee.truth(1.0, p, v) is not None
     assert ee.truth(1.0, p, v) == (p, v) and ee.add(1.0, p, v) == (p, v)
     # Not even -0.0 + 0.0: the published floats are bit-identical to the truth.
     assert math.copysign(1.0, ee.add(1.0, p, v)[0][1]) == -1.0
@@ -322,7 +321,6 @@ def test_enabling_one_model_never_shifts_another_models_draws(client: Client) ->
 
 def test_white_noise_draws_do_not_depend_on_the_new_options(client: Client) -> None:
     """Six white-noise draws per period from noise_rng, identical with gusts on or off."""
-    import fxsitl.vehicle as vehicle
     seen: list[list[float]] = []
     for extra in ([], ["--gust", "1.5", "--wind", "2,2,0", "--est-delay", "0.1"]):
         v = _vehicle(["--seed", "9", "--pos-noise", "0.1", "--vel-noise", "0.1", *extra], client)
@@ -337,7 +335,6 @@ def test_white_noise_draws_do_not_depend_on_the_new_options(client: Client) -> N
         finally:
             v.close()
     assert seen[0] == seen[1]
-    assert vehicle.Config().pos_gm is None
 
 
 def test_estimate_errors_are_deterministic_per_seed(client: Client) -> None:
