@@ -379,6 +379,7 @@ def test_new_options_parse_into_the_config_and_default_off() -> None:
     assert cfg.pos_gm == (0.2, 1.5) and cfg.vel_gm == (0.05, 0.3)
     assert cfg.pos_drift == 0.01 and cfg.est_delay == 0.08
     assert cfg.wind == (3.0, -1.0, 0.5) and cfg.gust == 1.2 and cfg.wind_drag == 0.7
+    assert parse_config(["--wind=-3,0,-1"]).wind == (-3.0, 0.0, -1.0)
     d = parse_config([])
     assert (d.pos_gm, d.vel_gm, d.pos_drift, d.est_delay, d.wind, d.gust, d.wind_drag) == (
         None, None, 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, 0.5)
