@@ -47,6 +47,59 @@ fn px4_paper_trajectory_rigidbody_tracks_within_50_cm() {
     assert!(rms_adp <= 0.5, "afxdo-adp RMS {rms_adp}");
 }
 
+/// The paper trajectory and disturbance on `model` with GPS-like white estimate noise
+/// (0.02 m, 0.05 m/s), flown by the flight default (kf-adp) and by pid; returns both RMS true
+/// position errors over 6-20 s.
+fn noisy_against_pid(model: &str) -> (f64, f64) {
+    let run = |scheme: Option<Scheme>| {
+        let mut f = Flight::new(
+            &format!("noisy-{model}-{}", scheme.map_or("default", |s| s.name())),
+            Trajectory::Paper,
+            Some(20.0),
+            25.0,
+        )
+        .stub(&[
+            "--model",
+            model,
+            "--disturbance",
+            "paper",
+            "--pos-noise",
+            "0.02",
+            "--vel-noise",
+            "0.05",
+            "--seed",
+            "3",
+        ]);
+        if let Some(s) = scheme {
+            f.settings.controller = f.settings.controller.with_scheme(s);
+        }
+        let o = fly(f);
+        assert!(o.report.succeeded(), "{:?}", o.report.phases);
+        o.rms_position(6.0, 20.0)
+    };
+    let (default, pid) = (run(None), run(Some(Scheme::Pid)));
+    println!(
+        "{model}, paper disturbance, white noise 0.02 m / 0.05 m/s, true RMS 6-20 s: default {default:.4} m, pid {pid:.4} m"
+    );
+    (default, pid)
+}
+
+#[test]
+fn noisy_estimates_pointmass_default_tracks_within_8_cm() {
+    // Bench figure about 0.04 m (README, robustness matrix); afxdo-adp gives 0.28 m here.
+    let (default, pid) = noisy_against_pid("pointmass");
+    assert!(default <= 0.08, "default RMS {default}");
+    assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
+}
+
+#[test]
+fn noisy_estimates_rigidbody_default_tracks_within_30_cm() {
+    // Bench figure about 0.12 m; afxdo-adp gives 0.77 m here, pid 1.55 m.
+    let (default, pid) = noisy_against_pid("rigidbody");
+    assert!(default <= 0.3, "default RMS {default}");
+    assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
+}
+
 /// `DO_SET_MODE` commands the stub received: (sim time, param2, param3, result).
 fn mode_commands(o: &common::Outcome) -> Vec<(f64, f64, f64, i64)> {
     o.events_of("command")
