@@ -56,6 +56,12 @@ def ardupilot_params() -> ParamTable:
                   "Guided velocity/acceleration setpoint timeout"),
         ParamSpec("GUID_OPTIONS", INT32, 0, 0, 65535, "", "Guided mode options bitmask"),
         ParamSpec("DISARM_DELAY", INT16, 10, 0, 127, "s", "Auto-disarm delay on the ground"),
+        # Served for ground stations (ArduCopter Parameters.cpp, PILOT_TKOFF_ALT, cm, float):
+        # the stub has no throttle-stick takeoff, so it only matters to clients that read it.
+        # MAVSDK's set_takeoff_altitude on ArduPilot keeps the altitude itself and sends it
+        # as NAV_TAKEOFF param7 (src/mavsdk/plugins/action/action_impl.cpp), used below.
+        ParamSpec("PILOT_TKOFF_ALT", REAL32, 0.0, 0.0, 1000.0, "cm",
+                  "Pilot takeoff altitude (throttle-stick takeoff)"),
     ]
     return ParamTable(specs, C_CAST)
 
@@ -109,6 +115,9 @@ class ArduCopter(Autopilot):
 
     def armable(self) -> bool:
         return self.mode in ARMABLE
+
+    def taking_off(self) -> bool:
+        return self.takeoff_target is not None
 
     # -- commands ---------------------------------------------------------------------------
 

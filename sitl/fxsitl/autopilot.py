@@ -314,6 +314,29 @@ class Autopilot:
     def param_changed(self, name: str) -> None:
         """Apply a parameter change (gains snapshot etc.)."""
 
+    def taking_off(self) -> bool:
+        """Whether an automatic takeoff is climbing (EXTENDED_SYS_STATE TAKEOFF)."""
+        return False
+
+    # -- status for telemetry.py ------------------------------------------------------------
+
+    def landed_state(self, est: Estimate) -> int:
+        """MAV_LANDED_STATE: ON_GROUND (1) resting, TAKEOFF (3) climbing in an automatic
+        takeoff, LANDING (4) in LAND, else IN_AIR (2). PX4: src/modules/mavlink/streams/
+        EXTENDED_SYS_STATE.hpp; ArduCopter: GCS_Mavlink.cpp GCS_MAVLINK_Copter::landed_state."""
+        if est.on_ground:
+            return 1
+        if self.taking_off():
+            return 3
+        if self.mode == "LAND":
+            return 4
+        return 2
+
+    def prearm_ok(self, now: float, est: Estimate) -> bool:
+        """Whether an arm request would pass the preflight check now (SYS_STATUS
+        PREARM_CHECK health, which MAVSDK reports as is_armable)."""
+        return self._arm_denied(now, est, False) is None
+
     # -- outbox helpers ---------------------------------------------------------------------
 
     def event(self, now: float, event_name: str, **fields: Any) -> None:

@@ -18,6 +18,7 @@ from typing import Any, Sequence
 
 from .autopilot import StartState
 from .dynamics import G, Disturbance, RigidBodyParams
+from .geo import DEFAULT_HOME, parse_home
 
 
 def _finite(text: str) -> float:
@@ -61,6 +62,13 @@ def _disturbance(text: str) -> Disturbance:
 def _start(text: str) -> StartState:
     try:
         return StartState.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        return parse_home(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
@@ -126,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
       help="free-running speed as a multiple of real time (default 1)")
     a("--start", type=_start, default=StartState("airborne", (0.0, 0.0, -10.0)),
       metavar="airborne:N,E,D|landed:N,E", help="start state (default airborne:0,0,-10)")
+    a("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+      help="WGS84 position of the local NED origin, deg, deg, m AMSL (default PX4 SITL's "
+           "47.397742,8.545594,488)")
     a("--duration", type=_nonneg, default=0.0, metavar="SECONDS",
       help="simulated seconds to run, 0 = until SIGINT/SIGTERM (default 0)")
     a("--truth", default=None, metavar="FILE", help="ground-truth CSV output")
@@ -191,7 +202,8 @@ def parse_config(argv: Sequence[str] | None) -> Any:
         duration=ns.duration, truth=ns.truth, events=ns.events, connection=ns.connection,
         gcs=ns.gcs, sysid=ns.sysid, takeover_at=ns.takeover_at, blackout=ns.blackout,
         nan_estimate_at=ns.nan_estimate_at, reject_offboard=ns.reject_offboard,
-        restart_at=ns.restart_at, signing_key=key, allow_unsigned=ns.allow_unsigned)
+        restart_at=ns.restart_at, signing_key=key, allow_unsigned=ns.allow_unsigned,
+        home=ns.home)
 
 
 def _emit(obj: dict[str, Any]) -> None:

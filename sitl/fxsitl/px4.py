@@ -6,7 +6,8 @@ What is modelled (PX4 v1.14-like):
     | PX4's mode flags (POSCTL: MANUAL_INPUT|STABILIZE|GUIDED, AUTO/OFFBOARD:
     AUTO|STABILIZE|GUIDED); system_status STANDBY disarmed, ACTIVE armed.
   * Modes: POSCTL (3/0) and Hold = AUTO.LOITER (4/3) brake and hold position; AUTO.TAKEOFF
-    (4/2) climbs to MIS_TAKEOFF_ALT 2.5 m at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
+    (4/2) climbs to MIS_TAKEOFF_ALT (parameter, default 2.5 m; latched when the mode is
+    entered, NAV_TAKEOFF's param7 is ignored) at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
@@ -85,6 +86,11 @@ def px4_params() -> ParamTable:
         ParamSpec("MPC_Z_VEL_P_ACC", REAL32, 4.0, 2.0, 15.0, "1/s", "Vertical velocity P"),
         ParamSpec("MPC_Z_VEL_I_ACC", REAL32, 2.0, 0.2, 3.0, "1/s^2", "Vertical velocity I"),
         ParamSpec("MPC_Z_VEL_D_ACC", REAL32, 0.0, 0.0, 2.0, "", "Vertical velocity D"),
+        # Last, so the indices above stay as they were. MAVSDK's Action::set_takeoff_altitude
+        # sets it on PX4 (src/mavsdk/plugins/action/action_impl.cpp); PX4 declares it in
+        # src/modules/navigator/mission_params.c (m above home, 0..80; the stub needs >= 0.5 m).
+        ParamSpec("MIS_TAKEOFF_ALT", REAL32, TAKEOFF_ALT, 0.5, 80.0, "m",
+                  "Takeoff altitude above home (AUTO.TAKEOFF)"),
     ]
     return ParamTable(specs, BYTEWISE)
 
@@ -112,6 +118,7 @@ class Px4(Autopilot):
         params = px4_params()
         super().__init__(start, params, gains_from(params), reject_offboard)
         self.takeoff_xy: tuple[float, float] | None = None
+        self.takeoff_alt = TAKEOFF_ALT
 
     def start_mode(self) -> str:
         return "HOLD" if self.start.airborne else "POSCTL"
@@ -138,6 +145,9 @@ class Px4(Autopilot):
 
     def offboard_active(self, now: float) -> bool:
         return self.mode == "OFFBOARD"
+
+    def taking_off(self) -> bool:
+        return self.mode == "TAKEOFF"
 
     def armable(self) -> bool:
         return self.mode in ("POSCTL", "HOLD", "TAKEOFF", "OFFBOARD")
@@ -193,6 +203,7 @@ class Px4(Autopilot):
     def _enter_mode(self, mode: str, now: float, est: Estimate) -> None:
         if mode == "TAKEOFF":
             self.takeoff_xy = (est.pos[0], est.pos[1])
+            self.takeoff_alt = self.params["MIS_TAKEOFF_ALT"]
         if mode == "LAND":
             self.text(SEV_INFO, "Landing at current position")
 
@@ -209,10 +220,10 @@ class Px4(Autopilot):
                 self.failsafe = True
                 self.set_mode(action, now, est, "offboard_loss")
         if self.mode == "TAKEOFF" and self.armed and not est.on_ground:
-            if abs(est.pos[2] - (-TAKEOFF_ALT)) < TAKEOFF_ACCEPT:
+            if abs(est.pos[2] - (-self.takeoff_alt)) < TAKEOFF_ACCEPT:
                 xy = self.takeoff_xy or (est.pos[0], est.pos[1])
                 self.set_mode("HOLD", now, est, "takeoff_complete")
-                self.hold.latch((xy[0], xy[1], -TAKEOFF_ALT))
+                self.hold.latch((xy[0], xy[1], -self.takeoff_alt))
         if not self.armed:
             return
         if self.mode == "LAND" and self.ground_since is not None and self.taken_off:
@@ -237,7 +248,7 @@ class Px4(Autopilot):
             return self.track(self.target, est, dt)
         if mode == "TAKEOFF":
             xy = self.takeoff_xy or (est.pos[0], est.pos[1])
-            tg = Targets(pos=(xy[0], xy[1], -TAKEOFF_ALT))
+            tg = Targets(pos=(xy[0], xy[1], -self.takeoff_alt))
             return self.fly(tg, est, dt, Limits(up_vel_max=TAKEOFF_SPEED))
         if est.on_ground:
             return self.idle(est)

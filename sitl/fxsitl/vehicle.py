@@ -30,12 +30,14 @@ from typing import Any, Callable
 
 from .ardupilot import ArduCopter
 from .autopilot import (ACCEPTED, CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                        CMD_SET_MESSAGE_INTERVAL, SEV_INFO, UNSUPPORTED, Autopilot, CommandMsg,
+                        CMD_SET_MESSAGE_INTERVAL, DENIED, SEV_INFO, UNSUPPORTED, Autopilot, CommandMsg,
                         Estimate, SetpointMsg, StartState)
 from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMassParams,
                        RigidBody, RigidBodyParams, ThrustLimits)
 from .link import Link, LinkFaults, mavlink
 from .px4 import Px4
+from .geo import DEFAULT_HOME
+from .telemetry import ESTIMATE_STREAMS, STATUS_STREAMS, Telemetry
 from .truth import EventLog, TruthWriter, clean
 
 MSG_HEARTBEAT = 0
@@ -49,7 +51,9 @@ MSG_COMMAND_INT = 75
 MSG_COMMAND_LONG = 76
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 MSG_AUTOPILOT_VERSION = 148
-STREAMED = (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE)
+MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_GLOBAL_POSITION_INT = 1, 24, 33
+MSG_BATTERY_STATUS, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE = 147, 242, 245
+STREAMED = ESTIMATE_STREAMS  # at the estimate period; telemetry.STATUS_STREAMS at their own
 
 CRASH_SPEED = 3.0          # m/s: touchdown faster than this while armed and not landing
 RESTART_SILENCE_US = 2_000_000
@@ -95,6 +99,7 @@ class Config:
     restart_at: float | None = None
     signing_key: bytes | None = None
     allow_unsigned: bool = False
+    home: tuple[float, float, float] = DEFAULT_HOME
 
 
 def build_plant(cfg: Config) -> Plant:
@@ -180,10 +185,19 @@ class Vehicle:
         self.crashed = False
         self.crash_speed: float | None = None
         self.version_uid = 0x4658534954_4C0000 + cfg.sysid
+        self.telem = Telemetry(cfg.home, (cfg.start.pos[0], cfg.start.pos[1]),
+                               cfg.autopilot == "ardupilot")
+
+    def _default_intervals(self) -> dict[int, int]:
+        """Every stream's default interval (us, -1 off): estimate streams at the estimate
+        period, status streams at their own rate (telemetry.STATUS_STREAMS)."""
+        out = {m: self.default_interval_us for m in STREAMED}
+        out.update(STATUS_STREAMS)
+        return out
 
     def _add_link(self, link: Link) -> LinkState:
-        ls = LinkState(link, {m: self.default_interval_us for m in STREAMED},
-                       {m: 0 for m in STREAMED})
+        iv = self._default_intervals()
+        ls = LinkState(link, iv, {m: 0 for m in iv})
         self.links.append(ls)
         return ls
 
@@ -468,14 +482,14 @@ class Vehicle:
         if c == CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(ls, p[0], p[1])
         elif c == CMD_REQUEST_MESSAGE:
-            result = ACCEPTED
-            mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid == MSG_AUTOPILOT_VERSION:
-                after.append(self._autopilot_version())
-            elif mid == MSG_HEARTBEAT:
-                after.append(self._heartbeat())
-            else:
-                result = UNSUPPORTED
+            # Any message the stub publishes, once, after the ACK (PX4 mavlink_receiver.cpp
+            # handle_message_command_both / ArduPilot GCS_Common.cpp
+            # handle_command_request_message); anything else UNSUPPORTED.
+            mid = int(p[0]) if math.isfinite(p[0]) and abs(p[0]) < 2 ** 24 else -1
+            one = self._one_shot(mid, now)
+            result = ACCEPTED if one is not None else UNSUPPORTED
+            if one is not None:
+                after.append(one)
         elif c == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result = ACCEPTED
             after.append(self._autopilot_version())
@@ -490,13 +504,23 @@ class Vehicle:
         self._drain_autopilot(now)
 
     def _set_interval(self, ls: LinkState, msg_id: float, interval: float) -> int:
-        if not math.isfinite(msg_id) or int(msg_id) not in STREAMED or not math.isfinite(interval):
+        """SET_MESSAGE_INTERVAL per link: interval us, -1 (any negative) off, 0 default
+        (PX4 mavlink_receiver.cpp set_message_interval, ArduPilot GCS_Common.cpp
+        handle_command_set_message_interval). UNSUPPORTED for ids the stub does not stream;
+        HEARTBEAT is fixed at 1 Hz (PX4 refuses it too): DENIED."""
+        if not math.isfinite(msg_id) or not math.isfinite(interval):
             return UNSUPPORTED
         mid = int(msg_id)
+        if mid != msg_id:
+            return UNSUPPORTED
+        if mid == MSG_HEARTBEAT:
+            return DENIED
+        if mid not in ls.interval:
+            return UNSUPPORTED
         if interval < 0:
             ls.interval[mid] = -1
         elif interval == 0:
-            ls.interval[mid] = self.default_interval_us
+            ls.interval[mid] = self._default_intervals()[mid]
         else:
             ls.interval[mid] = max(MIN_INTERVAL_US, int(interval))
         ls.next_due[mid] = self.t_us
@@ -544,6 +568,57 @@ class Vehicle:
             version = 1 << 24 | 14 << 16 | 0 << 8 | 255
         return mavlink.MAVLink_autopilot_version_message(
             caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.version_uid)
+
+    def _one_shot(self, mid: int, now: float) -> Any | None:
+        """One copy of message ``mid`` as published now, None if the stub has no such
+        message to send on request."""
+        if mid == MSG_HEARTBEAT:
+            return self._heartbeat()
+        if mid == MSG_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        st = self.plant.state()
+        tb = self.time_boot_ms()
+        if mid == MSG_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(tb, *st.pos, *st.vel)
+        if mid == MSG_ATTITUDE:
+            return mavlink.MAVLink_attitude_message(tb, *st.euler, *st.rates)
+        return self._status_msg(mid, now)
+
+    def _status_msg(self, mid: int, now: float) -> Any | None:
+        """A telemetry.STATUS_STREAMS message from the current state (None: not one)."""
+        telem = self.telem
+        st = self.plant.state()
+        t_us = max(0, self.t_us - self.boot_us)
+        if mid == MSG_SYS_STATUS:
+            return telem.sys_status(self.ap.prearm_ok(now, self.estimate()))
+        if mid == MSG_EXTENDED_SYS_STATE:
+            return telem.extended_sys_state(self.ap.landed_state(self.estimate()))
+        if mid == MSG_GLOBAL_POSITION_INT:
+            return telem.global_position_int(self.time_boot_ms(), st.pos, st.vel, st.euler[2])
+        if mid == MSG_GPS_RAW_INT:
+            return telem.gps_raw_int(t_us, st.pos, st.vel)
+        if mid == MSG_HOME_POSITION:
+            return telem.home_position(t_us)
+        if mid == MSG_BATTERY_STATUS:
+            return telem.battery_status()
+        if mid == MSG_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        return None
+
+    def _publish_status(self, now: float) -> None:
+        """The status streams due at t_k, scheduled on simulated time like the estimate
+        streams (so lockstep runs are not paced by them)."""
+        t_us = self.t_us
+        self.telem.advance(now, self.ap.armed)
+        for ls in self.links:
+            for mid in STATUS_STREAMS:
+                iv = ls.interval[mid]
+                if iv < 0 or t_us < ls.next_due[mid]:
+                    continue
+                ls.next_due[mid] = max(ls.next_due[mid] + iv, t_us + 1)
+                msg = self._status_msg(mid, now)
+                if msg is not None:
+                    self._send(ls, msg, now)
 
     def _drain_autopilot(self, now: float) -> None:
         out = self.ap.drain()
@@ -598,6 +673,7 @@ class Vehicle:
                     r, p, y = st.euler
                     msg = mavlink.MAVLink_attitude_message(tb, r, p, y, *st.rates)
                     self._send(ls, msg, now)
+        self._publish_status(now)
         for ls in self.links:
             self._flush(ls, now)
         return self.estimate_flushed
@@ -624,8 +700,8 @@ class Vehicle:
             self.silent_until_us = None
             self.boot_us = self.t_us
             for ls in self.links:
-                ls.interval = {m: self.default_interval_us for m in STREAMED}
-                ls.next_due = {m: self.t_us for m in STREAMED}
+                ls.interval = self._default_intervals()
+                ls.next_due = {m: self.t_us for m in ls.interval}
             self.step_us = self.default_interval_us
             self.next_hb_us = self.t_us
             self.log_now("restart", phase="up")

@@ -260,18 +260,19 @@ def test_px4_parameter_list_read_and_set(fly: Fly) -> None:
     ]
     f = fly(["--duration", "1"], Script(acts))
     pv = [m for m in f.msgs("PARAM_VALUE") if m.get_srcComponent() == 1]
-    listing = pv[:12]
-    assert {m.param_count for m in listing} == {12}
-    assert sorted(m.param_index for m in listing) == list(range(12))
+    listing = pv[:13]
+    assert {m.param_count for m in listing} == {13}
+    assert sorted(m.param_index for m in listing) == list(range(13))
     by_name = {m.param_id: m for m in listing}
     assert set(by_name) >= {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT", "MPC_XY_P",
                             "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC",
                             "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC",
-                            "MPC_Z_VEL_D_ACC"}
+                            "MPC_Z_VEL_D_ACC", "MIS_TAKEOFF_ALT"}
+    assert by_name["MIS_TAKEOFF_ALT"].param_index == 12                         # appended last
     act = by_name["COM_OBL_RC_ACT"]
     assert act.param_type == 6 and struct.unpack("<i", struct.pack("<f", act.param_value)) == (5,)
     assert by_name["COM_OF_LOSS_T"].param_type == 9 and by_name["COM_OF_LOSS_T"].param_value == 1.0
-    rest = [(m.param_id, m.param_value) for m in pv[12:]]
+    rest = [(m.param_id, m.param_value) for m in pv[13:]]
     assert rest[0] == ("COM_OF_LOSS_T", 2.5)                                   # set echo
     assert rest[1][0] == "COM_OBL_RC_ACT"                                        # rejected echo
     assert struct.unpack("<i", struct.pack("<f", rest[1][1])) == (5,)
@@ -290,7 +291,8 @@ def test_ardupilot_parameters_c_cast(fly: Fly) -> None:
     f = fly(["--autopilot", "ardupilot", "--duration", "0.5"], Script(acts))
     pv = [m for m in f.msgs("PARAM_VALUE")]
     names = {m.param_id: m for m in pv[:-1]}
-    assert set(names) == {"GUID_TIMEOUT", "GUID_OPTIONS", "DISARM_DELAY"}
+    assert set(names) == {"GUID_TIMEOUT", "GUID_OPTIONS", "DISARM_DELAY", "PILOT_TKOFF_ALT"}
+    assert names["PILOT_TKOFF_ALT"].param_type == 9 and names["PILOT_TKOFF_ALT"].param_value == 0
     assert names["GUID_TIMEOUT"].param_value == 3.0
     assert names["GUID_OPTIONS"].param_type == 6 and names["GUID_OPTIONS"].param_value == 0.0
     assert (pv[-1].param_id, pv[-1].param_value) == ("GUID_OPTIONS", 48.0)
@@ -303,7 +305,7 @@ def test_set_message_interval_and_request_message(fly: Fly) -> None:
     acts = [
         (0.1, lambda c: c.command(511, 32, 100000)),   # LOCAL_POSITION_NED at 10 Hz
         (0.1, lambda c: c.command(511, 30, -1)),       # ATTITUDE off
-        (0.1, lambda c: c.command(511, 33, 100000)),   # not streamed -> UNSUPPORTED
+        (0.1, lambda c: c.command(511, 74, 100000)),   # VFR_HUD: not streamed -> UNSUPPORTED
         (0.2, lambda c: c.command(512, 148)),          # AUTOPILOT_VERSION
         (0.3, lambda c: c.command(520, 1)),            # capabilities
     ]
@@ -369,7 +371,7 @@ def test_forwarding_between_gcs_and_companion(tmp_path: Any) -> None:
     assert not [m for m in gcs_seen if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     # The vehicle handled the broadcast list and the command itself, answering the GCS.
     pv = [m for m in gcs_seen if m.get_type() == "PARAM_VALUE" and m.get_srcComponent() == 1]
-    assert len(pv) == 12
+    assert len(pv) == 13
     assert [m.result for m in gcs_seen if m.get_type() == "COMMAND_ACK"] == [0]
     assert [m for m in gcs_seen if m.get_type() == "AUTOPILOT_VERSION"]
     # Telemetry goes to both links.
