@@ -91,6 +91,11 @@ def px4_params() -> ParamTable:
         # src/modules/navigator/mission_params.c (m above home, 0..80; the stub needs >= 0.5 m).
         ParamSpec("MIS_TAKEOFF_ALT", REAL32, TAKEOFF_ALT, 0.5, 80.0, "m",
                   "Takeoff altitude above home (AUTO.TAKEOFF)"),
+        # Served only (the stub has no RTL mode): MAVSDK's get/set_return_to_launch_altitude
+        # read and write it (action_impl.h RTL_RETURN_ALTITUDE_PARAM); PX4 declares it in
+        # src/modules/navigator/rtl_params.c (m above home, 0..150, default 60).
+        ParamSpec("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "m",
+                  "Return altitude above home (RTL; not simulated)"),
     ]
     return ParamTable(specs, BYTEWISE)
 

@@ -51,7 +51,7 @@ def test_pymavlink_decodes_and_sets_modes(autopilot: str, start: str, change: st
         _wait_mode(conn, change)
         conn.param_fetch_all()
         deadline = time.monotonic() + 5
-        want = 13 if autopilot == "px4" else 4
+        want = 14 if autopilot == "px4" else 4
         while time.monotonic() < deadline and len(conn.params) < want:
             conn.recv_match(blocking=True, timeout=0.2)
         assert len(conn.params) == want

@@ -260,19 +260,19 @@ def test_px4_parameter_list_read_and_set(fly: Fly) -> None:
     ]
     f = fly(["--duration", "1"], Script(acts))
     pv = [m for m in f.msgs("PARAM_VALUE") if m.get_srcComponent() == 1]
-    listing = pv[:13]
-    assert {m.param_count for m in listing} == {13}
-    assert sorted(m.param_index for m in listing) == list(range(13))
+    listing = pv[:14]
+    assert {m.param_count for m in listing} == {14}
+    assert sorted(m.param_index for m in listing) == list(range(14))
     by_name = {m.param_id: m for m in listing}
     assert set(by_name) >= {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT", "MPC_XY_P",
                             "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC",
                             "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC",
-                            "MPC_Z_VEL_D_ACC", "MIS_TAKEOFF_ALT"}
+                            "MPC_Z_VEL_D_ACC", "MIS_TAKEOFF_ALT", "RTL_RETURN_ALT"}
     assert by_name["MIS_TAKEOFF_ALT"].param_index == 12                         # appended last
     act = by_name["COM_OBL_RC_ACT"]
     assert act.param_type == 6 and struct.unpack("<i", struct.pack("<f", act.param_value)) == (5,)
     assert by_name["COM_OF_LOSS_T"].param_type == 9 and by_name["COM_OF_LOSS_T"].param_value == 1.0
-    rest = [(m.param_id, m.param_value) for m in pv[13:]]
+    rest = [(m.param_id, m.param_value) for m in pv[14:]]
     assert rest[0] == ("COM_OF_LOSS_T", 2.5)                                   # set echo
     assert rest[1][0] == "COM_OBL_RC_ACT"                                        # rejected echo
     assert struct.unpack("<i", struct.pack("<f", rest[1][1])) == (5,)
@@ -371,7 +371,7 @@ def test_forwarding_between_gcs_and_companion(tmp_path: Any) -> None:
     assert not [m for m in gcs_seen if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     # The vehicle handled the broadcast list and the command itself, answering the GCS.
     pv = [m for m in gcs_seen if m.get_type() == "PARAM_VALUE" and m.get_srcComponent() == 1]
-    assert len(pv) == 13
+    assert len(pv) == 14
     assert [m.result for m in gcs_seen if m.get_type() == "COMMAND_ACK"] == [0]
     assert [m for m in gcs_seen if m.get_type() == "AUTOPILOT_VERSION"]
     # Telemetry goes to both links.
