@@ -30,13 +30,14 @@ from typing import Any, Callable
 
 from .ardupilot import ArduCopter
 from .autopilot import (ACCEPTED, CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                        CMD_SET_MESSAGE_INTERVAL, DENIED, SEV_INFO, UNSUPPORTED, Autopilot, CommandMsg,
+                        CMD_SET_MESSAGE_INTERVAL, SEV_INFO, UNSUPPORTED, Autopilot, CommandMsg,
                         Estimate, SetpointMsg, StartState)
+from .autopilot import DENIED
 from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMassParams,
                        RigidBody, RigidBodyParams, ThrustLimits)
 from .link import Link, LinkFaults, mavlink
 from .px4 import Px4
-from .geo import DEFAULT_HOME
+from .geo import DEFAULT_HOME  # noqa: I001  (kept apart: small merge surface)
 from .telemetry import ESTIMATE_STREAMS, STATUS_STREAMS, Telemetry
 from .truth import EventLog, TruthWriter, clean
 

@@ -133,7 +133,8 @@ def test_ardupilot_guided_takeoff_land_and_prearm(fly: Fly) -> None:
              "--home=-35.363261,149.165230,584"], Script(acts), timeout=60)
     assert f.rc == 0
     assert acks(f, 520) == [0] and acks(f, 512) == [0]
-    assert f.msgs("AUTOPILOT_VERSION") and f.msgs("AUTOPILOT_VERSION")[0].flight_sw_version >> 24 == 4
+    av = f.msgs("AUTOPILOT_VERSION")
+    assert av and av[0].flight_sw_version >> 24 == 4                # ArduCopter 4.x
     h = stamped(f, "HOME_POSITION")[0][1]
     assert (h.latitude, h.longitude, h.altitude) == (-353632610, 1491652300, 584000)
     pv = [(m.param_id, m.param_value, m.param_type) for m in f.msgs("PARAM_VALUE")]
