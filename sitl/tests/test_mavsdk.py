@@ -102,7 +102,10 @@ def test_mavsdk_takeoff_and_land(autopilot: str) -> None:
     else:
         assert pick(lines, "rtl_alt_error") == "PARAMETER_ERROR"  # as on a real ArduCopter
     assert pick(lines, "climbed_to") > 3.7           # the 4 m set above, not the default
-    assert pick(lines, "landed_states") == ["TAKING_OFF", "IN_AIR", "LANDING", "ON_GROUND"]
+    # The watcher may or may not see the ON_GROUND before arming, depending on timing.
+    states = pick(lines, "landed_states")
+    assert states in (["TAKING_OFF", "IN_AIR", "LANDING", "ON_GROUND"],
+                      ["ON_GROUND", "TAKING_OFF", "IN_AIR", "LANDING", "ON_GROUND"])
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
