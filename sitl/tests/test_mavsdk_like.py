@@ -8,6 +8,7 @@ a simulated second takes a few milliseconds of wall time.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import pytest
@@ -191,3 +192,19 @@ def test_mis_takeoff_alt_range(fly: Fly, value: float, ok: bool) -> None:
     echo = f.msgs("PARAM_VALUE")
     assert len(echo) == 1 and echo[0].param_value == (value if ok else 2.5)
     assert [e["accepted"] for e in f.of("param_set")] == [ok]
+
+
+def test_point_mass_attitude_is_the_tilt_of_its_acceleration(fly: Fly) -> None:
+    """ATTITUDE of the point mass (what a GCS horizon shows): roll/pitch of the thrust vector
+    that produces the applied acceleration (dynamics.tilt_from_accel), here 2 m/s^2 north in
+    OFFBOARD: nose down by atan(2 / g), no roll."""
+    north = lambda t, c: c.accel((2.0, 0.0, 0.0) if t >= 1.5 else (0.0, 0.0, 0.0))  # noqa: E731
+    f = fly(["--duration", "3"], Script([(1.1, lambda c: c.set_mode_px4(6))], north))
+    assert f.summary["final"]["mode"] == "OFFBOARD"
+    late = [m for m in f.msgs("ATTITUDE") if m.time_boot_ms >= 2500]
+    assert late
+    for m in late:
+        assert m.pitch == pytest.approx(-math.atan2(2.0, 9.80665), abs=1e-3)
+        assert abs(m.roll) < 1e-6
+    level = [m for m in f.msgs("ATTITUDE") if m.time_boot_ms < 1000]
+    assert level and all(abs(m.pitch) < 1e-6 and abs(m.roll) < 1e-6 for m in level)
