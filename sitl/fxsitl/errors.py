@@ -1,4 +1,4 @@
-"""Estimate errors of the published position/velocity (NOISE_SPEC.md, "Estimate errors").
+"""Estimate errors of the published position/velocity (sitl/README.md, "Estimate errors and wind").
 
 Pure: no IO and no clock; the publish time ``t`` (s) is an argument and every random draw
 comes from a ``random.Random`` stream handed in (one stream per model, so enabling one

@@ -1,4 +1,4 @@
-"""Mean wind and Dryden turbulence of the SITL stub (NOISE_SPEC.md, "Wind and gusts").
+"""Mean wind and Dryden turbulence of the SITL stub (sitl/README.md, "Estimate errors and wind").
 
 Pure: no IO and no clock. Time advances only through ``advance(dt)``, and every random draw
 comes from the ``random.Random`` stream handed in, so a run is reproducible per seed.

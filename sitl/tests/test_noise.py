@@ -1,4 +1,4 @@
-"""Estimate errors and wind (NOISE_SPEC.md): statistics of the pure models, their wiring into
+"""Estimate errors and wind (sitl/README.md): statistics of the pure models, their wiring into
 the dynamics and the vehicle, the command line, and one end-to-end run of the stub.
 
 Statistical checks use fixed seeds and tolerances of several standard errors of the estimate
