@@ -1,5 +1,5 @@
 """The baseline's control law in numpy: AFXDO observer + quadratic critic (VLR) with the
-``pd`` feedforward and output limits, flight values (spec /work/shared/spec/control.md).
+``pd`` feedforward and output limits, flight values (spec: src/control/spec.md).
 
 This is what a user would write without fxtrack, kept apart from the MAVLink loop of
 ``baseline_controller.py`` so it can be unit-tested. Frame: local NED (z down), SI units,

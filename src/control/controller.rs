@@ -268,7 +268,13 @@ impl Controller {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
                         let lead = k.lead(r, &est, dt, &cfg.observer, &cfg.feedforward);
                         let filtered = StateEstimate { p: est.p, v: est.v };
-                        (error(&filtered, r), est.d, Vec6::zeros(), Vec6::zeros(), lead)
+                        (
+                            error(&filtered, r),
+                            est.d,
+                            Vec6::zeros(),
+                            Vec6::zeros(),
+                            lead,
+                        )
                     }
                     other => {
                         let obs = other.update(&e, dt, input.engagement, &cfg.observer);

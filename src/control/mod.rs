@@ -1,9 +1,10 @@
-//! The pure, deterministic control core (spec `control.md`): one call per control step,
+//! The pure, deterministic control core (specified in [`spec`]): one call per control step,
 //! no IO, no clock, no allocation per step.
 //!
 //! - [`controller`]: the [`Controller`] that composes the parts below, transactional on error.
 //! - [`feedforward`]: `u_f` and the known drift.
-//! - [`observer`]: AFXDO, FIDO, ESO (one file each behind [`observer::DisturbanceObserver`]).
+//! - [`observer`]: AFXDO, FIDO, ESO (one file each behind [`observer::DisturbanceObserver`]),
+//!   and the Kalman disturbance observer of the flight default ([`observer::KalmanObserver`]).
 //! - [`basis`]: Gaussian and quadratic critic bases behind [`basis::Basis`].
 //! - [`learner`]: the filtered critic (VLR/FRL) and the actor-critic ADP2 behind
 //!   [`learner::LearningLaw`].
@@ -22,5 +23,11 @@ pub mod observer;
 pub mod pid;
 pub mod riccati;
 pub mod types;
+
+/// The specification of the control law: the paper's equations with every open choice fixed.
+/// Code throughout `control` and `sim` cites its sections as (spec "Section").
+pub mod spec {
+    #![doc = include_str!("spec.md")]
+}
 
 pub use controller::{Controller, ControllerError, Reinitialised, StepError};

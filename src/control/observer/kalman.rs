@@ -107,6 +107,8 @@ impl Axis {
     }
 
     /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`.
+    // Index loops: the triangular bounds are the point, and they read as the algebra does.
+    #[allow(clippy::needless_range_loop)]
     fn predict(&mut self, b: f64, dt: f64, q_j: f64) {
         self.x = propagate(&self.x, b, dt);
         // F = [[1, t, t^2/2, t^3/6], [0, 1, t, t^2/2], [0, 0, 1, t], [0, 0, 0, 1]].
@@ -146,6 +148,7 @@ impl Axis {
     }
 
     /// Measurement update with position `zp` and velocity `zv` (Joseph form).
+    #[allow(clippy::needless_range_loop)]
     fn correct(&mut self, zp: f64, zv: f64, rp: f64, rv: f64) {
         let p = &self.p;
         // S = H P H' + R with H selecting p and v.
@@ -196,6 +199,7 @@ impl Axis {
 
 /// The exact discrete process noise of white noise of intensity `q` driving `s' = w`:
 /// `Q = q int_0^dt phi(t) phi(t)' dt` with `phi = [t^3/6, t^2/2, t, 1]`.
+#[allow(clippy::needless_range_loop)]
 fn process_noise(dt: f64, q: f64) -> M4 {
     // int t^(a+b) / (n_a! n_b!) with phi_i = t^(3-i) / (3-i)!.
     let fact = [6.0, 2.0, 1.0, 1.0];
@@ -546,7 +550,10 @@ mod tests {
         let (rms, _, bias_noisy) = run(&g, |_| 1.5, 0.02, 0.05, 0);
         assert!(bias.abs() < 1e-4, "noise-free bias {bias}");
         // With noise the estimate scatters but stays centred (bias << scatter).
-        assert!(bias_noisy.abs() < 0.2 * rms, "bias {bias_noisy} vs rms {rms}");
+        assert!(
+            bias_noisy.abs() < 0.2 * rms,
+            "bias {bias_noisy} vs rms {rms}"
+        );
     }
 
     #[test]
@@ -579,7 +586,10 @@ mod tests {
         // and for a filter told of ten times the noise (it must then trust the model more).
         let g = gains();
         let (rms, rms_p, _) = run(&g, |_| 0.0, 0.02, 0.05, 0);
-        assert!(rms < 0.35, "disturbance scatter {rms} m/s^2 at 0.02 m / 0.05 m/s");
+        assert!(
+            rms < 0.35,
+            "disturbance scatter {rms} m/s^2 at 0.02 m / 0.05 m/s"
+        );
         // The filtered position is better than the raw measurement.
         assert!(rms_p < 0.02, "filtered position scatter {rms_p} m");
         let mut told = g;
@@ -599,7 +609,10 @@ mod tests {
         g.kf_delay = 0.04;
         let (rms_d, told, _) = run(&g, d, 0.0, 0.0, 2);
         assert!(told < 0.3 * untold, "told {told} m vs untold {untold} m");
-        assert!(rms_d < 0.2, "disturbance rms with the delay undone: {rms_d}");
+        assert!(
+            rms_d < 0.2,
+            "disturbance rms with the delay undone: {rms_d}"
+        );
     }
 
     #[test]

@@ -45,6 +45,9 @@ pub trait DisturbanceObserver {
 }
 
 /// The observer selected by the configuration (static dispatch: no allocation, cheap clone).
+// Inline on purpose (the Kalman variant holds its command ring): boxing it would make the
+// controller's per-step transactional copy allocate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Observer {
     /// No observer: `Delta^ = 0`.
