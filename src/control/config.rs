@@ -195,6 +195,9 @@ pub struct ObserverGains {
     /// Kalman observer: lead the command by `kf_act_lag` times the rate of its smooth parts
     /// (reference acceleration, disturbance cancellation), so a lagging vehicle flies it on time.
     pub kf_lead: bool,
+    /// Kalman observer: largest rate of change of the disturbance estimate the law uses,
+    /// m/s^3; 0 = unlimited. Bounds what a long loop delay can make of the cancellation.
+    pub kf_slew: f64,
 }
 
 /// Critic gains (spec "Critic-only ADP").
@@ -352,6 +355,7 @@ impl ControllerConfig {
                 kf_delay: 0.0,
                 kf_act_lag: 0.1,
                 kf_lead: true,
+                kf_slew: 8.0,
             },
             critic: CriticGains {
                 learner: LearnerKind::Vlr,
@@ -555,6 +559,12 @@ impl ControllerConfig {
             o.kf_act_lag,
             (0.0..=2.0).contains(&o.kf_act_lag),
             "must be in [0, 2] s",
+        )?;
+        check(
+            "observer.kf_slew",
+            o.kf_slew,
+            o.kf_slew >= 0.0,
+            "must be >= 0 (0 = unlimited)",
         )?;
         c.q.iter()
             .try_for_each(|&x| check("critic.q", x, x > 0.0, "must be > 0"))?;

@@ -276,6 +276,7 @@ mod tests {
                     kf_delay: nan,
                     kf_act_lag: nan,
                     kf_lead: false,
+                    kf_slew: nan,
                 },
                 critic: CriticGains {
                     learner: LearnerKind::Adp2,

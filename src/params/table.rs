@@ -557,7 +557,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 76] = [
+pub static PARAMS: [ParamDef; 77] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -824,6 +824,16 @@ pub static PARAMS: [ParamDef; 76] = [
         false,
         "Kalman observer: lead the command by the actuation lag times its smooth parts' rate",
         controller.observer.kf_lead
+    ),
+    real!(
+        "FXT_KF_SLEW",
+        "observer.kf_slew",
+        8.0,
+        0.0,
+        1000.0,
+        "m/s^3",
+        "Kalman observer: largest rate of the disturbance estimate the law uses; 0 = unlimited",
+        controller.observer.kf_slew
     ),
     // critic
     choice!(

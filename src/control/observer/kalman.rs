@@ -275,6 +275,8 @@ pub struct KalmanObserver {
     history: History,
     /// The reference acceleration of the previous step, for the lead's reference jerk.
     last_ref_a: Option<Vec3>,
+    /// The disturbance estimate handed to the law: the filter's, slew-limited.
+    d_out: Vec3,
 }
 
 /// What the Kalman observer reports for the current time (delay undone).
@@ -303,6 +305,7 @@ impl KalmanObserver {
             applied: Vec3::zeros(),
             history: History::new(),
             last_ref_a: None,
+            d_out: Vec3::repeat(g.dhat0),
         }
     }
 
@@ -347,6 +350,15 @@ impl KalmanObserver {
             let axis = &mut self.axes[i];
             axis.predict(b[i], dt, g.kf_jerk_psd);
             axis.correct(p[i], v[i], rp, rv);
+        }
+        let est = self.filtered(g);
+        if g.kf_slew > 0.0 {
+            let step = g.kf_slew * dt;
+            for i in 0..3 {
+                self.d_out[i] += (est.d[i] - self.d_out[i]).clamp(-step, step);
+            }
+        } else {
+            self.d_out = est.d;
         }
         self.estimate(g)
     }
@@ -394,8 +406,16 @@ impl KalmanObserver {
         self.estimate(g)
     }
 
-    /// The estimate now: the filter's state, predicted over the delay with the inputs since.
+    /// The estimate now, with the slew-limited disturbance estimate the law uses.
     fn estimate(&self, g: &ObserverGains) -> KalmanEstimate {
+        KalmanEstimate {
+            d: self.d_out,
+            ..self.filtered(g)
+        }
+    }
+
+    /// The filter's state now, predicted over the delay with the inputs since.
+    fn filtered(&self, g: &ObserverGains) -> KalmanEstimate {
         let mut out = KalmanEstimate {
             p: Vec3::zeros(),
             v: Vec3::zeros(),
@@ -613,6 +633,40 @@ mod tests {
             rms_d < 0.2,
             "disturbance rms with the delay undone: {rms_d}"
         );
+    }
+
+    #[test]
+    fn the_estimate_the_law_uses_slews_at_most_at_the_bound() {
+        // A 5 m/s^2 step of the disturbance: the filter's own estimate jumps towards it
+        // within a few steps, the one handed to the law moves at most kf_slew * dt per step.
+        let mut g = gains();
+        g.kf_slew = 8.0;
+        let mut o = KalmanObserver::new(&g);
+        let dt = 0.02;
+        let (mut v, mut last) = (0.0, 0.0);
+        let mut reached = None;
+        for k in 0..200 {
+            let est = o.update(
+                &Vec3::zeros(),
+                &Vec3::new(v, 0.0, 0.0),
+                dt,
+                Engagement::Engaged,
+                &g,
+            );
+            assert!(
+                (est.d[0] - last).abs() <= g.kf_slew * dt + 1e-12,
+                "step {k}"
+            );
+            last = est.d[0];
+            if reached.is_none() && (est.d[0] - 5.0).abs() < 0.1 {
+                reached = Some(k);
+            }
+            o.set_input(&Vec3::zeros());
+            v += 5.0 * dt;
+        }
+        // 5 m/s^2 at 8 m/s^3 takes at least 0.6 s (31 steps); it does get there.
+        let k = reached.expect("reaches the step");
+        assert!(k >= 30, "reached at step {k}");
     }
 
     #[test]
