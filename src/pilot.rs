@@ -484,17 +484,20 @@ impl Pilot {
         self.after_event(now);
         if now >= self.next_heartbeat {
             self.next_heartbeat = next_tick(self.next_heartbeat, Duration::from_secs(1), now);
-            if self.system_id != 0 {
-                let system_status = match self.vehicle.phase() {
-                    Phase::Failsafe => 5,
-                    p if p.streams() => 4,
-                    _ => 3,
-                };
-                self.push(Transmit {
-                    link: None,
-                    message: Outbound::Heartbeat(CompanionHeartbeat { system_status }),
-                });
-            }
+            // From the first tick on, whether or not the vehicle is known yet: a vehicle
+            // that listens (a `udpin` endpoint, a mavlink-router server) sends nothing until
+            // it has heard someone, so waiting for its HEARTBEAT first would wait forever.
+            // MAVSDK and MAVROS heartbeat at once too. Until the vehicle is identified the
+            // links stamp a provisional system id (see `service::PROVISIONAL_SYSTEM_ID`).
+            let system_status = match self.vehicle.phase() {
+                Phase::Failsafe => 5,
+                p if p.streams() => 4,
+                _ => 3,
+            };
+            self.push(Transmit {
+                link: None,
+                message: Outbound::Heartbeat(CompanionHeartbeat { system_status }),
+            });
         }
         let rate = self.cfg.settings.flight.telemetry_rate;
         if rate > 0.0 && now >= self.next_telemetry {

@@ -41,6 +41,12 @@ pub struct ServiceConfig {
     pub params_store: Option<(ParamStore, Settings)>,
 }
 
+/// The system id fxtrack's frames carry before the vehicle is identified when the
+/// configuration leaves it to the vehicle (`system_id = 0`): 1, the default of PX4's
+/// `MAV_SYS_ID`, ArduPilot's `SYSID_THISMAV` and MAVROS's `system_id`, so on a vehicle with
+/// default ids the heartbeats already name the right system.
+pub const PROVISIONAL_SYSTEM_ID: u8 = 1;
+
 /// Why the service stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -321,7 +327,13 @@ pub struct Service {
 impl Service {
     /// Opens the links (binding the sockets) and builds the pilot.
     pub async fn open(cfg: ServiceConfig) -> Result<Self, ServiceError> {
-        let system_id = cfg.pilot.system_id;
+        // With `system_id = 0` fxtrack adopts the vehicle's id once it has heard it; until
+        // then its heartbeats (sent at once, so a listening vehicle learns of fxtrack) carry
+        // the provisional id.
+        let system_id = match cfg.pilot.system_id {
+            0 => PROVISIONAL_SYSTEM_ID,
+            id => id,
+        };
         // One signing configuration (one timestamp store) shared by both links, each with
         // its own link id so their timestamp streams stay separate at the receiver.
         let link_cfg = |link| LinkConfig {
@@ -464,13 +476,15 @@ impl Service {
         }
         self.pilot.handle_received(now, &inc.received, trusted);
         while let Some(ev) = self.pilot.poll_event() {
-            if let PilotEvent::LockVehicle { system_id, .. } = &ev {
+            if let PilotEvent::LockVehicle { .. } = &ev {
                 if let Some(src) = inc.source {
                     self.vehicle.lock_peer(src);
                 }
-                self.vehicle.set_system_id(*system_id);
+                // The pilot's id: the vehicle's with `system_id = 0`, else the configured one.
+                let own = self.pilot.system_id();
+                self.vehicle.set_system_id(own);
                 if let Some(g) = &self.gcs {
-                    g.set_system_id(*system_id);
+                    g.set_system_id(own);
                 }
             }
             self.pending_events.push(ev);

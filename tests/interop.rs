@@ -1,0 +1,147 @@
+//! Interoperability with vehicles that listen: fxtrack on `udpout` must speak first (its own
+//! HEARTBEAT at once, whatever `[link] system_id` is), as MAVSDK and MAVROS do, or a vehicle
+//! behind a pymavlink `udpin` endpoint or a mavlink-router server never answers.
+
+mod common;
+
+use std::time::Duration;
+
+use fxtrack::link::messages::{Inbound, LinkId};
+use fxtrack::link::parse_endpoint;
+use fxtrack::link::stats::Rejected;
+use fxtrack::params::Settings;
+use fxtrack::pilot::PilotConfig;
+use fxtrack::service::{PROVISIONAL_SYSTEM_ID, Service, ServiceConfig};
+use fxtrack::sitl::{Stub, project_root};
+use fxtrack::trajectory::Trajectory;
+use tokio::net::UdpSocket;
+
+fn config(vehicle: &str, system_id: u8, duration: f64) -> ServiceConfig {
+    ServiceConfig {
+        vehicle: parse_endpoint(vehicle, None).expect("endpoint"),
+        gcs: None,
+        component_id: 191,
+        signing: None,
+        accept_unsigned_telemetry: false,
+        pilot: PilotConfig {
+            settings: Settings::flight(),
+            trajectory: Trajectory::Hover { altitude: 0.0 },
+            duration: Some(duration),
+            component_id: 191,
+            system_id,
+            require_signed: false,
+        },
+        linger: Duration::from_secs(1),
+        params_store: None,
+    }
+}
+
+/// A silent UDP peer: fxtrack's first datagram must arrive without the peer having sent
+/// anything, and must be fxtrack's HEARTBEAT from component 191.
+async fn first_heartbeat_from_udpout(system_id: u8) -> (u32, u8) {
+    let peer = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
+    let port = peer.local_addr().expect("addr").port();
+    let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), system_id, 5.0))
+        .await
+        .expect("service opens");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let run = tokio::spawn(async move {
+        service
+            .run(
+                async {
+                    let _ = stop_rx.await;
+                },
+                |_| {},
+            )
+            .await
+    });
+    let mut buf = vec![0u8; 2048];
+    let (n, _) = tokio::time::timeout(Duration::from_secs(3), peer.recv_from(&mut buf))
+        .await
+        .expect("fxtrack sent nothing within 3 s to a listening vehicle")
+        .expect("recv");
+    let mut rejected = Rejected::default();
+    let frames = common::frames::decode_datagram(&buf[..n], LinkId::Vehicle, &mut rejected);
+    let _ = stop_tx.send(());
+    run.await.expect("service task").expect("service ends");
+    let first = frames.first().expect("a valid MAVLink frame");
+    assert!(
+        matches!(first.message, Inbound::Heartbeat(_)),
+        "first frame is not a HEARTBEAT: {:?}",
+        first.message
+    );
+    (first.header.system_id, first.header.component_id)
+}
+
+#[tokio::test]
+async fn udpout_heartbeats_at_once_with_auto_system_id() {
+    let (sys, comp) = first_heartbeat_from_udpout(0).await;
+    assert_eq!(sys, u32::from(PROVISIONAL_SYSTEM_ID));
+    assert_eq!(comp, 191);
+}
+
+#[tokio::test]
+async fn udpout_heartbeats_at_once_with_configured_system_id() {
+    let (sys, comp) = first_heartbeat_from_udpout(7).await;
+    assert_eq!(sys, 7);
+    assert_eq!(comp, 191);
+}
+
+/// The stub listening (`--connection udpin:127.0.0.1:0`), fxtrack connecting to it with
+/// `udpout` and the default `system_id = 0`: the vehicle hears fxtrack first, answers, and
+/// the flight runs to its end.
+#[test]
+fn flies_a_listening_stub_over_udpout() {
+    let python = common::python().to_path_buf();
+    let dir = common::scratch("interop-udpout");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async move {
+        let truth = dir.join("truth.csv");
+        let args: Vec<String> = [
+            "--connection",
+            "udpin:127.0.0.1:0",
+            "--gcs",
+            "none",
+            "--lockstep",
+            "--lockstep-timeout",
+            "0.05",
+            "--speed",
+            "5",
+            "--duration",
+            "14",
+            "--truth",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([truth.display().to_string()])
+        .collect();
+        let stub = Stub::spawn(&project_root(), &python, &args)
+            .await
+            .expect("stub starts");
+        let port = stub.ready.link_port.expect("the stub reports its link port");
+        let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), 0, 3.0))
+            .await
+            .expect("service opens");
+        let mut records = 0usize;
+        let report = service
+            .run(tokio::time::sleep(Duration::from_secs(60)), |_| records += 1)
+            .await
+            .expect("service runs");
+        let exit = tokio::time::timeout(Duration::from_secs(120), stub.wait())
+            .await
+            .expect("stub ends")
+            .expect("stub exit");
+        assert_eq!(exit.code, Some(0), "stub exit");
+        assert!(
+            report.succeeded(),
+            "flight did not complete: {:?}",
+            report.phases
+        );
+        assert!(records > 50, "only {records} records");
+        assert!(report.vehicle_link.sent > 0);
+    });
+}
