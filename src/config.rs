@@ -621,6 +621,15 @@ impl Parser<'_> {
     }
 
     /// A number (float or integer) within `[min, max]`.
+    /// A number, unchecked (NaN or infinite if so written or out of `f64`'s range).
+    fn any_number(&self, key: &str, v: &Spanned<DeValue<'_>>) -> Result<f64, ConfigError> {
+        Ok(match v.get_ref() {
+            DeValue::Float(f) => f.as_str().parse::<f64>().unwrap_or(f64::NAN),
+            DeValue::Integer(i) => i.as_str().parse::<f64>().unwrap_or(f64::INFINITY),
+            _ => return Err(self.wrong_type(key, "a number", v)),
+        })
+    }
+
     fn number(
         &self,
         key: &str,
@@ -629,11 +638,7 @@ impl Parser<'_> {
         max: f64,
         unit: &str,
     ) -> Result<f64, ConfigError> {
-        let x = match v.get_ref() {
-            DeValue::Float(f) => f.as_str().parse::<f64>().unwrap_or(f64::NAN),
-            DeValue::Integer(i) => i.as_str().parse::<f64>().unwrap_or(f64::INFINITY),
-            _ => return Err(self.wrong_type(key, "a number", v)),
-        };
+        let x = self.any_number(key, v)?;
         if x.is_finite() && x >= min && x <= max {
             return Ok(x);
         }
@@ -796,7 +801,20 @@ impl Parser<'_> {
                 "radius" => t.radius = self.number(&key, v, 0.0, 1000.0, "m")?,
                 "period" => t.period = self.number(&key, v, 1.0, 86_400.0, "s")?,
                 "altitude" => t.altitude = self.number(&key, v, 0.0, 1000.0, "m")?,
-                "duration" => t.duration = self.number(&key, v, 0.0, 86_400.0, "s")?,
+                "duration" => {
+                    // The rule `fly --duration` uses too.
+                    let x = self.any_number(&key, v)?;
+                    let d = crate::trajectory::FlightDuration::new(x).map_err(|e| {
+                        ConfigError::from(ConfigErrorKind::OutOfRange {
+                            at: self.at(v.span()),
+                            key: key.clone(),
+                            value: self.source(v.span()),
+                            reason: e.reason.to_owned(),
+                            allowed: crate::trajectory::DURATION_ALLOWED.to_owned(),
+                        })
+                    })?;
+                    t.duration = d.seconds().unwrap_or(0.0);
+                }
                 _ => return Err(self.unknown(k, key, name, &KEYS, "trajectory")),
             }
         }

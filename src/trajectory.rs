@@ -45,6 +45,66 @@ pub enum Trajectory {
     Csv(CsvTrajectory),
 }
 
+/// Longest flight length, s (a day).
+pub const MAX_DURATION: f64 = 86_400.0;
+
+/// The allowed flight lengths, as error messages state them.
+pub const DURATION_ALLOWED: &str = "0 to 86400 s (0 = the trajectory's own length)";
+
+/// A validated flight length: the one rule behind both `[trajectory] duration` and
+/// `fly --duration`. Finite, from 0 to [`MAX_DURATION`] s; 0 means the trajectory's own
+/// length (periodic trajectories then fly until stopped).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlightDuration(Option<f64>);
+
+/// Why a flight length was refused.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("duration {value} is {reason}; allowed {DURATION_ALLOWED}")]
+pub struct DurationError {
+    /// The refused value.
+    pub value: f64,
+    /// What is wrong with it.
+    pub reason: &'static str,
+}
+
+impl FlightDuration {
+    /// Validates `seconds`.
+    pub fn new(seconds: f64) -> Result<Self, DurationError> {
+        let refuse = |reason| {
+            Err(DurationError {
+                value: seconds,
+                reason,
+            })
+        };
+        if !seconds.is_finite() {
+            refuse("not a finite number")
+        } else if seconds < 0.0 {
+            refuse("negative")
+        } else if seconds > MAX_DURATION {
+            refuse("longer than a day")
+        } else {
+            Ok(Self((seconds > 0.0).then_some(seconds)))
+        }
+    }
+
+    /// The tracking time, s; `None` = the trajectory's own length.
+    pub fn seconds(self) -> Option<f64> {
+        self.0
+    }
+}
+
+impl std::str::FromStr for FlightDuration {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let x: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+        Self::new(x).map_err(|e| e.to_string())
+    }
+}
+
 /// Why a trajectory could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
@@ -66,6 +126,9 @@ pub enum TrajectoryError {
         /// What is wrong.
         message: String,
     },
+    /// The flight length is invalid.
+    #[error(transparent)]
+    Duration(#[from] DurationError),
     /// A built-in trajectory has an invalid parameter.
     #[error("invalid trajectory parameter {name} = {value}: {reason}")]
     Parameter {
@@ -491,8 +554,7 @@ impl Trajectory {
             }
         };
         traj.validate()?;
-        let duration = (cfg.duration > 0.0).then_some(cfg.duration);
-        Ok((traj, duration))
+        Ok((traj, FlightDuration::new(cfg.duration)?.seconds()))
     }
 
     /// Parses a command-line spelling, `paper`, `hover`, `circle`, `figure8` or `csv:FILE`,
@@ -530,6 +592,55 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn flight_durations_share_one_rule_and_zero_means_the_trajectorys_own() {
+        assert_eq!(
+            FlightDuration::new(0.0).map(FlightDuration::seconds),
+            Ok(None)
+        );
+        assert_eq!(
+            FlightDuration::new(12.5).map(FlightDuration::seconds),
+            Ok(Some(12.5))
+        );
+        assert_eq!(
+            FlightDuration::new(MAX_DURATION).map(FlightDuration::seconds),
+            Ok(Some(MAX_DURATION))
+        );
+        for (bad, why) in [
+            (-5.0, "negative"),
+            (f64::NAN, "not a finite number"),
+            (f64::INFINITY, "not a finite number"),
+            (MAX_DURATION + 1.0, "longer than a day"),
+        ] {
+            let e = FlightDuration::new(bad).expect_err("refused");
+            assert_eq!(e.reason, why);
+        }
+        assert!("nan".parse::<FlightDuration>().is_err());
+        assert!("-5".parse::<FlightDuration>().is_err());
+        assert!("ten".parse::<FlightDuration>().is_err());
+        assert_eq!(
+            "0".parse::<FlightDuration>().map(FlightDuration::seconds),
+            Ok(None)
+        );
+        // The configuration applies the same rule, with the same meaning of 0.
+        let mut cfg = crate::config::TrajectoryConfig {
+            duration: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(Trajectory::from_config(&cfg).expect("ok").1, None);
+        cfg.duration = -1.0;
+        assert!(matches!(
+            Trajectory::from_config(&cfg),
+            Err(TrajectoryError::Duration(_))
+        ));
+        let text = "[trajectory]\nduration = -5\n";
+        let e = crate::config::parse(text, Path::new("d.toml")).expect_err("refused");
+        assert!(e.to_string().contains("negative"), "{e}");
+        let text = "[trajectory]\nduration = nan\n";
+        let e = crate::config::parse(text, Path::new("d.toml")).expect_err("refused");
+        assert!(e.to_string().contains("not a finite number"), "{e}");
+    }
 
     fn fd_check(traj: &Trajectory, t: f64) {
         let h = 1e-5;

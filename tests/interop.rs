@@ -122,13 +122,18 @@ fn flies_a_listening_stub_over_udpout() {
         let stub = Stub::spawn(&project_root(), &python, &args)
             .await
             .expect("stub starts");
-        let port = stub.ready.link_port.expect("the stub reports its link port");
+        let port = stub
+            .ready
+            .link_port
+            .expect("the stub reports its link port");
         let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), 0, 3.0))
             .await
             .expect("service opens");
         let mut records = 0usize;
         let report = service
-            .run(tokio::time::sleep(Duration::from_secs(60)), |_| records += 1)
+            .run(tokio::time::sleep(Duration::from_secs(60)), |_| {
+                records += 1
+            })
             .await
             .expect("service runs");
         let exit = tokio::time::timeout(Duration::from_secs(120), stub.wait())

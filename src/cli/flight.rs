@@ -19,7 +19,7 @@ use crate::pilot::{EndAction, PilotConfig};
 use crate::service::{FlightReport, Service, ServiceConfig};
 use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
-use crate::trajectory::Trajectory;
+use crate::trajectory::{FlightDuration, Trajectory};
 
 /// Options shared by `fly` and `demo`.
 #[derive(Debug, Clone, clap::Args)]
@@ -57,9 +57,10 @@ pub struct FlyArgs {
     /// Trajectory: paper, hover, circle, figure8 or csv:FILE (default: the configuration's).
     #[arg(long)]
     pub trajectory: Option<String>,
-    /// Tracking time, s (default: the trajectory's own; periodic ones fly until Ctrl-C).
+    /// Tracking time, s, 0 to 86400; 0 = the trajectory's own length (periodic ones fly
+    /// until Ctrl-C), as `[trajectory] duration` (default: the configuration's).
     #[arg(long)]
-    pub duration: Option<f64>,
+    pub duration: Option<FlightDuration>,
     /// MAVLink 2 signing key file (32 raw bytes or 64 hex characters; mode 600).
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
@@ -309,7 +310,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         pilot: PilotConfig {
             settings,
             trajectory,
-            duration: args.duration.or(cfg_duration),
+            duration: args.duration.map_or(cfg_duration, FlightDuration::seconds),
             component_id: file.link.component_id,
             system_id: file.link.system_id,
             require_signed: signing.is_some(),
