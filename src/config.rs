@@ -244,7 +244,7 @@ impl From<ConfigErrorKind> for ConfigError {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigErrorKind {
     /// The file cannot be read.
-    #[error("{}: cannot read the configuration: {source}", path.display())]
+    #[error("{}: cannot read the configuration", path.display())]
     Read {
         /// The file.
         path: PathBuf,

@@ -45,3 +45,66 @@ pub mod sitl;
 pub mod supervisor;
 pub mod trajectory;
 pub mod vehicle;
+
+/// The first of `dir` and its ancestors that exists but is not a directory: what makes
+/// `create_dir_all(dir)` fail with the unhelpful "File exists".
+pub fn file_in_the_way(dir: &std::path::Path) -> Option<std::path::PathBuf> {
+    dir.ancestors()
+        .find(|a| !a.as_os_str().is_empty() && a.exists() && !a.is_dir())
+        .map(std::path::Path::to_path_buf)
+}
+
+/// An error and its causes, each once: `what failed: why: root cause`.
+///
+/// fxtrack's own errors keep their cause in `source()` and out of their `Display`; some
+/// libraries' errors (csv, for one) do repeat their cause in `Display`, so a cause whose text
+/// the message before it already contains is left out.
+pub struct Chain<'a>(pub &'a (dyn std::error::Error + 'static));
+
+impl std::fmt::Display for Chain<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut previous = self.0.to_string();
+        f.write_str(&previous)?;
+        let mut cause = self.0.source();
+        while let Some(e) = cause {
+            let text = e.to_string();
+            if !text.is_empty() && !previous.contains(&text) {
+                write!(f, ": {text}")?;
+            }
+            previous = text;
+            cause = e.source();
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod chain_tests {
+    use super::Chain;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("outer.csv")]
+    struct Outer {
+        source: std::io::Error,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("wrapper: {source}")]
+    struct Repeats {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn each_cause_appears_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
+        assert_eq!(
+            Chain(&Outer { source: io() }).to_string(),
+            "outer.csv: gone"
+        );
+        // A library error that already prints its cause does not get it twice.
+        assert_eq!(
+            Chain(&Repeats { source: io() }).to_string(),
+            "wrapper: gone"
+        );
+    }
+}

@@ -22,10 +22,11 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    match fxtrack::cli::run(cli).map_err(anyhow::Error::from) {
+    match fxtrack::cli::run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("fxtrack: error: {e:#}");
+            // The error and each of its causes, once.
+            eprintln!("fxtrack: error: {}", fxtrack::Chain(&e));
             ExitCode::from(2)
         }
     }

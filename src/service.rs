@@ -523,6 +523,7 @@ impl Service {
                         && let Err(e) = store.record(base, index, value)
                     {
                         // The change applies; only its persistence failed. Keep flying.
+                        let e = crate::Chain(&e);
                         tracing::error!("{id} = {value} applied but not saved: {e}");
                         self.persist_errors.push(format!("{id}: {e}"));
                     }
@@ -542,7 +543,7 @@ impl Service {
         };
         for link in links {
             if let Err(e) = link.try_send(&tx.message) {
-                tracing::warn!("not sent: {e}");
+                tracing::warn!("not sent: {}", crate::Chain(&e));
             }
         }
     }

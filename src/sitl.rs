@@ -20,7 +20,7 @@ use tokio::process::{Child, ChildStdout};
 #[derive(Debug, thiserror::Error)]
 pub enum SitlError {
     /// No usable `python3`.
-    #[error("cannot run {python}: {source} (install Python 3 with pip, or set FXTRACK_PYTHON)")]
+    #[error("cannot run {python} (install Python 3 with pip, or set FXTRACK_PYTHON)")]
     NoPython {
         /// The interpreter tried.
         python: String,
@@ -47,7 +47,7 @@ pub enum SitlError {
     #[error("SITL stub: {0}")]
     Stub(String),
     /// Filesystem error.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// Path involved.
         path: String,

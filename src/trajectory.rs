@@ -109,7 +109,7 @@ impl std::str::FromStr for FlightDuration {
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// File.
         path: String,
@@ -117,12 +117,20 @@ pub enum TrajectoryError {
         source: std::io::Error,
     },
     /// The file's content is not a valid trajectory.
-    #[error("{path}:{line}: {message}")]
+    #[error("{path}{}: {message}", crate::flightlog::at_line(*line))]
     Invalid {
         /// File.
         path: String,
         /// 1-based line (0 when not tied to one line).
         line: u64,
+        /// What is wrong.
+        message: String,
+    },
+    /// A `--trajectory` spelling is not valid.
+    #[error("--trajectory {spec:?}: {message}")]
+    Spec {
+        /// As given.
+        spec: String,
         /// What is wrong.
         message: String,
     },
@@ -405,7 +413,10 @@ impl CsvTrajectory {
             }
         }
         if t.len() < 2 {
-            return Err(invalid(0, "need at least two samples".into()));
+            return Err(invalid(
+                0,
+                format!("need at least two samples, found {}", t.len()),
+            ));
         }
         let mode = match (v_cols.is_some(), a_cols.is_some()) {
             (false, _) => CsvInterpolation::PositionSpline,
@@ -566,6 +577,12 @@ impl Trajectory {
         use crate::config::TrajectoryKind as K;
         let mut cfg = base.clone();
         if let Some(file) = spec.strip_prefix("csv:") {
+            if file.trim().is_empty() {
+                return Err(TrajectoryError::Spec {
+                    spec: spec.to_owned(),
+                    message: "no file name: use csv:FILE".into(),
+                });
+            }
             cfg.kind = K::Csv;
             cfg.file = Some(file.into());
         } else {
@@ -575,12 +592,11 @@ impl Trajectory {
                 "circle" => K::Circle,
                 "figure8" => K::Figure8,
                 other => {
-                    return Err(TrajectoryError::Invalid {
-                        path: "--trajectory".into(),
-                        line: 0,
-                        message: format!(
-                            "unknown trajectory {other:?}: use paper, hover, circle, figure8 or csv:FILE"
-                        ),
+                    return Err(TrajectoryError::Spec {
+                        spec: other.to_owned(),
+                        message:
+                            "unknown trajectory: use paper, hover, circle, figure8 or csv:FILE"
+                                .into(),
                     });
                 }
             };

@@ -107,8 +107,7 @@ fn settings(
         ));
     }
     let base = file.settings;
-    let loaded =
-        ParamStore::load(&file.params_file, &base).map_err(|e| CliError::Usage(e.to_string()))?;
+    let loaded = ParamStore::load(&file.params_file, &base).map_err(CliError::other)?;
     let warning = loaded.warning.map(|w| w.to_string());
     let mut settings = loaded.settings;
     apply_overrides(&mut settings, &common.set)?;
@@ -117,9 +116,7 @@ fn settings(
             .ok_or_else(|| CliError::Usage(format!("unknown scheme {name:?}")))?;
         settings.controller = settings.controller.with_scheme(scheme);
     }
-    settings
-        .validate()
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+    settings.validate().map_err(CliError::other)?;
     Ok((file, base, settings, warning))
 }
 
@@ -239,7 +236,7 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
 
 fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<(), CliError> {
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        CliError::create_dir(dir)?;
     }
     sidecar.write_next_to(path)?;
     let mut w = LogWriter::create(path)?;
@@ -283,23 +280,20 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         None => Trajectory::from_config(&file.trajectory)?,
     };
     let vehicle = args.connection.clone().unwrap_or(file.link.vehicle.clone());
-    let vehicle =
-        parse_endpoint(&vehicle, args.baud).map_err(|e| CliError::Usage(e.to_string()))?;
+    let vehicle = parse_endpoint(&vehicle, args.baud).map_err(CliError::other)?;
     let gcs = match args.gcs.clone().or(file.link.gcs.clone()) {
-        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(|e| CliError::Usage(e.to_string()))?),
+        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(CliError::other)?),
         None => None,
     };
     let key = args.signing_key.clone().or(file.link.signing_key.clone());
     let signing = match &key {
-        Some(path) => Some(
-            SigningConfig::from_key_file(path, 0).map_err(|e| CliError::Usage(e.to_string()))?,
-        ),
+        Some(path) => Some(SigningConfig::from_key_file(path, 0).map_err(CliError::other)?),
         None => None,
     };
     let log_dir = args.common.log_dir.clone().unwrap_or(file.log.dir.clone());
     let log_path = log_dir.join(format!("flight-{}.csv", unix_stamp()));
     let store = ParamStore::load(&file.params_file, &base)
-        .map_err(|e| CliError::Usage(e.to_string()))?
+        .map_err(CliError::other)?
         .store;
     let cfg = ServiceConfig {
         vehicle,
@@ -322,16 +316,14 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     // memory (at 50 Hz they would grow it by about 130 MB an hour), and a flight that ends
     // badly still leaves its log behind.
     if let Some(dir) = log_path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        CliError::create_dir(dir)?;
     }
     let mut writer = LogWriter::create(&log_path)?;
     let mut metrics = TrackingMetrics::new(&settings, None);
     let mut write_error = None;
     let rt = runtime()?;
     let report = rt.block_on(async {
-        let service = Service::open(cfg)
-            .await
-            .map_err(|e| CliError::Usage(e.to_string()))?;
+        let service = Service::open(cfg).await.map_err(CliError::other)?;
         tracing::info!(
             "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
             service.vehicle_addr()
@@ -346,12 +338,12 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
                 if write_error.is_none()
                     && let Err(e) = writer.write(&r)
                 {
-                    tracing::error!("flight log: {e}");
+                    tracing::error!("flight log: {}", crate::Chain(&e));
                     write_error = Some(e);
                 }
             })
             .await
-            .map_err(|e| CliError::Usage(e.to_string()))
+            .map_err(CliError::other)
     })?;
     let mut sidecar = Sidecar::new(
         Source::Fly,
@@ -393,12 +385,11 @@ async fn demo_flight(
     python: &Path,
 ) -> Result<DemoFlight, CliError> {
     let dir = args.out.join(label);
-    std::fs::create_dir_all(&dir).map_err(|e| CliError::io(&dir, e))?;
+    CliError::create_dir(&dir)?;
     // The stub runs in sitl/: hand it absolute paths.
     let dir = std::path::absolute(&dir).map_err(|e| CliError::io(&dir, e))?;
     let cfg = ServiceConfig {
-        vehicle: parse_endpoint("udpin:127.0.0.1:0", None)
-            .map_err(|e| CliError::Usage(e.to_string()))?,
+        vehicle: parse_endpoint("udpin:127.0.0.1:0", None).map_err(CliError::other)?,
         gcs: None,
         component_id: 191,
         signing: None,
@@ -414,9 +405,7 @@ async fn demo_flight(
         linger: Duration::from_secs(2),
         params_store: None,
     };
-    let service = Service::open(cfg)
-        .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let service = Service::open(cfg).await.map_err(CliError::other)?;
     let port = service
         .vehicle_addr()
         .map(|a| a.port())
@@ -458,18 +447,15 @@ async fn demo_flight(
     }
     let stub = Stub::spawn(&project_root(), python, &stub_args)
         .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+        .map_err(CliError::other)?;
     let mut records = Vec::new();
     let report = service
         .run(tokio::time::sleep(Duration::from_secs(120)), |r| {
             records.push(r)
         })
         .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
-    let exit = stub
-        .wait()
-        .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+        .map_err(CliError::other)?;
+    let exit = stub.wait().await.map_err(CliError::other)?;
     if exit.code != Some(0) {
         return Err(CliError::Usage(format!(
             "the SITL stub exited with {:?}",
@@ -496,7 +482,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
     }
-    let python = ensure_python(&project_root()).map_err(|e| CliError::Usage(e.to_string()))?;
+    let python = ensure_python(&project_root()).map_err(CliError::other)?;
     let rt = runtime()?;
     println!(
         "fxtrack demo: PX4-flavour SITL stub ({}), lockstep, paper disturbance, paper trajectory for 20 s",

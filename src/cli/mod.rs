@@ -96,19 +96,43 @@ pub enum CliError {
     #[error(transparent)]
     Controller(#[from] crate::control::ControllerError),
     /// Writing an output failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// File.
         path: String,
         /// Cause.
         source: std::io::Error,
     },
+    /// An output or log directory exists as something else.
+    #[error("{path} exists and is not a directory")]
+    NotADirectory {
+        /// The path.
+        path: String,
+    },
+    /// The service, the stub, an endpoint, a key or the parameter file failed (the error
+    /// keeps its causes for the chain the binary prints).
+    #[error(transparent)]
+    Failed(Box<dyn std::error::Error + Send + Sync + 'static>),
     /// An argument combination is invalid.
     #[error("{0}")]
     Usage(String),
 }
 
 impl CliError {
+    pub(crate) fn other(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        CliError::Failed(Box::new(e))
+    }
+
+    /// Creates `dir` and its parents, naming the file in the way if that is what fails.
+    pub(crate) fn create_dir(dir: &std::path::Path) -> Result<(), Self> {
+        std::fs::create_dir_all(dir).map_err(|e| match crate::file_in_the_way(dir) {
+            Some(file) => CliError::NotADirectory {
+                path: file.display().to_string(),
+            },
+            None => CliError::io(dir, e),
+        })
+    }
+
     pub(crate) fn io(path: impl AsRef<std::path::Path>, source: std::io::Error) -> Self {
         CliError::Io {
             path: path.as_ref().display().to_string(),
@@ -132,6 +156,12 @@ fn report(args: &ReportArgs) -> Result<ExitCode, CliError> {
     let mut logs = Vec::new();
     for path in &args.logs {
         let (sidecar, mut records) = crate::flightlog::read_log(path)?;
+        if records.is_empty() {
+            return Err(CliError::Usage(format!(
+                "{}: no records to report on (only a header)",
+                path.display()
+            )));
+        }
         if let Some(truth) = &args.truth {
             let rows = crate::flightlog::read_truth(truth)?;
             crate::flightlog::merge_truth(&mut records, &rows);

@@ -185,7 +185,7 @@ fn run_scheme(
         targets.push(csv_path_for(csv, scheme, args.compare));
     }
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        CliError::create_dir(dir)?;
         targets.push(dir.join(format!("sim-{}.csv", scheme.name())));
     }
     let mut writers = Vec::new();

@@ -2,11 +2,34 @@
 
 use std::path::PathBuf;
 
+/// `:LINE` for a location, nothing for line 0 (not tied to one line).
+pub fn at_line(line: u64) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(":{line}")
+    }
+}
+
+/// What a CSV error says, once.
+fn csv_reason(e: &csv::Error) -> String {
+    match e.kind() {
+        csv::ErrorKind::Io(io) => io.to_string(),
+        csv::ErrorKind::Utf8 { err, .. } => {
+            format!("invalid UTF-8 in field {}", err.field() + 1)
+        }
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => format!("{len} fields, expected {expected_len}"),
+        _ => e.to_string(),
+    }
+}
+
 /// A flight-log error. Parse errors name the file, the 1-based line and the column.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     /// The file could not be opened, created or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -14,14 +37,15 @@ pub enum LogError {
         source: std::io::Error,
     },
     /// The CSV layer failed (structure, such as a row with the wrong number of fields, or IO).
-    #[error("{}:{line}: {source}", path.display())]
+    #[error("{}{}: {}", path.display(), at_line(*line), csv_reason(cause))]
     Csv {
         /// The file.
         path: PathBuf,
         /// Line of the offending record (0 when unknown).
         line: u64,
-        /// The cause.
-        source: csv::Error,
+        /// The cause, stated in the message (the csv crate's own text repeats its cause and
+        /// its position, which the message already gives).
+        cause: csv::Error,
     },
     /// The file has no header row.
     #[error("{}: empty file (no header row)", path.display())]
@@ -66,7 +90,7 @@ pub enum LogError {
         reason: &'static str,
     },
     /// The JSON sidecar does not parse (the cause names its line and column).
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Sidecar {
         /// The sidecar file.
         path: PathBuf,

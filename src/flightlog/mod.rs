@@ -20,7 +20,7 @@ pub mod sidecar;
 pub mod truth;
 pub mod writer;
 
-pub use error::LogError;
+pub use error::{LogError, at_line};
 pub use reader::{read_log, read_records};
 pub use record::LogRecord;
 pub use sidecar::{Frame, Sidecar, Source, sidecar_path};

@@ -92,12 +92,12 @@ pub(crate) fn open_csv<R: io::Read>(
     Ok(csv)
 }
 
-pub(crate) fn csv_error(path: &Path, source: csv::Error) -> LogError {
-    let line = source.position().map_or(0, |p| p.line());
+pub(crate) fn csv_error(path: &Path, cause: csv::Error) -> LogError {
+    let line = cause.position().map_or(0, |p| p.line());
     LogError::Csv {
         path: path.to_path_buf(),
         line,
-        source,
+        cause,
     }
 }
 
@@ -573,6 +573,7 @@ mod tests {
         }
         let err = w.finish().expect_err("disk full");
         assert!(matches!(err, LogError::Io { .. }), "{err:?}");
-        assert!(err.to_string().contains("disk full"), "{err}");
+        let msg = crate::Chain(&err).to_string();
+        assert_eq!(msg.matches("disk full").count(), 1, "{msg}");
     }
 }

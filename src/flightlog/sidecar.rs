@@ -212,7 +212,7 @@ mod tests {
     fn malformed_sidecar_names_the_file_and_line() {
         let err = Sidecar::from_reader(&b"{\n\"source\": 3\n}"[..], Path::new("run.json"))
             .expect_err("not a sidecar");
-        let msg = err.to_string();
+        let msg = crate::Chain(&err).to_string();
         assert!(msg.starts_with("run.json: "), "{msg}");
         assert!(msg.contains("line 2"), "{msg}");
     }

@@ -89,10 +89,10 @@ impl<W: io::Write> LogWriter<W> {
 
     fn check(&mut self, result: csv::Result<()>) -> Result<(), LogError> {
         self.lines += 1;
-        result.map_err(|source| LogError::Csv {
+        result.map_err(|cause| LogError::Csv {
             path: self.path.clone(),
             line: self.lines,
-            source,
+            cause,
         })
     }
 

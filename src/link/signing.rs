@@ -95,7 +95,7 @@ pub fn timestamp_now() -> u64 {
 #[derive(Debug, thiserror::Error)]
 pub enum SigningError {
     /// The key file could not be opened or read.
-    #[error("cannot read signing key {}: {source}", path.display())]
+    #[error("cannot read signing key {}", path.display())]
     ReadKey {
         /// The key file.
         path: PathBuf,
@@ -137,7 +137,7 @@ pub enum SigningError {
         not_hex: bool,
     },
     /// The timestamp file could not be read or written.
-    #[error("signing timestamp file {}: {source}", path.display())]
+    #[error("signing timestamp file {}", path.display())]
     TimestampIo {
         /// The timestamp file.
         path: PathBuf,

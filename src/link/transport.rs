@@ -105,7 +105,7 @@ pub enum SendOutcome {
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
     /// A remote host name did not resolve.
-    #[error("cannot resolve {remote}: {source}")]
+    #[error("cannot resolve {remote}")]
     Resolve {
         /// The host and port.
         remote: Remote,
@@ -113,7 +113,7 @@ pub enum LinkError {
         source: io::Error,
     },
     /// Binding, connecting or opening failed.
-    #[error("cannot open {endpoint}: {source}")]
+    #[error("cannot open {endpoint}")]
     Open {
         /// The endpoint, canonically spelled.
         endpoint: String,
@@ -121,7 +121,7 @@ pub enum LinkError {
         source: io::Error,
     },
     /// A socket, stream or port failed.
-    #[error("link IO error: {0}")]
+    #[error("link IO error")]
     Io(#[from] io::Error),
     /// The TCP server closed the connection (`tcpout`).
     #[error("the peer closed the connection")]

@@ -104,7 +104,7 @@ pub enum ParamsError {
         error: SettingsError,
     },
     /// Writing the output failed.
-    #[error("cannot write the output: {0}")]
+    #[error("cannot write the output")]
     Output(#[from] io::Error),
 }
 

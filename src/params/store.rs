@@ -62,7 +62,7 @@ pub struct ParamStore {
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     /// Reading failed (other than the file not existing).
-    #[error("{}: cannot read the parameter file: {source}", path.display())]
+    #[error("{}: cannot read the parameter file", path.display())]
     Read {
         /// The file.
         path: PathBuf,
@@ -70,7 +70,7 @@ pub enum StoreError {
         source: io::Error,
     },
     /// Writing failed; the previous file is intact.
-    #[error("{}: cannot save the parameter file (the previous one is intact): {source}", path.display())]
+    #[error("{}: cannot save the parameter file (the previous one is intact)", path.display())]
     Write {
         /// The file.
         path: PathBuf,

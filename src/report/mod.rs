@@ -112,8 +112,14 @@ pub enum ReportError {
     /// The embedded font was rejected by the text renderer.
     #[error("the embedded font could not be registered with the plotting library")]
     Font,
+    /// The output directory (or one of its parents) exists as a file.
+    #[error("{} exists and is not a directory", path.display())]
+    NotADirectory {
+        /// The file in the way.
+        path: PathBuf,
+    },
     /// A file or directory could not be written or read.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file or directory.
         path: PathBuf,
@@ -150,9 +156,12 @@ pub fn render_report(
     if !font::register() {
         return Err(ReportError::Font);
     }
-    fs::create_dir_all(out_dir).map_err(|source| ReportError::Io {
-        path: out_dir.to_path_buf(),
-        source,
+    fs::create_dir_all(out_dir).map_err(|source| match crate::file_in_the_way(out_dir) {
+        Some(path) => ReportError::NotADirectory { path },
+        None => ReportError::Io {
+            path: out_dir.to_path_buf(),
+            source,
+        },
     })?;
 
     let mut summary = ReportSummary {

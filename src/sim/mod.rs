@@ -36,7 +36,7 @@ pub enum SimError {
     #[error(transparent)]
     Controller(#[from] ControllerError),
     /// A control step failed.
-    #[error("at t = {t:.4} s: {source}")]
+    #[error("at t = {t:.4} s")]
     Step {
         /// Simulated time of the failure.
         t: f64,
