@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::flightlog::SenderRow;
 use crate::flightlog::record::LogRecord;
 use crate::link::messages::{LinkId, Outbound, Transmit};
 use crate::link::signing::SigningConfig;
@@ -216,7 +217,7 @@ impl LatencyHistogram {
 }
 
 /// The counters of a link worth reporting.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct LinkSummary {
     /// Datagrams (or reads) received.
     pub datagrams: u64,
@@ -244,16 +245,22 @@ pub struct LinkSummary {
     pub unsigned_dropped: u64,
     /// Frames from an address other than the locked peer.
     pub from_unlocked_peer: u64,
-    /// Frames lost in transit (sequence gaps).
-    pub sequence_lost: u64,
+    /// Frames lost in transit from the vehicle's own stream (its autopilot's system and
+    /// component; `None` if the vehicle was never identified on this link). Other senders'
+    /// gaps are in `senders` and are not losses (see [`LinkStats::sequence_lost`]).
+    pub lost: Option<u64>,
     /// Frames sent.
     pub sent: u64,
     /// Frames dropped instead of blocking.
     pub send_dropped: u64,
+    /// Every sender heard, with its sequence gaps.
+    pub senders: Vec<SenderRow>,
 }
 
-impl From<&LinkStats> for LinkSummary {
-    fn from(s: &LinkStats) -> Self {
+impl LinkSummary {
+    /// The summary of `s`; `vehicle` is the autopilot's `(system, component)`, if known.
+    pub fn new(s: &LinkStats, vehicle: Option<(u8, u8)>) -> Self {
+        let vehicle = vehicle.map(|(sys, comp)| (u32::from(sys), comp));
         Self {
             datagrams: s.datagrams,
             frames_ok: s.frames_ok,
@@ -268,9 +275,20 @@ impl From<&LinkStats> for LinkSummary {
             replayed: s.replayed,
             unsigned_dropped: s.unsigned_dropped,
             from_unlocked_peer: s.from_unlocked_peer,
-            sequence_lost: s.sequence_lost,
+            lost: vehicle.and_then(|(sys, comp)| s.lost_from(sys, comp)),
             sent: s.sent.frames,
             send_dropped: s.sent.dropped_would_block,
+            senders: s
+                .senders
+                .iter()
+                .map(|(&(system_id, component_id), st)| SenderRow {
+                    system_id,
+                    component_id,
+                    frames: st.frames,
+                    sequence_gaps: st.lost,
+                    vehicle: vehicle == Some((system_id, component_id)),
+                })
+                .collect(),
         }
     }
 }
@@ -322,6 +340,8 @@ pub struct Service {
     pending_events: Vec<PilotEvent>,
     params_store: Option<(ParamStore, Settings)>,
     persist_errors: Vec<String>,
+    /// The autopilot's (system, component), once identified.
+    vehicle_id: Option<(u8, u8)>,
 }
 
 impl Service {
@@ -363,6 +383,7 @@ impl Service {
             pending_events: Vec::new(),
             params_store: cfg.params_store,
             persist_errors: Vec::new(),
+            vehicle_id: None,
         })
     }
 
@@ -452,8 +473,12 @@ impl Service {
             vehicle_mode: self.pilot.vehicle_mode(),
             counts: self.pilot.counts(),
             latency: latency.summary(),
-            vehicle_link: LinkSummary::from(&self.vehicle.stats()),
-            gcs_link: self.gcs.as_ref().map(|g| LinkSummary::from(&g.stats())),
+            vehicle_link: LinkSummary::new(&self.vehicle.stats(), self.vehicle_id),
+            // The vehicle's frames never arrive on fxtrack's own ground-station link.
+            gcs_link: self
+                .gcs
+                .as_ref()
+                .map(|g| LinkSummary::new(&g.stats(), None)),
             persist_errors: std::mem::take(&mut self.persist_errors),
             wall_time: start.elapsed().as_secs_f64(),
         })
@@ -476,7 +501,13 @@ impl Service {
         }
         self.pilot.handle_received(now, &inc.received, trusted);
         while let Some(ev) = self.pilot.poll_event() {
-            if let PilotEvent::LockVehicle { .. } = &ev {
+            if let PilotEvent::LockVehicle {
+                system_id,
+                component_id,
+                ..
+            } = &ev
+            {
+                self.vehicle_id = Some((*system_id, *component_id));
                 if let Some(src) = inc.source {
                     self.vehicle.lock_peer(src);
                 }
@@ -576,6 +607,47 @@ mod tests {
 
     fn s(secs: f64) -> Duration {
         Duration::from_secs_f64(secs)
+    }
+
+    #[test]
+    fn link_summary_reports_loss_only_for_the_vehicles_stream() {
+        let mut st = LinkStats::default();
+        for seq in [0u8, 1, 2, 4] {
+            st.record_sequence(1, 1, seq);
+        }
+        // A ground station the autopilot forwards selectively: big gaps, not losses.
+        for seq in [0u8, 100, 200] {
+            st.record_sequence(255, 190, seq);
+        }
+        let s = LinkSummary::new(&st, Some((1, 1)));
+        assert_eq!(s.lost, Some(1));
+        assert_eq!(s.senders.len(), 2);
+        let v = s.senders.iter().find(|r| r.vehicle).expect("vehicle row");
+        assert_eq!(
+            (v.system_id, v.component_id, v.frames, v.sequence_gaps),
+            (1, 1, 4, 1)
+        );
+        let g = s.senders.iter().find(|r| !r.vehicle).expect("gcs row");
+        assert_eq!(
+            (g.system_id, g.component_id, g.sequence_gaps),
+            (255, 190, 198)
+        );
+        // Unknown vehicle: no loss figure at all rather than the sum of every sender's gaps.
+        assert_eq!(LinkSummary::new(&st, None).lost, None);
+        // The table reaches the sidecar JSON and back.
+        let mut side = crate::flightlog::Sidecar::new(
+            crate::flightlog::Source::Fly,
+            crate::flightlog::Frame::Ned,
+            "pid",
+            serde_json::json!({}),
+        );
+        side.link_senders = s.senders.clone();
+        let json = serde_json::to_string(&side).expect("json");
+        assert!(json.contains("\"sequence_gaps\":198"), "{json}");
+        let back =
+            crate::flightlog::Sidecar::from_reader(json.as_bytes(), std::path::Path::new("s.json"))
+                .expect("reads back");
+        assert_eq!(back.link_senders, s.senders);
     }
 
     #[test]

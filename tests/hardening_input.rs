@@ -928,7 +928,7 @@ mod hostile {
         let c = o.client.clone().expect("client ran");
         println!("hostile client: {c}");
         println!("phases: {:?}", o.report.phases);
-        let link = o.report.vehicle_link;
+        let link = o.report.vehicle_link.clone();
         let counts = o.report.counts;
         println!("vehicle link: {link:?}");
         println!("pilot counts: {counts:?}");

@@ -76,7 +76,7 @@ fn twenty_percent_loss_both_ways_keeps_tracking_bounded() {
         stub["dropped_out"],
         stub["lockstep_misses"],
         o.report.counts.supervisor,
-        o.report.vehicle_link.sequence_lost
+        o.report.vehicle_link.lost.unwrap_or(0)
     );
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
     // The faults were real: about a fifth of each direction went missing.

@@ -302,7 +302,7 @@ fn signed_param_flight(
 fn check_signed_param_flight(name: &str, accept_unsigned_telemetry: bool) {
     let key = key_bytes();
     let (o, result, logs, params) = signed_param_flight(name, &key, accept_unsigned_telemetry);
-    let gcs = o.report.gcs_link.expect("gcs link");
+    let gcs = o.report.gcs_link.clone().expect("gcs link");
     println!("client: {result}");
     println!("vehicle link: {:?}", o.report.vehicle_link);
     println!("gcs link: {gcs:?}");
@@ -310,7 +310,7 @@ fn check_signed_param_flight(name: &str, accept_unsigned_telemetry: bool) {
     // The signed flight works end to end: nothing on the vehicle link was refused by
     // either side, and with unsigned frames refused every frame fxtrack used was signed.
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
-    let v = o.report.vehicle_link;
+    let v = o.report.vehicle_link.clone();
     assert_eq!((v.bad_signature, v.replayed, v.unsigned_dropped), (0, 0, 0));
     let stub = o.stub.summary.clone().expect("stub summary");
     assert_eq!(

@@ -244,7 +244,7 @@ fn protocol_session(route: GcsRoute) {
     assert_eq!(o.report.counts.untrusted_param_requests, 0);
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
     if route == GcsRoute::Direct {
-        let gcs = o.report.gcs_link.expect("gcs link");
+        let gcs = o.report.gcs_link.clone().expect("gcs link");
         assert!(
             gcs.sent > PARAMS.len() as u64,
             "answers left on the GCS link"

@@ -219,7 +219,7 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
     );
     let s = &report.counts.supervisor;
     println!(
-        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} time jumps, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost",
+        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} time jumps, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost from the vehicle",
         s.accepted,
         s.non_finite,
         s.implausible,
@@ -230,7 +230,33 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
         report.vehicle_link.frames_ok,
         report.vehicle_link.bytes_skipped,
         report.vehicle_link.bad_crc,
-        report.vehicle_link.sequence_lost
+        report
+            .vehicle_link
+            .lost
+            .map_or_else(|| "?".to_string(), |n| n.to_string())
+    );
+    print_senders(&report.vehicle_link.senders);
+}
+
+/// One line per sender heard on the vehicle link. Only the vehicle's gaps are losses: an
+/// autopilot forwards other senders' frames selectively.
+fn print_senders(senders: &[crate::flightlog::SenderRow]) {
+    if senders.is_empty() {
+        return;
+    }
+    let rows: Vec<String> = senders
+        .iter()
+        .map(|r| {
+            let who = if r.vehicle { " (vehicle)" } else { "" };
+            format!(
+                "{}:{}{who} {} frames, {} gaps",
+                r.system_id, r.component_id, r.frames, r.sequence_gaps
+            )
+        })
+        .collect();
+    println!(
+        "   senders: {} (others' gaps are frames the vehicle did not forward, not losses)",
+        rows.join("; ")
     );
 }
 
@@ -352,6 +378,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         settings_json(&settings),
     );
     sidecar.extra = json!({ "report": report });
+    sidecar.link_senders = report.vehicle_link.senders.clone();
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
     }
@@ -467,6 +494,7 @@ async fn demo_flight(
     let log = dir.join("flight.csv");
     let mut sidecar = Sidecar::new(Source::Demo, Frame::Ned, label, settings_json(&settings));
     sidecar.extra = json!({ "report": report, "stub": exit.summary });
+    sidecar.link_senders = report.vehicle_link.senders.clone();
     write_log(&log, &records, &sidecar)?;
     Ok(DemoFlight {
         report,

@@ -23,7 +23,7 @@ pub mod writer;
 pub use error::{LogError, at_line};
 pub use reader::{read_log, read_records};
 pub use record::LogRecord;
-pub use sidecar::{Frame, Sidecar, Source, sidecar_path};
+pub use sidecar::{Frame, SenderRow, Sidecar, Source, sidecar_path};
 pub use truth::{TruthRow, merge_truth, read_truth};
 pub use writer::LogWriter;
 

@@ -64,6 +64,28 @@ pub struct Sidecar {
     /// Anything else the caller wants to keep (metrics, vehicle identity, ...).
     #[serde(default)]
     pub extra: serde_json::Value,
+    /// Who was heard on the vehicle link, one row per MAVLink sender (empty for
+    /// simulations).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub link_senders: Vec<SenderRow>,
+}
+
+/// One sender heard on a link: frames received and gaps in its sequence numbers. Gaps are
+/// frames lost in transit only for the vehicle's own stream (`vehicle`); for others (ground
+/// stations whose frames the autopilot forwards selectively) they count frames not
+/// forwarded.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SenderRow {
+    /// MAVLink system id.
+    pub system_id: u32,
+    /// MAVLink component id.
+    pub component_id: u8,
+    /// Frames received.
+    pub frames: u64,
+    /// Frames missing from its sequence.
+    pub sequence_gaps: u64,
+    /// Whether this is the vehicle's autopilot.
+    pub vehicle: bool,
 }
 
 impl Sidecar {
@@ -83,6 +105,7 @@ impl Sidecar {
             start_time: rfc3339(SystemTime::now()),
             notes: Vec::new(),
             extra: serde_json::Value::Null,
+            link_senders: Vec::new(),
         }
     }
 

@@ -120,7 +120,10 @@ pub struct LinkStats {
     pub replayed: u64,
     /// Frames from a source other than the locked peer (all frames before a peer is locked).
     pub from_unlocked_peer: u64,
-    /// Sum of [`SenderStats::lost`] over all tracked senders.
+    /// Sum of [`SenderStats::lost`] over all tracked senders. Only the vehicle's own stream
+    /// measures loss in transit: an autopilot forwards other senders' frames (a ground
+    /// station's) selectively, so their gaps count frames not forwarded, not frames lost.
+    /// Reports use [`LinkStats::lost_from`] for the vehicle and show the rest per sender.
     pub sequence_lost: u64,
     /// Per-sender reception, keyed by `(system id, component id)`.
     pub senders: BTreeMap<(u32, u8), SenderStats>,
@@ -133,6 +136,11 @@ pub struct LinkStats {
 }
 
 impl LinkStats {
+    /// Frames lost from one sender's stream (`None`: nothing received from it).
+    pub fn lost_from(&self, system_id: u32, component_id: u8) -> Option<u64> {
+        self.senders.get(&(system_id, component_id)).map(|s| s.lost)
+    }
+
     /// Records an accepted frame's sequence number for its sender and accumulates losses.
     pub(crate) fn record_sequence(&mut self, system_id: u32, component_id: u8, sequence: u8) {
         let key = (system_id, component_id);
@@ -175,6 +183,22 @@ mod tests {
         s.record_sequence(1, 191, 8);
         assert_eq!(s.senders[&(1, 191)].lost, 0);
         assert_eq!(s.sequence_lost, 3);
+    }
+
+    #[test]
+    fn loss_is_read_per_sender() {
+        let mut s = LinkStats::default();
+        // The vehicle's stream loses one frame; a forwarded ground station shows big gaps.
+        for seq in [0u8, 1, 3] {
+            s.record_sequence(1, 1, seq);
+        }
+        for seq in [0u8, 40, 90] {
+            s.record_sequence(255, 190, seq);
+        }
+        assert_eq!(s.lost_from(1, 1), Some(1));
+        assert_eq!(s.lost_from(255, 190), Some(88));
+        assert_eq!(s.lost_from(2, 1), None);
+        assert_eq!(s.sequence_lost, 89);
     }
 
     #[test]

@@ -359,8 +359,29 @@ mod tests {
             r.output.w.len = 0;
             r.output.w.values.fill(0.0);
         }
-        let logs = vec![("pid".to_owned(), None, recs)];
+        let mut side = Sidecar::new(Source::Fly, Frame::Ned, "pid", serde_json::json!({}));
+        side.link_senders = vec![
+            crate::flightlog::SenderRow {
+                system_id: 1,
+                component_id: 1,
+                frames: 900,
+                sequence_gaps: 2,
+                vehicle: true,
+            },
+            crate::flightlog::SenderRow {
+                system_id: 255,
+                component_id: 190,
+                frames: 40,
+                sequence_gaps: 426,
+                vehicle: false,
+            },
+        ];
+        let logs = vec![("pid".to_owned(), Some(side), recs)];
         let summary = render_report(&logs, dir.path(), &ReportOptions::default()).expect("renders");
+        let md = fs::read_to_string(dir.path().join("summary.md")).expect("summary.md");
+        assert!(md.contains("## Link senders"), "{md}");
+        assert!(md.contains("| pid | 1 | 1 | 900 | 2 | yes |"), "{md}");
+        assert!(md.contains("| pid | 255 | 190 | 40 | 426 |  |"), "{md}");
         let skipped: Vec<&str> = summary.skipped.iter().map(|s| s.name).collect();
         assert_eq!(skipped, ["estimation_error", "observer_gains", "weights"]);
         assert_eq!(summary.figures.len(), FIGURES.len() - 3);

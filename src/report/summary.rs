@@ -227,6 +227,37 @@ pub(crate) fn markdown(
         }
     }
 
+    let senders: Vec<_> = sidecars
+        .iter()
+        .filter_map(|(label, side)| side.map(|sd| (label, &sd.link_senders)))
+        .filter(|(_, rows)| !rows.is_empty())
+        .collect();
+    if !senders.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Link senders\n\nSequence gaps are frames lost in transit only for the \
+             vehicle's own stream; the autopilot forwards other senders' frames selectively.\n"
+        );
+        let _ = writeln!(
+            s,
+            "| log | system | component | frames | sequence gaps | vehicle |\n|---|---|---|---|---|---|"
+        );
+        for (label, rows) in senders {
+            for r in rows {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {} | {} | {} |",
+                    md_cell(label),
+                    r.system_id,
+                    r.component_id,
+                    r.frames,
+                    r.sequence_gaps,
+                    if r.vehicle { "yes" } else { "" }
+                );
+            }
+        }
+    }
+
     let _ = writeln!(s, "\n## Figures\n");
     for f in &summary.figures {
         let png = file_name(&f.png);
