@@ -89,6 +89,14 @@ pub enum LogError {
         /// What is wrong with it.
         reason: &'static str,
     },
+    /// A MAVLink telemetry log holds nothing usable.
+    #[error("{}: {message}", path.display())]
+    Tlog {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
     /// The JSON sidecar does not parse (the cause names its line and column).
     #[error("{}", path.display())]
     Sidecar {

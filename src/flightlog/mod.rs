@@ -6,6 +6,7 @@
 //! - [`reader`]: [`read_log`], which parses a log (and its sidecar) back.
 //! - [`sidecar`]: [`Sidecar`], the JSON file next to the CSV (`<log>.json`) holding the
 //!   run's configuration and provenance.
+//! - [`tlog`]: MAVLink telemetry logs (`.tlog`): a non-blocking recorder and a robust reader.
 //! - [`truth`]: the SITL stub's truth CSV and [`merge_truth`], which fills the true
 //!   disturbance and position of flight records by time.
 //!
@@ -17,6 +18,7 @@ pub mod reader;
 pub mod record;
 pub mod schema;
 pub mod sidecar;
+pub mod tlog;
 pub mod truth;
 pub mod writer;
 

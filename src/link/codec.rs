@@ -226,6 +226,64 @@ fn heartbeat_from_bytes(payload: &[u8]) -> Heartbeat {
     }
 }
 
+/// A position target found in a recorded log (SET_POSITION_TARGET_LOCAL_NED or
+/// POSITION_TARGET_LOCAL_NED), whoever sent it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoggedTarget {
+    /// Sender's time, ms since boot.
+    pub time_boot_ms: u32,
+    /// Position, local NED, m, if the type mask uses it.
+    pub position: Option<Vec3>,
+    /// Acceleration, local NED, m/s^2, if the type mask uses it.
+    pub accel: Option<Vec3>,
+}
+
+/// Decodes a position target (for replaying logs; the live link never needs one).
+/// `None` for other messages, undecodable payloads and frames other than local NED.
+pub fn decode_logged_target(
+    version: MavlinkVersion,
+    message_id: u32,
+    payload: &[u8],
+) -> Option<LoggedTarget> {
+    let (time_boot_ms, frame, mask, p, a) =
+        match MavMessage::parse(version, message_id, payload).ok()? {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => (
+                d.time_boot_ms,
+                d.coordinate_frame,
+                d.type_mask,
+                vec3(d.x, d.y, d.z),
+                vec3(d.afx, d.afy, d.afz),
+            ),
+            MavMessage::POSITION_TARGET_LOCAL_NED(d) => (
+                d.time_boot_ms,
+                d.coordinate_frame,
+                d.type_mask,
+                vec3(d.x, d.y, d.z),
+                vec3(d.afx, d.afy, d.afz),
+            ),
+            _ => return None,
+        };
+    if frame != MavFrame::MAV_FRAME_LOCAL_NED {
+        return None;
+    }
+    let uses = |bits: PositionTargetTypemask| !mask.intersects(bits);
+    let position = uses(
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+    );
+    let accel = uses(
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+    ) && !mask.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET);
+    Some(LoggedTarget {
+        time_boot_ms,
+        position: position.then_some(p),
+        accel: accel.then_some(a),
+    })
+}
+
 /// Converts a parsed generated message into fxtrack's own type.
 ///
 /// * LOCAL_POSITION_NED: `time_us = time_boot_ms * 1000`, position and velocity as sent.
