@@ -387,6 +387,14 @@ impl Service {
         })
     }
 
+    /// Records every frame sent and received on every link into `sink` (a `.tlog`).
+    pub fn record_tlog(&self, sink: &crate::flightlog::tlog::TlogSink) {
+        self.vehicle.record_tlog(sink.clone());
+        if let Some(g) = &self.gcs {
+            g.record_tlog(sink.clone());
+        }
+    }
+
     /// The vehicle link's local address (for tests binding port 0).
     pub fn vehicle_addr(&self) -> Option<SocketAddr> {
         self.vehicle.local_addr()

@@ -10,6 +10,7 @@ use serde_json::json;
 use super::{CliError, apply_overrides, sim::settings_json};
 use crate::config::FileConfig;
 use crate::control::config::Scheme;
+use crate::flightlog::tlog::{TlogSink, TlogSummary, TlogWriter};
 use crate::flightlog::{Frame, LogRecord, LogWriter, Sidecar, Source, merge_truth, read_truth};
 use crate::link::parse_endpoint;
 use crate::link::signing::SigningConfig;
@@ -70,6 +71,10 @@ pub struct FlyArgs {
     /// What to do at the end: hold or land.
     #[arg(long, value_parser = ["hold", "land"])]
     pub end: Option<String>,
+    /// Also record every MAVLink frame sent and received to this `.tlog` (MAVProxy and
+    /// QGroundControl format).
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
 }
 
 /// `fxtrack demo`.
@@ -90,6 +95,10 @@ pub struct DemoArgs {
     /// Skip the PID comparison flight.
     #[arg(long)]
     pub no_compare: bool,
+    /// Record the flight's MAVLink frames to this `.tlog` (the PID comparison flight to
+    /// `FILE-pid.tlog`).
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
 }
 
 /// Loads the configuration, the persisted parameters and the overrides.
@@ -273,6 +282,33 @@ fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<()
     Ok(())
 }
 
+/// Starts recording a `.tlog` at `path` (creating its directory).
+fn start_tlog(path: &Path) -> Result<(TlogSink, TlogWriter), CliError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        CliError::create_dir(dir)?;
+    }
+    Ok(crate::flightlog::tlog::create(path)?)
+}
+
+/// Closes a `.tlog`, saying how many records it holds and, loudly, how many were dropped.
+fn finish_tlog(writer: TlogWriter) -> Result<TlogSummary, CliError> {
+    let s = writer.finish()?;
+    if s.dropped > 0 {
+        tracing::warn!(
+            "{}: {} records dropped (the writer fell behind the link)",
+            s.path.display(),
+            s.dropped
+        );
+    }
+    println!(
+        "   tlog: {} ({} records, {} dropped)",
+        s.path.display(),
+        s.written,
+        s.dropped
+    );
+    Ok(s)
+}
+
 fn unix_stamp() -> String {
     crate::flightlog::sidecar::rfc3339(std::time::SystemTime::now()).replace([':', '.'], "-")
 }
@@ -345,11 +381,15 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         CliError::create_dir(dir)?;
     }
     let mut writer = LogWriter::create(&log_path)?;
+    let tlog = args.tlog.as_deref().map(start_tlog).transpose()?;
     let mut metrics = TrackingMetrics::new(&settings, None);
     let mut write_error = None;
     let rt = runtime()?;
     let report = rt.block_on(async {
         let service = Service::open(cfg).await.map_err(CliError::other)?;
+        if let Some((sink, _)) = &tlog {
+            service.record_tlog(sink);
+        }
         tracing::info!(
             "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
             service.vehicle_addr()
@@ -377,7 +417,11 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         settings.controller.scheme().map_or("custom", |s| s.name()),
         settings_json(&settings),
     );
-    sidecar.extra = json!({ "report": report });
+    let tlog = match tlog {
+        Some((_, w)) => Some(finish_tlog(w)?),
+        None => None,
+    };
+    sidecar.extra = json!({ "report": report, "tlog": tlog });
     sidecar.link_senders = report.vehicle_link.senders.clone();
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
@@ -405,11 +449,23 @@ struct DemoFlight {
     log: PathBuf,
 }
 
+/// The `.tlog` of a demo flight: `--tlog FILE` for the first, `FILE-<label>.tlog` after.
+fn tlog_for(path: &Path, label: &str, flights_before: usize) -> PathBuf {
+    if flights_before == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    path.with_file_name(format!("{stem}-{label}.tlog"))
+}
+
 async fn demo_flight(
     args: &DemoArgs,
     settings: Settings,
     label: &str,
     python: &Path,
+    flights_before: usize,
 ) -> Result<DemoFlight, CliError> {
     let dir = args.out.join(label);
     CliError::create_dir(&dir)?;
@@ -433,6 +489,14 @@ async fn demo_flight(
         params_store: None,
     };
     let service = Service::open(cfg).await.map_err(CliError::other)?;
+    let tlog = args
+        .tlog
+        .as_deref()
+        .map(|p| start_tlog(&tlog_for(p, label, flights_before)))
+        .transpose()?;
+    if let Some((sink, _)) = &tlog {
+        service.record_tlog(sink);
+    }
     let port = service
         .vehicle_addr()
         .map(|a| a.port())
@@ -493,7 +557,11 @@ async fn demo_flight(
     merge_truth(&mut records, &rows);
     let log = dir.join("flight.csv");
     let mut sidecar = Sidecar::new(Source::Demo, Frame::Ned, label, settings_json(&settings));
-    sidecar.extra = json!({ "report": report, "stub": exit.summary });
+    let tlog = match tlog {
+        Some((_, w)) => Some(finish_tlog(w)?),
+        None => None,
+    };
+    sidecar.extra = json!({ "report": report, "stub": exit.summary, "tlog": tlog });
     sidecar.link_senders = report.vehicle_link.senders.clone();
     write_log(&log, &records, &sidecar)?;
     Ok(DemoFlight {
@@ -523,7 +591,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         .scheme()
         .map_or("custom", |s| s.name())
         .to_string();
-    let main = rt.block_on(demo_flight(args, settings, &main_label, &python))?;
+    let main = rt.block_on(demo_flight(args, settings, &main_label, &python, 0))?;
     progress.set(1.0);
     let mut flights = vec![(main_label.clone(), main)];
     if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
@@ -531,7 +599,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
             controller: settings.controller.with_scheme(Scheme::Pid),
             ..settings
         };
-        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python))?;
+        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python, 1))?;
         flights.push(("pid".to_string(), pid));
         progress.set(2.0);
     }

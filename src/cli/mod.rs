@@ -3,6 +3,7 @@
 
 mod flight;
 mod overrides;
+mod replay;
 mod sim;
 
 use std::path::PathBuf;
@@ -34,8 +35,11 @@ pub enum Command {
     Demo(flight::DemoArgs),
     /// Offline closed-loop simulation of the paper's scenario (plant eq. 47-49, RK4).
     Sim(sim::SimArgs),
-    /// Plot a flight or simulation log (PNG, SVG, summary.md, index.html).
+    /// Plot a flight or simulation log, or a MAVLink .tlog (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
+    /// Run a recorded .tlog's LOCAL_POSITION_NED stream through fxtrack's controller open
+    /// loop; write a CSV and plots of the disturbance estimate and of what it would command.
+    Replay(replay::ReplayArgs),
     /// Read and change the persisted parameters offline.
     Params(ParamsArgs),
 }
@@ -43,7 +47,7 @@ pub enum Command {
 /// `fxtrack report`.
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
-    /// One or more CSV logs; several are overlaid in every figure.
+    /// One or more CSV logs or `.tlog`s; several are overlaid in every figure.
     #[arg(required = true)]
     pub logs: Vec<PathBuf>,
     /// Output directory.
@@ -148,6 +152,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Report(args) => report(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::Params(args) => params(&args),
     }
 }
@@ -155,7 +160,11 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
 fn report(args: &ReportArgs) -> Result<ExitCode, CliError> {
     let mut logs = Vec::new();
     for path in &args.logs {
-        let (sidecar, mut records) = crate::flightlog::read_log(path)?;
+        let (sidecar, mut records) = if crate::flightlog::tlog::is_tlog(path) {
+            (None, replay::report_records(path)?)
+        } else {
+            crate::flightlog::read_log(path)?
+        };
         if records.is_empty() {
             return Err(CliError::Usage(format!(
                 "{}: no records to report on (only a header)",

@@ -15,7 +15,12 @@ pub(crate) struct InboundDecoder {
     link: LinkId,
     verifier: Option<Verifier>,
     accept_unsigned: bool,
+    /// Where every CRC-valid frame is recorded, once a recording is attached.
+    tap: Option<Tap>,
 }
+
+/// A `.tlog` recorder that can be attached to a link after it opened.
+pub(crate) type Tap = std::sync::Arc<std::sync::OnceLock<crate::flightlog::tlog::TlogSink>>;
 
 impl InboundDecoder {
     pub(crate) fn new(link: LinkId, verifier: Option<Verifier>, accept_unsigned: bool) -> Self {
@@ -23,7 +28,14 @@ impl InboundDecoder {
             link,
             verifier,
             accept_unsigned,
+            tap: None,
         }
+    }
+
+    /// Records every CRC-valid frame into `tap` once a sink is set there.
+    pub(crate) fn with_tap(mut self, tap: Tap) -> Self {
+        self.tap = Some(tap);
+        self
     }
 
     /// Decodes every frame of one UDP datagram; a truncated frame at its end is dropped.
@@ -65,6 +77,9 @@ impl InboundDecoder {
         deliver: &mut impl FnMut(Received),
     ) {
         stats.frames_ok += 1;
+        if let Some(sink) = self.tap.as_ref().and_then(|t| t.get()) {
+            sink.record(f.bytes());
+        }
         let v1 = f.version() == MavlinkVersion::V1;
         if v1 {
             stats.v1_frames += 1;

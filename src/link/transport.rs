@@ -154,6 +154,8 @@ pub struct Link {
     send_sequence: Mutex<u8>,
     stats: Mutex<LinkStats>,
     transport: Transport,
+    /// The `.tlog` recording of every frame sent and received, once attached.
+    tap: crate::link::inbound::Tap,
 }
 
 impl std::fmt::Debug for Link {
@@ -189,7 +191,9 @@ impl Link {
             .signing
             .as_ref()
             .map(|s| Verifier::new(Arc::clone(&s.key)));
-        let decoder = InboundDecoder::new(cfg.link, verifier, cfg.accept_unsigned);
+        let tap: crate::link::inbound::Tap = Arc::default();
+        let decoder =
+            InboundDecoder::new(cfg.link, verifier, cfg.accept_unsigned).with_tap(Arc::clone(&tap));
         let open_err = |source| LinkError::Open {
             endpoint: endpoint.to_string(),
             source,
@@ -246,6 +250,7 @@ impl Link {
             send_sequence: Mutex::new(0),
             stats: Mutex::new(LinkStats::default()),
             transport,
+            tap,
         })
     }
 
@@ -296,6 +301,9 @@ impl Link {
             *sequence = sequence.wrapping_add(1);
         }
         drop(sequence);
+        if let (SendOutcome::Sent { .. }, Some(sink)) = (outcome, self.tap.get()) {
+            sink.record(frame.as_bytes());
+        }
         let mut stats = lock(&self.stats);
         match outcome {
             SendOutcome::Sent { bytes } => {
@@ -309,6 +317,12 @@ impl Link {
             SendOutcome::NoPeer => stats.sent.no_peer += 1,
         }
         Ok(outcome)
+    }
+
+    /// Records every frame this link sends and receives from now on into `sink` (a `.tlog`).
+    /// A link has at most one recording; later calls are ignored and return `false`.
+    pub fn record_tlog(&self, sink: crate::flightlog::tlog::TlogSink) -> bool {
+        self.tap.set(sink).is_ok()
     }
 
     /// Locks the UDP peer: from now on sends go only to `addr`, and frames from elsewhere
