@@ -129,6 +129,10 @@ fn flies_a_listening_stub_over_udpout() {
         let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), 0, 3.0))
             .await
             .expect("service opens");
+        // Record the flight as `fly --tlog` does.
+        let tlog_path = dir.join("flight.tlog");
+        let (sink, tlog_writer) = fxtrack::flightlog::tlog::create(&tlog_path).expect("tlog");
+        service.record_tlog(&sink);
         let mut records = 0usize;
         let report = service
             .run(tokio::time::sleep(Duration::from_secs(60)), |_| {
@@ -148,5 +152,18 @@ fn flies_a_listening_stub_over_udpout() {
         );
         assert!(records > 50, "only {records} records");
         assert!(report.vehicle_link.sent > 0);
+        // The vehicle's own stream lost nothing on loopback, and is the one flagged.
+        assert_eq!(report.vehicle_link.lost, Some(0));
+        assert!(report.vehicle_link.senders.iter().any(|r| r.vehicle));
+        // The .tlog holds both directions: the stub's estimates and fxtrack's setpoints,
+        // every record written.
+        let summary = tlog_writer.finish().expect("tlog finishes");
+        assert_eq!(summary.dropped, 0);
+        let samples = fxtrack::flightlog::tlog::read(&tlog_path).expect("tlog reads");
+        assert_eq!(samples.skipped_bytes, 0);
+        assert_eq!(samples.frames as u64, summary.written);
+        assert!(samples.estimates.len() > 50, "{} estimates", samples.estimates.len());
+        let setpoints = samples.targets.iter().filter(|t| t.component_id == 191).count();
+        assert!(setpoints > 50, "{setpoints} setpoints recorded");
     });
 }
