@@ -162,8 +162,16 @@ fn flies_a_listening_stub_over_udpout() {
         let samples = fxtrack::flightlog::tlog::read(&tlog_path).expect("tlog reads");
         assert_eq!(samples.skipped_bytes, 0);
         assert_eq!(samples.frames as u64, summary.written);
-        assert!(samples.estimates.len() > 50, "{} estimates", samples.estimates.len());
-        let setpoints = samples.targets.iter().filter(|t| t.component_id == 191).count();
+        assert!(
+            samples.estimates.len() > 50,
+            "{} estimates",
+            samples.estimates.len()
+        );
+        let setpoints = samples
+            .targets
+            .iter()
+            .filter(|t| t.component_id == 191)
+            .count();
         assert!(setpoints > 50, "{setpoints} setpoints recorded");
     });
 }

@@ -93,13 +93,13 @@ fn pymavlink_logs_are_read_reported_and_replayed() {
 
     let (code, out, err) = fxtrack(&dir, &["replay", "pymavlink.tlog", "--out", "replay"]);
     assert_eq!(code, Some(0), "replay: {out}{err}");
+    // Each estimate after the first follows the previous pair's setpoint in the log.
     assert!(
-        out.contains("300 with a recorded acceleration setpoint")
-            || out.contains("299 with a recorded acceleration setpoint"),
+        out.contains("299 with a recorded acceleration setpoint"),
         "{out}"
     );
     let (_, rows) =
-        fxtrack::flightlog::read_log(&dir.join("replay/replay.csv")).expect("replay csv");
+        fxtrack::flightlog::read_log(dir.join("replay/replay.csv")).expect("replay csv");
     assert_eq!(rows.len(), 299, "one step per estimate after the first");
     // The climb is steady, so the observer sees a disturbance and says so (finite, nonzero).
     let dhat = rows.last().expect("rows").output.delta_hat;
