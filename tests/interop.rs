@@ -87,6 +87,48 @@ async fn udpout_heartbeats_at_once_with_configured_system_id() {
     assert_eq!(comp, 191);
 }
 
+#[tokio::test]
+async fn tcpout_heartbeats_at_once() {
+    use tokio::io::AsyncReadExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind");
+    let port = listener.local_addr().expect("addr").port();
+    let (accepted, service) = tokio::join!(
+        listener.accept(),
+        Service::open(config(&format!("tcpout:127.0.0.1:{port}"), 0, 5.0))
+    );
+    let (mut stream, _) = accepted.expect("accept");
+    let service = service.expect("service opens");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let run = tokio::spawn(async move {
+        service
+            .run(
+                async {
+                    let _ = stop_rx.await;
+                },
+                |_| {},
+            )
+            .await
+    });
+    let mut buf = vec![0u8; 256];
+    let n = tokio::time::timeout(Duration::from_secs(3), stream.read(&mut buf))
+        .await
+        .expect("fxtrack sent nothing within 3 s over tcpout")
+        .expect("read");
+    let mut rejected = Rejected::default();
+    let frames = common::frames::decode_datagram(&buf[..n], LinkId::Vehicle, &mut rejected);
+    let _ = stop_tx.send(());
+    let _ = run.await.expect("service task");
+    let first = frames.first().expect("a complete frame in the first read");
+    assert!(
+        matches!(first.message, Inbound::Heartbeat(_)),
+        "{:?}",
+        first.message
+    );
+    assert_eq!(first.header.system_id, u32::from(PROVISIONAL_SYSTEM_ID));
+}
+
 /// The stub listening (`--connection udpin:127.0.0.1:0`), fxtrack connecting to it with
 /// `udpout` and the default `system_id = 0`: the vehicle hears fxtrack first, answers, and
 /// the flight runs to its end.
