@@ -369,6 +369,37 @@ mod tests {
     }
 
     #[test]
+    fn signed_frames_are_whole_records() {
+        let key = crate::link::signing::SigningKey::from_bytes([7; 32]);
+        let id = FrameIdentity {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        };
+        let sig = crate::link::codec::Signature {
+            key: &key,
+            link_id: 0,
+            timestamp: 1,
+        };
+        let msg = Outbound::Heartbeat(CompanionHeartbeat { system_status: 4 });
+        let signed = encode_frame(&msg, id, Some(sig)).expect("encodes");
+        let plain = frame(&msg, 1);
+        let mut bytes = 5u64.to_be_bytes().to_vec();
+        bytes.extend_from_slice(signed.as_bytes());
+        bytes.extend_from_slice(&6u64.to_be_bytes());
+        bytes.extend_from_slice(&plain);
+        let p = parse(&bytes);
+        assert_eq!(p.skipped_bytes, 0);
+        assert_eq!(p.records.len(), 2);
+        assert_eq!(
+            p.records[0].len,
+            plain.len() + 13,
+            "the signature is part of the frame"
+        );
+        assert_eq!(p.records[1].time_us, 6);
+    }
+
+    #[test]
     fn garbage_and_truncation_are_skipped_and_counted() {
         let clean = log();
         // Garbage between records 2 and 3, and the last record cut short.
