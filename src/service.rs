@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::flightlog::SenderRow;
 use crate::flightlog::record::LogRecord;
 use crate::link::messages::{LinkId, Outbound, Transmit};
 use crate::link::signing::SigningConfig;
@@ -40,6 +41,12 @@ pub struct ServiceConfig {
     /// override (`None`: changes live only in memory).
     pub params_store: Option<(ParamStore, Settings)>,
 }
+
+/// The system id fxtrack's frames carry before the vehicle is identified when the
+/// configuration leaves it to the vehicle (`system_id = 0`): 1, the default of PX4's
+/// `MAV_SYS_ID`, ArduPilot's `SYSID_THISMAV` and MAVROS's `system_id`, so on a vehicle with
+/// default ids the heartbeats already name the right system.
+pub const PROVISIONAL_SYSTEM_ID: u8 = 1;
 
 /// Why the service stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -210,7 +217,7 @@ impl LatencyHistogram {
 }
 
 /// The counters of a link worth reporting.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct LinkSummary {
     /// Datagrams (or reads) received.
     pub datagrams: u64,
@@ -238,16 +245,22 @@ pub struct LinkSummary {
     pub unsigned_dropped: u64,
     /// Frames from an address other than the locked peer.
     pub from_unlocked_peer: u64,
-    /// Frames lost in transit (sequence gaps).
-    pub sequence_lost: u64,
+    /// Frames lost in transit from the vehicle's own stream (its autopilot's system and
+    /// component; `None` if the vehicle was never identified on this link). Other senders'
+    /// gaps are in `senders` and are not losses (see [`LinkStats::sequence_lost`]).
+    pub lost: Option<u64>,
     /// Frames sent.
     pub sent: u64,
     /// Frames dropped instead of blocking.
     pub send_dropped: u64,
+    /// Every sender heard, with its sequence gaps.
+    pub senders: Vec<SenderRow>,
 }
 
-impl From<&LinkStats> for LinkSummary {
-    fn from(s: &LinkStats) -> Self {
+impl LinkSummary {
+    /// The summary of `s`; `vehicle` is the autopilot's `(system, component)`, if known.
+    pub fn new(s: &LinkStats, vehicle: Option<(u8, u8)>) -> Self {
+        let vehicle = vehicle.map(|(sys, comp)| (u32::from(sys), comp));
         Self {
             datagrams: s.datagrams,
             frames_ok: s.frames_ok,
@@ -262,9 +275,20 @@ impl From<&LinkStats> for LinkSummary {
             replayed: s.replayed,
             unsigned_dropped: s.unsigned_dropped,
             from_unlocked_peer: s.from_unlocked_peer,
-            sequence_lost: s.sequence_lost,
+            lost: vehicle.and_then(|(sys, comp)| s.lost_from(sys, comp)),
             sent: s.sent.frames,
             send_dropped: s.sent.dropped_would_block,
+            senders: s
+                .senders
+                .iter()
+                .map(|(&(system_id, component_id), st)| SenderRow {
+                    system_id,
+                    component_id,
+                    frames: st.frames,
+                    sequence_gaps: st.lost,
+                    vehicle: vehicle == Some((system_id, component_id)),
+                })
+                .collect(),
         }
     }
 }
@@ -316,12 +340,20 @@ pub struct Service {
     pending_events: Vec<PilotEvent>,
     params_store: Option<(ParamStore, Settings)>,
     persist_errors: Vec<String>,
+    /// The autopilot's (system, component), once identified.
+    vehicle_id: Option<(u8, u8)>,
 }
 
 impl Service {
     /// Opens the links (binding the sockets) and builds the pilot.
     pub async fn open(cfg: ServiceConfig) -> Result<Self, ServiceError> {
-        let system_id = cfg.pilot.system_id;
+        // With `system_id = 0` fxtrack adopts the vehicle's id once it has heard it; until
+        // then its heartbeats (sent at once, so a listening vehicle learns of fxtrack) carry
+        // the provisional id.
+        let system_id = match cfg.pilot.system_id {
+            0 => PROVISIONAL_SYSTEM_ID,
+            id => id,
+        };
         // One signing configuration (one timestamp store) shared by both links, each with
         // its own link id so their timestamp streams stay separate at the receiver.
         let link_cfg = |link| LinkConfig {
@@ -351,7 +383,16 @@ impl Service {
             pending_events: Vec::new(),
             params_store: cfg.params_store,
             persist_errors: Vec::new(),
+            vehicle_id: None,
         })
+    }
+
+    /// Records every frame sent and received on every link into `sink` (a `.tlog`).
+    pub fn record_tlog(&self, sink: &crate::flightlog::tlog::TlogSink) {
+        self.vehicle.record_tlog(sink.clone());
+        if let Some(g) = &self.gcs {
+            g.record_tlog(sink.clone());
+        }
     }
 
     /// The vehicle link's local address (for tests binding port 0).
@@ -440,8 +481,12 @@ impl Service {
             vehicle_mode: self.pilot.vehicle_mode(),
             counts: self.pilot.counts(),
             latency: latency.summary(),
-            vehicle_link: LinkSummary::from(&self.vehicle.stats()),
-            gcs_link: self.gcs.as_ref().map(|g| LinkSummary::from(&g.stats())),
+            vehicle_link: LinkSummary::new(&self.vehicle.stats(), self.vehicle_id),
+            // The vehicle's frames never arrive on fxtrack's own ground-station link.
+            gcs_link: self
+                .gcs
+                .as_ref()
+                .map(|g| LinkSummary::new(&g.stats(), None)),
             persist_errors: std::mem::take(&mut self.persist_errors),
             wall_time: start.elapsed().as_secs_f64(),
         })
@@ -464,13 +509,21 @@ impl Service {
         }
         self.pilot.handle_received(now, &inc.received, trusted);
         while let Some(ev) = self.pilot.poll_event() {
-            if let PilotEvent::LockVehicle { system_id, .. } = &ev {
+            if let PilotEvent::LockVehicle {
+                system_id,
+                component_id,
+                ..
+            } = &ev
+            {
+                self.vehicle_id = Some((*system_id, *component_id));
                 if let Some(src) = inc.source {
                     self.vehicle.lock_peer(src);
                 }
-                self.vehicle.set_system_id(*system_id);
+                // The pilot's id: the vehicle's with `system_id = 0`, else the configured one.
+                let own = self.pilot.system_id();
+                self.vehicle.set_system_id(own);
                 if let Some(g) = &self.gcs {
-                    g.set_system_id(*system_id);
+                    g.set_system_id(own);
                 }
             }
             self.pending_events.push(ev);
@@ -509,6 +562,7 @@ impl Service {
                         && let Err(e) = store.record(base, index, value)
                     {
                         // The change applies; only its persistence failed. Keep flying.
+                        let e = crate::Chain(&e);
                         tracing::error!("{id} = {value} applied but not saved: {e}");
                         self.persist_errors.push(format!("{id}: {e}"));
                     }
@@ -528,7 +582,7 @@ impl Service {
         };
         for link in links {
             if let Err(e) = link.try_send(&tx.message) {
-                tracing::warn!("not sent: {e}");
+                tracing::warn!("not sent: {}", crate::Chain(&e));
             }
         }
     }
@@ -561,6 +615,47 @@ mod tests {
 
     fn s(secs: f64) -> Duration {
         Duration::from_secs_f64(secs)
+    }
+
+    #[test]
+    fn link_summary_reports_loss_only_for_the_vehicles_stream() {
+        let mut st = LinkStats::default();
+        for seq in [0u8, 1, 2, 4] {
+            st.record_sequence(1, 1, seq);
+        }
+        // A ground station the autopilot forwards selectively: big gaps, not losses.
+        for seq in [0u8, 100, 200] {
+            st.record_sequence(255, 190, seq);
+        }
+        let s = LinkSummary::new(&st, Some((1, 1)));
+        assert_eq!(s.lost, Some(1));
+        assert_eq!(s.senders.len(), 2);
+        let v = s.senders.iter().find(|r| r.vehicle).expect("vehicle row");
+        assert_eq!(
+            (v.system_id, v.component_id, v.frames, v.sequence_gaps),
+            (1, 1, 4, 1)
+        );
+        let g = s.senders.iter().find(|r| !r.vehicle).expect("gcs row");
+        assert_eq!(
+            (g.system_id, g.component_id, g.sequence_gaps),
+            (255, 190, 198)
+        );
+        // Unknown vehicle: no loss figure at all rather than the sum of every sender's gaps.
+        assert_eq!(LinkSummary::new(&st, None).lost, None);
+        // The table reaches the sidecar JSON and back.
+        let mut side = crate::flightlog::Sidecar::new(
+            crate::flightlog::Source::Fly,
+            crate::flightlog::Frame::Ned,
+            "pid",
+            serde_json::json!({}),
+        );
+        side.link_senders = s.senders.clone();
+        let json = serde_json::to_string(&side).expect("json");
+        assert!(json.contains("\"sequence_gaps\":198"), "{json}");
+        let back =
+            crate::flightlog::Sidecar::from_reader(json.as_bytes(), std::path::Path::new("s.json"))
+                .expect("reads back");
+        assert_eq!(back.link_senders, s.senders);
     }
 
     #[test]

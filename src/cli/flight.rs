@@ -10,6 +10,7 @@ use serde_json::json;
 use super::{CliError, apply_overrides, sim::settings_json};
 use crate::config::FileConfig;
 use crate::control::config::Scheme;
+use crate::flightlog::tlog::{TlogSink, TlogSummary, TlogWriter};
 use crate::flightlog::{Frame, LogRecord, LogWriter, Sidecar, Source, merge_truth, read_truth};
 use crate::link::parse_endpoint;
 use crate::link::signing::SigningConfig;
@@ -19,7 +20,7 @@ use crate::pilot::{EndAction, PilotConfig};
 use crate::service::{FlightReport, Service, ServiceConfig};
 use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
-use crate::trajectory::Trajectory;
+use crate::trajectory::{FlightDuration, Trajectory};
 
 /// Options shared by `fly` and `demo`.
 #[derive(Debug, Clone, clap::Args)]
@@ -57,9 +58,10 @@ pub struct FlyArgs {
     /// Trajectory: paper, hover, circle, figure8 or csv:FILE (default: the configuration's).
     #[arg(long)]
     pub trajectory: Option<String>,
-    /// Tracking time, s (default: the trajectory's own; periodic ones fly until Ctrl-C).
+    /// Tracking time, s, 0 to 86400; 0 = the trajectory's own length (periodic ones fly
+    /// until Ctrl-C), as `[trajectory] duration` (default: the configuration's).
     #[arg(long)]
-    pub duration: Option<f64>,
+    pub duration: Option<FlightDuration>,
     /// MAVLink 2 signing key file (32 raw bytes or 64 hex characters; mode 600).
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
@@ -69,6 +71,10 @@ pub struct FlyArgs {
     /// What to do at the end: hold or land.
     #[arg(long, value_parser = ["hold", "land"])]
     pub end: Option<String>,
+    /// Also record every MAVLink frame sent and received to this `.tlog` (MAVProxy and
+    /// QGroundControl format).
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
 }
 
 /// `fxtrack demo`.
@@ -94,6 +100,10 @@ pub struct DemoArgs {
     /// `sitl/README.md` for the stub's options.
     #[arg(long = "stub-arg", value_name = "ARG", allow_hyphen_values = true)]
     pub stub_args: Vec<String>,
+    /// Record the flight's MAVLink frames to this `.tlog` (the PID comparison flight to
+    /// `FILE-pid.tlog`).
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
 }
 
 /// Loads the configuration, the persisted parameters and the overrides.
@@ -111,8 +121,7 @@ fn settings(
         ));
     }
     let base = file.settings;
-    let loaded =
-        ParamStore::load(&file.params_file, &base).map_err(|e| CliError::Usage(e.to_string()))?;
+    let loaded = ParamStore::load(&file.params_file, &base).map_err(CliError::other)?;
     let warning = loaded.warning.map(|w| w.to_string());
     let mut settings = loaded.settings;
     apply_overrides(&mut settings, &common.set)?;
@@ -121,9 +130,7 @@ fn settings(
             .ok_or_else(|| CliError::Usage(format!("unknown scheme {name:?}")))?;
         settings.controller = settings.controller.with_scheme(scheme);
     }
-    settings
-        .validate()
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+    settings.validate().map_err(CliError::other)?;
     Ok((file, base, settings, warning))
 }
 
@@ -226,7 +233,7 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
     );
     let s = &report.counts.supervisor;
     println!(
-        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} time jumps, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost",
+        "   estimates: {} accepted, {} non-finite, {} implausible, {} jumps, {} backwards, {} time jumps, {} duplicates; link: {} frames, {} bytes skipped, {} bad CRC, {} lost from the vehicle",
         s.accepted,
         s.non_finite,
         s.implausible,
@@ -237,13 +244,39 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
         report.vehicle_link.frames_ok,
         report.vehicle_link.bytes_skipped,
         report.vehicle_link.bad_crc,
-        report.vehicle_link.sequence_lost
+        report
+            .vehicle_link
+            .lost
+            .map_or_else(|| "?".to_string(), |n| n.to_string())
+    );
+    print_senders(&report.vehicle_link.senders);
+}
+
+/// One line per sender heard on the vehicle link. Only the vehicle's gaps are losses: an
+/// autopilot forwards other senders' frames selectively.
+fn print_senders(senders: &[crate::flightlog::SenderRow]) {
+    if senders.is_empty() {
+        return;
+    }
+    let rows: Vec<String> = senders
+        .iter()
+        .map(|r| {
+            let who = if r.vehicle { " (vehicle)" } else { "" };
+            format!(
+                "{}:{}{who} {} frames, {} gaps",
+                r.system_id, r.component_id, r.frames, r.sequence_gaps
+            )
+        })
+        .collect();
+    println!(
+        "   senders: {} (others' gaps are frames the vehicle did not forward, not losses)",
+        rows.join("; ")
     );
 }
 
 fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<(), CliError> {
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        CliError::create_dir(dir)?;
     }
     sidecar.write_next_to(path)?;
     let mut w = LogWriter::create(path)?;
@@ -252,6 +285,33 @@ fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<()
     }
     w.finish()?;
     Ok(())
+}
+
+/// Starts recording a `.tlog` at `path` (creating its directory).
+fn start_tlog(path: &Path) -> Result<(TlogSink, TlogWriter), CliError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        CliError::create_dir(dir)?;
+    }
+    Ok(crate::flightlog::tlog::create(path)?)
+}
+
+/// Closes a `.tlog`, saying how many records it holds and, loudly, how many were dropped.
+fn finish_tlog(writer: TlogWriter) -> Result<TlogSummary, CliError> {
+    let s = writer.finish()?;
+    if s.dropped > 0 {
+        tracing::warn!(
+            "{}: {} records dropped (the writer fell behind the link)",
+            s.path.display(),
+            s.dropped
+        );
+    }
+    println!(
+        "   tlog: {} ({} records, {} dropped)",
+        s.path.display(),
+        s.written,
+        s.dropped
+    );
+    Ok(s)
 }
 
 fn unix_stamp() -> String {
@@ -287,23 +347,20 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         None => Trajectory::from_config(&file.trajectory)?,
     };
     let vehicle = args.connection.clone().unwrap_or(file.link.vehicle.clone());
-    let vehicle =
-        parse_endpoint(&vehicle, args.baud).map_err(|e| CliError::Usage(e.to_string()))?;
+    let vehicle = parse_endpoint(&vehicle, args.baud).map_err(CliError::other)?;
     let gcs = match args.gcs.clone().or(file.link.gcs.clone()) {
-        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(|e| CliError::Usage(e.to_string()))?),
+        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(CliError::other)?),
         None => None,
     };
     let key = args.signing_key.clone().or(file.link.signing_key.clone());
     let signing = match &key {
-        Some(path) => Some(
-            SigningConfig::from_key_file(path, 0).map_err(|e| CliError::Usage(e.to_string()))?,
-        ),
+        Some(path) => Some(SigningConfig::from_key_file(path, 0).map_err(CliError::other)?),
         None => None,
     };
     let log_dir = args.common.log_dir.clone().unwrap_or(file.log.dir.clone());
     let log_path = log_dir.join(format!("flight-{}.csv", unix_stamp()));
     let store = ParamStore::load(&file.params_file, &base)
-        .map_err(|e| CliError::Usage(e.to_string()))?
+        .map_err(CliError::other)?
         .store;
     let cfg = ServiceConfig {
         vehicle,
@@ -314,7 +371,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         pilot: PilotConfig {
             settings,
             trajectory,
-            duration: args.duration.or(cfg_duration),
+            duration: args.duration.map_or(cfg_duration, FlightDuration::seconds),
             component_id: file.link.component_id,
             system_id: file.link.system_id,
             require_signed: signing.is_some(),
@@ -326,16 +383,18 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     // memory (at 50 Hz they would grow it by about 130 MB an hour), and a flight that ends
     // badly still leaves its log behind.
     if let Some(dir) = log_path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        CliError::create_dir(dir)?;
     }
     let mut writer = LogWriter::create(&log_path)?;
+    let tlog = args.tlog.as_deref().map(start_tlog).transpose()?;
     let mut metrics = TrackingMetrics::new(&settings, None);
     let mut write_error = None;
     let rt = runtime()?;
     let report = rt.block_on(async {
-        let service = Service::open(cfg)
-            .await
-            .map_err(|e| CliError::Usage(e.to_string()))?;
+        let service = Service::open(cfg).await.map_err(CliError::other)?;
+        if let Some((sink, _)) = &tlog {
+            service.record_tlog(sink);
+        }
         tracing::info!(
             "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
             service.vehicle_addr()
@@ -350,12 +409,12 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
                 if write_error.is_none()
                     && let Err(e) = writer.write(&r)
                 {
-                    tracing::error!("flight log: {e}");
+                    tracing::error!("flight log: {}", crate::Chain(&e));
                     write_error = Some(e);
                 }
             })
             .await
-            .map_err(|e| CliError::Usage(e.to_string()))
+            .map_err(CliError::other)
     })?;
     let mut sidecar = Sidecar::new(
         Source::Fly,
@@ -363,7 +422,12 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         settings.controller.scheme().map_or("custom", |s| s.name()),
         settings_json(&settings),
     );
-    sidecar.extra = json!({ "report": report });
+    let tlog = match tlog {
+        Some((_, w)) => Some(finish_tlog(w)?),
+        None => None,
+    };
+    sidecar.extra = json!({ "report": report, "tlog": tlog });
+    sidecar.link_senders = report.vehicle_link.senders.clone();
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
     }
@@ -390,19 +454,30 @@ struct DemoFlight {
     log: PathBuf,
 }
 
+/// The `.tlog` of a demo flight: `--tlog FILE` for the first, `FILE-<label>.tlog` after.
+fn tlog_for(path: &Path, label: &str, flights_before: usize) -> PathBuf {
+    if flights_before == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    path.with_file_name(format!("{stem}-{label}.tlog"))
+}
+
 async fn demo_flight(
     args: &DemoArgs,
     settings: Settings,
     label: &str,
     python: &Path,
+    flights_before: usize,
 ) -> Result<DemoFlight, CliError> {
     let dir = args.out.join(label);
-    std::fs::create_dir_all(&dir).map_err(|e| CliError::io(&dir, e))?;
+    CliError::create_dir(&dir)?;
     // The stub runs in sitl/: hand it absolute paths.
     let dir = std::path::absolute(&dir).map_err(|e| CliError::io(&dir, e))?;
     let cfg = ServiceConfig {
-        vehicle: parse_endpoint("udpin:127.0.0.1:0", None)
-            .map_err(|e| CliError::Usage(e.to_string()))?,
+        vehicle: parse_endpoint("udpin:127.0.0.1:0", None).map_err(CliError::other)?,
         gcs: None,
         component_id: 191,
         signing: None,
@@ -418,9 +493,15 @@ async fn demo_flight(
         linger: Duration::from_secs(2),
         params_store: None,
     };
-    let service = Service::open(cfg)
-        .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let service = Service::open(cfg).await.map_err(CliError::other)?;
+    let tlog = args
+        .tlog
+        .as_deref()
+        .map(|p| start_tlog(&tlog_for(p, label, flights_before)))
+        .transpose()?;
+    if let Some((sink, _)) = &tlog {
+        service.record_tlog(sink);
+    }
     let port = service
         .vehicle_addr()
         .map(|a| a.port())
@@ -463,18 +544,15 @@ async fn demo_flight(
     stub_args.extend(args.stub_args.iter().cloned());
     let stub = Stub::spawn(&project_root(), python, &stub_args)
         .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+        .map_err(CliError::other)?;
     let mut records = Vec::new();
     let report = service
         .run(tokio::time::sleep(Duration::from_secs(120)), |r| {
             records.push(r)
         })
         .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
-    let exit = stub
-        .wait()
-        .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+        .map_err(CliError::other)?;
+    let exit = stub.wait().await.map_err(CliError::other)?;
     if exit.code != Some(0) {
         return Err(CliError::Usage(format!(
             "the SITL stub exited with {:?}",
@@ -485,7 +563,12 @@ async fn demo_flight(
     merge_truth(&mut records, &rows);
     let log = dir.join("flight.csv");
     let mut sidecar = Sidecar::new(Source::Demo, Frame::Ned, label, settings_json(&settings));
-    sidecar.extra = json!({ "report": report, "stub": exit.summary });
+    let tlog = match tlog {
+        Some((_, w)) => Some(finish_tlog(w)?),
+        None => None,
+    };
+    sidecar.extra = json!({ "report": report, "stub": exit.summary, "tlog": tlog });
+    sidecar.link_senders = report.vehicle_link.senders.clone();
     write_log(&log, &records, &sidecar)?;
     Ok(DemoFlight {
         report,
@@ -501,7 +584,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
     }
-    let python = ensure_python(&project_root()).map_err(|e| CliError::Usage(e.to_string()))?;
+    let python = ensure_python(&project_root()).map_err(CliError::other)?;
     let rt = runtime()?;
     println!(
         "fxtrack demo: PX4-flavour SITL stub ({}), lockstep, paper disturbance, paper trajectory for 20 s",
@@ -514,7 +597,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         .scheme()
         .map_or("custom", |s| s.name())
         .to_string();
-    let main = rt.block_on(demo_flight(args, settings, &main_label, &python))?;
+    let main = rt.block_on(demo_flight(args, settings, &main_label, &python, 0))?;
     progress.set(1.0);
     let mut flights = vec![(main_label.clone(), main)];
     if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
@@ -522,7 +605,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
             controller: settings.controller.with_scheme(Scheme::Pid),
             ..settings
         };
-        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python))?;
+        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python, 1))?;
         flights.push(("pid".to_string(), pid));
         progress.set(2.0);
     }

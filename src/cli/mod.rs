@@ -3,6 +3,7 @@
 
 mod flight;
 mod overrides;
+mod replay;
 mod sim;
 
 use std::path::PathBuf;
@@ -34,8 +35,11 @@ pub enum Command {
     Demo(flight::DemoArgs),
     /// Offline closed-loop simulation of the paper's scenario (plant eq. 47-49, RK4).
     Sim(sim::SimArgs),
-    /// Plot a flight or simulation log (PNG, SVG, summary.md, index.html).
+    /// Plot a flight or simulation log, or a MAVLink .tlog (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
+    /// Run a recorded .tlog's LOCAL_POSITION_NED stream through fxtrack's controller open
+    /// loop; write a CSV and plots of the disturbance estimate and of what it would command.
+    Replay(replay::ReplayArgs),
     /// Read and change the persisted parameters offline.
     Params(ParamsArgs),
 }
@@ -43,7 +47,7 @@ pub enum Command {
 /// `fxtrack report`.
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
-    /// One or more CSV logs; several are overlaid in every figure.
+    /// One or more CSV logs or `.tlog`s; several are overlaid in every figure.
     #[arg(required = true)]
     pub logs: Vec<PathBuf>,
     /// Output directory.
@@ -96,19 +100,43 @@ pub enum CliError {
     #[error(transparent)]
     Controller(#[from] crate::control::ControllerError),
     /// Writing an output failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// File.
         path: String,
         /// Cause.
         source: std::io::Error,
     },
+    /// An output or log directory exists as something else.
+    #[error("{path} exists and is not a directory")]
+    NotADirectory {
+        /// The path.
+        path: String,
+    },
+    /// The service, the stub, an endpoint, a key or the parameter file failed (the error
+    /// keeps its causes for the chain the binary prints).
+    #[error(transparent)]
+    Failed(Box<dyn std::error::Error + Send + Sync + 'static>),
     /// An argument combination is invalid.
     #[error("{0}")]
     Usage(String),
 }
 
 impl CliError {
+    pub(crate) fn other(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        CliError::Failed(Box::new(e))
+    }
+
+    /// Creates `dir` and its parents, naming the file in the way if that is what fails.
+    pub(crate) fn create_dir(dir: &std::path::Path) -> Result<(), Self> {
+        std::fs::create_dir_all(dir).map_err(|e| match crate::file_in_the_way(dir) {
+            Some(file) => CliError::NotADirectory {
+                path: file.display().to_string(),
+            },
+            None => CliError::io(dir, e),
+        })
+    }
+
     pub(crate) fn io(path: impl AsRef<std::path::Path>, source: std::io::Error) -> Self {
         CliError::Io {
             path: path.as_ref().display().to_string(),
@@ -124,6 +152,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Report(args) => report(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::Params(args) => params(&args),
     }
 }
@@ -131,7 +160,17 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
 fn report(args: &ReportArgs) -> Result<ExitCode, CliError> {
     let mut logs = Vec::new();
     for path in &args.logs {
-        let (sidecar, mut records) = crate::flightlog::read_log(path)?;
+        let (sidecar, mut records) = if crate::flightlog::tlog::is_tlog(path) {
+            (None, replay::report_records(path)?)
+        } else {
+            crate::flightlog::read_log(path)?
+        };
+        if records.is_empty() {
+            return Err(CliError::Usage(format!(
+                "{}: no records to report on (only a header)",
+                path.display()
+            )));
+        }
         if let Some(truth) = &args.truth {
             let rows = crate::flightlog::read_truth(truth)?;
             crate::flightlog::merge_truth(&mut records, &rows);
