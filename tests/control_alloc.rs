@@ -1,5 +1,5 @@
 //! A control step allocates nothing: a counting global allocator sees zero allocations over
-//! thousands of steps of every scheme with both bases.
+//! thousands of steps of every scheme with every basis.
 
 // A global allocator needs `unsafe impl GlobalAlloc`; it only forwards to the system
 // allocator and counts, which is the whole point of this test.
@@ -41,7 +41,11 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn control_step_allocates_nothing() {
-    for basis in [BasisKind::Gaussian, BasisKind::Quadratic] {
+    for basis in [
+        BasisKind::Gaussian,
+        BasisKind::Quadratic,
+        BasisKind::QuadraticAxis,
+    ] {
         for scheme in Scheme::ALL {
             let mut cfg = ControllerConfig::flight().with_scheme(scheme);
             cfg.critic.basis = basis;

@@ -42,6 +42,8 @@ pub enum BasisArg {
     Gaussian,
     /// The 21 quadratic monomials.
     Quadratic,
+    /// Three quadratic monomials per axis, learned per axis.
+    QuadraticAxis,
 }
 
 /// `fxtrack sim`.
@@ -123,6 +125,7 @@ pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError>
         c.critic.basis = match b {
             BasisArg::Gaussian => BasisKind::Gaussian,
             BasisArg::Quadratic => BasisKind::Quadratic,
+            BasisArg::QuadraticAxis => BasisKind::QuadraticAxis,
         };
     }
     let mut spec = match preset {

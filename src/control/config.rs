@@ -50,6 +50,9 @@ pub enum BasisKind {
     Gaussian,
     /// The 21 quadratic monomials `e_j e_k`, `j <= k`.
     Quadratic,
+    /// Per axis `a` the three monomials `e_pa^2, e_pa e_va, e_va^2` (9 in all), learned in
+    /// three independent 3-weight blocks: the value function of the decoupled error system.
+    QuadraticAxis,
 }
 
 /// Which control law runs.

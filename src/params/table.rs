@@ -386,8 +386,12 @@ const LEARNER_VALUES: &[LearnerKind] = &[
     LearnerKind::Frl,
     LearnerKind::Adp2,
 ];
-const BASES: &[&str] = &["gaussian", "quadratic"];
-const BASIS_VALUES: &[BasisKind] = &[BasisKind::Gaussian, BasisKind::Quadratic];
+const BASES: &[&str] = &["gaussian", "quadratic", "quadratic-axis"];
+const BASIS_VALUES: &[BasisKind] = &[
+    BasisKind::Gaussian,
+    BasisKind::Quadratic,
+    BasisKind::QuadraticAxis,
+];
 const END_ACTIONS: &[&str] = &["hold", "land"];
 const END_ACTION_VALUES: &[EndAction] = &[EndAction::Hold, EndAction::Land];
 
@@ -783,7 +787,7 @@ pub static PARAMS: [ParamDef; 70] = [
         BASES,
         1.0,
         true,
-        "Critic basis: gaussian (15 terms, eq. 50) or quadratic (21 monomials)",
+        "Critic basis: gaussian (15 terms, eq. 50), quadratic (21 monomials) or quadratic-axis (3 per axis, learned per axis)",
         BASIS_VALUES,
         controller.critic.basis
     ),

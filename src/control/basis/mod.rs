@@ -1,10 +1,13 @@
-//! Critic basis functions `sigma(e)` and their gradients (spec "Bases").
+//! Critic basis functions `sigma(e)` and their gradients (spec "Bases"). The per-axis
+//! [`QuadraticAxis`] is evaluated axis by axis by its own learner, not through [`Basis`].
 
 mod gaussian;
 mod quadratic;
+pub mod quadratic_axis;
 
 pub use gaussian::Gaussian;
 pub use quadratic::Quadratic;
+pub use quadratic_axis::QuadraticAxis;
 
 use nalgebra::{SMatrix, SVector};
 

@@ -7,14 +7,16 @@
 //! weights (the paper's Table 3 order: update, then compute `v_q`).
 
 mod adp2;
+mod axis;
 mod critic;
 
 pub use adp2::{ActorCritic, ActorCriticUpdate};
+pub use axis::AxisLearner;
 pub use critic::{FilteredCritic, FilteredUpdate};
 
 use nalgebra::{SMatrix, SVector};
 
-use super::basis::{Basis, Gaussian, Quadratic};
+use super::basis::{Basis, Gaussian, Quadratic, QuadraticAxis};
 use super::config::{BasisKind, ControllerConfig, CriticGains, Feedforward, LearnerKind};
 use super::riccati;
 use super::types::{Engagement, MAX_BASIS, Vec3, Vec6, Weights};
@@ -162,6 +164,10 @@ pub enum PendingUpdate {
     QuadraticCritic(FilteredUpdate<21>),
     /// For [`AnyLearner::QuadraticActorCritic`].
     QuadraticActorCritic(ActorCriticUpdate<21>),
+    /// For [`AnyLearner::AxisCritic`].
+    AxisCritic([FilteredUpdate<3>; 3]),
+    /// For [`AnyLearner::AxisActorCritic`].
+    AxisActorCritic([ActorCriticUpdate<3>; 3]),
 }
 
 /// The learner selected by the configuration (static dispatch, no allocation).
@@ -179,6 +185,10 @@ pub enum AnyLearner {
     QuadraticCritic(Learner<Quadratic, FilteredCritic<21>, 21>),
     /// Quadratic basis, actor-critic (ADP2).
     QuadraticActorCritic(Learner<Quadratic, ActorCritic<21>, 21>),
+    /// Per-axis quadratic basis, filtered critic (VLR or FRL) per axis.
+    AxisCritic(AxisLearner<FilteredCritic<3>>),
+    /// Per-axis quadratic basis, actor-critic (ADP2) per axis.
+    AxisActorCritic(AxisLearner<ActorCritic<3>>),
 }
 
 /// Why a learner could not be built.
@@ -197,16 +207,35 @@ pub fn riccati_weights(cfg: &ControllerConfig) -> Result<SVector<f64, 21>, ricca
     Ok(Quadratic::weights_of(&p))
 }
 
+/// The warm-start weights of the per-axis quadratic basis: the axis blocks of the same `P`.
+pub fn riccati_axis_weights(
+    cfg: &ControllerConfig,
+) -> Result<[SVector<f64, 3>; 3], riccati::RiccatiError> {
+    let ff = &cfg.feedforward;
+    let a = riccati::error_dynamics(&ff.kp, &ff.kv, ff.structure == Feedforward::Pd);
+    let p = riccati::care(&a, &cfg.critic.q, &cfg.critic.r)?;
+    Ok(QuadraticAxis::weights_of(&p))
+}
+
 impl AnyLearner {
     /// A fresh learner for the configuration. `W(0) = 0`, or the Riccati solution with the
     /// quadratic basis and `warm_start` (the Gaussian basis always starts at 0).
     pub fn new(cfg: &ControllerConfig) -> Result<Self, BuildError> {
         let c = &cfg.critic;
         let gaussian = || Gaussian::new(c.gauss_width, c.gauss_span);
-        let w21 = if c.warm_start {
-            riccati_weights(cfg)?
-        } else {
-            SVector::zeros()
+        let w21 = || -> Result<SVector<f64, 21>, BuildError> {
+            Ok(if c.warm_start {
+                riccati_weights(cfg)?
+            } else {
+                SVector::zeros()
+            })
+        };
+        let w_axis = || -> Result<[SVector<f64, 3>; 3], BuildError> {
+            Ok(if c.warm_start {
+                riccati_axis_weights(cfg)?
+            } else {
+                [SVector::zeros(); 3]
+            })
         };
         Ok(match (c.learner, c.basis) {
             (LearnerKind::None, _) => AnyLearner::None,
@@ -223,14 +252,20 @@ impl AnyLearner {
             (LearnerKind::Vlr | LearnerKind::Frl, BasisKind::Quadratic) => {
                 AnyLearner::QuadraticCritic(Learner {
                     basis: Quadratic,
-                    law: FilteredCritic::new(w21),
+                    law: FilteredCritic::new(w21()?),
                 })
             }
             (LearnerKind::Adp2, BasisKind::Quadratic) => {
                 AnyLearner::QuadraticActorCritic(Learner {
                     basis: Quadratic,
-                    law: ActorCritic::new(w21),
+                    law: ActorCritic::new(w21()?),
                 })
+            }
+            (LearnerKind::Vlr | LearnerKind::Frl, BasisKind::QuadraticAxis) => {
+                AnyLearner::AxisCritic(AxisLearner::new(w_axis()?.map(FilteredCritic::new)))
+            }
+            (LearnerKind::Adp2, BasisKind::QuadraticAxis) => {
+                AnyLearner::AxisActorCritic(AxisLearner::new(w_axis()?.map(ActorCritic::new)))
             }
         })
     }
@@ -275,6 +310,14 @@ impl AnyLearner {
                 l.propose(e, dt, engagement, cfg)?,
                 PendingUpdate::QuadraticActorCritic,
             ),
+            AnyLearner::AxisCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::AxisCritic,
+            ),
+            AnyLearner::AxisActorCritic(l) => wrap(
+                l.propose(e, dt, engagement, cfg)?,
+                PendingUpdate::AxisActorCritic,
+            ),
         })
     }
 
@@ -289,6 +332,8 @@ impl AnyLearner {
             (AnyLearner::QuadraticActorCritic(l), PendingUpdate::QuadraticActorCritic(u)) => {
                 l.commit(u)
             }
+            (AnyLearner::AxisCritic(l), PendingUpdate::AxisCritic(u)) => l.commit(u),
+            (AnyLearner::AxisActorCritic(l), PendingUpdate::AxisActorCritic(u)) => l.commit(u),
             _ => {}
         }
     }
@@ -312,6 +357,11 @@ impl AnyLearner {
         match self {
             AnyLearner::GaussianCritic(l) => l.law.filter_magnitudes(),
             AnyLearner::QuadraticCritic(l) => l.law.filter_magnitudes(),
+            AnyLearner::AxisCritic(l) => (0..3)
+                .map(|a| l.law(a).filter_magnitudes())
+                .fold((0.0, 0.0), |(m, n), (ma, na)| {
+                    (f64::max(m, ma), f64::max(n, na))
+                }),
             _ => (0.0, 0.0),
         }
     }
