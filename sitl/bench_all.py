@@ -59,8 +59,8 @@ ROOT = SITL.parent
 SCHEMES = ["afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2", "afxdo-nolearn",
            "pid"]
 SECTIONS = ["criterion", "instructions", "latency", "offline", "sitl"]
-STEP_CASES = ["afxdo-adp/quadratic", "afxdo-adp/gaussian", "fido-adp/quadratic",
-              "fido-adp/gaussian", "eso-adp/quadratic", "eso-adp/gaussian",
+STEP_CASES = ["afxdo-adp/quadratic-axis", "afxdo-adp/quadratic", "afxdo-adp/gaussian",
+              "fido-adp/quadratic", "fido-adp/gaussian", "eso-adp/quadratic", "eso-adp/gaussian",
               "adpfrl/quadratic", "adpfrl/gaussian", "adp2/quadratic", "adp2/gaussian",
               "afxdo-nolearn", "pid"]
 SIM_CASES = ["paper/afxdo-adp", "paper/pid", "flight/afxdo-adp", "flight/pid"]

@@ -229,9 +229,8 @@ fn per_axis_and_21_term_critics_learn_identically_on_one_excited_axis() {
                 let s9 = l9.step(&e, 0.02, Engagement::Engaged, &c9).expect("9");
                 for a in 0..3 {
                     let b = axis_block_of_21(s21.w.as_slice(), a);
-                    for j in 0..3 {
-                        let d = (b[j] - s9.w.as_slice()[3 * a + j]).abs();
-                        worst = worst.max(d / (1.0 + b[j].abs()));
+                    for (bj, wj) in b.iter().zip(&s9.w.as_slice()[3 * a..3 * a + 3]) {
+                        worst = worst.max((bj - wj).abs() / (1.0 + bj.abs()));
                     }
                 }
                 assert!((s21.v_q - s9.v_q).amax() < 1e-9, "v_q at step {k}");

@@ -683,7 +683,7 @@ fn a_structural_change_waits_for_the_end_of_control() {
     )
     .stub(&["--blackout", &park()]);
     f.stub_gcs = true;
-    assert_eq!(f.settings.controller.critic.basis, BasisKind::Quadratic);
+    assert_eq!(f.settings.controller.critic.basis, BasisKind::QuadraticAxis);
     f.client = Some(gcs_client_hook(
         GcsRoute::Forwarded,
         client_args(&[
@@ -779,7 +779,7 @@ fn a_structural_change_is_refused_during_a_px4_takeoff_climb() {
     assert!(climb.len() > 50, "a climb was flown");
     assert_eq!(set["result"], "rejected", "{set}");
     assert!(texts(set).iter().any(|t| t.contains("structural")), "{set}");
-    assert!(o.records.iter().all(|r| r.output.w.len == 21));
+    assert!(o.records.iter().all(|r| r.output.w.len == 9));
 }
 
 #[test]

@@ -358,7 +358,7 @@ impl ControllerConfig {
     }
 
     /// Flight defaults: local NED, gravity compensated by the autopilot, `pd` feedforward,
-    /// quadratic critic warm-started at the Riccati solution, boundary layer, bounded gains
+    /// per-axis quadratic critic warm-started at the Riccati solution, boundary layer, bounded gains
     /// and output limits on.
     pub fn flight() -> Self {
         let paper = Self::paper();
@@ -381,8 +381,11 @@ impl ControllerConfig {
                 lambda_max: Some(0.01),
                 ..paper.observer
             },
+            // The per-axis quadratic critic: the decoupled error system's value function with
+            // nine weights instead of 21 (the same closed loop warm-started: `fxtrack sim
+            // --preset flight`, J 51.740 either way), at a fraction of the step cost.
             critic: CriticGains {
-                basis: BasisKind::Quadratic,
+                basis: BasisKind::QuadraticAxis,
                 y0: 5.0,
                 warm_start: true,
                 w_max: 1e3,

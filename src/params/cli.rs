@@ -310,7 +310,7 @@ mod tests {
         );
         assert_eq!(
             run_ok(set("critic.basis", "gaussian"), &file),
-            "FXT_ADP_BASIS = gaussian (was quadratic)\n"
+            "FXT_ADP_BASIS = gaussian (was quadratic-axis)\n"
         );
         assert_eq!(
             run_ok(set("FXT_ARM", "on"), &file),
@@ -442,7 +442,7 @@ mod tests {
         assert_eq!(rows.len(), PARAMS.len());
         assert!(rows.contains(&"3\t191\tFXT_OBS_K1\t12.5\t9"), "{qgc}");
         assert!(rows.contains(&"3\t191\tFXT_RETRY_N\t11\t6"), "{qgc}");
-        assert!(rows.contains(&"3\t191\tFXT_ADP_BASIS\t1\t6"), "{qgc}");
+        assert!(rows.contains(&"3\t191\tFXT_ADP_BASIS\t2\t6"), "{qgc}");
 
         let md = run_ok(
             ParamsCommand::Export {

@@ -690,7 +690,7 @@ mod tests {
         let tilt = &v[index("FXT_LIM_TILT")].1;
         assert_eq!(tilt.value, 45.0);
         let basis = &v[index("FXT_ADP_BASIS")].1;
-        assert_eq!(IntEncoding::BytewisePx4.decode(basis.value), Some(1));
+        assert_eq!(IntEncoding::BytewisePx4.decode(basis.value), Some(2));
         assert_eq!(s.poll_timeout(), None, "nothing left");
     }
 
@@ -850,7 +850,7 @@ mod tests {
         );
         assert_eq!(s.settings().controller.observer.beta, 5.0 / 11.0);
         // Structural but unchanged: fine even in control.
-        let enc = IntEncoding::BytewisePx4.encode(1);
+        let enc = IntEncoding::BytewisePx4.encode(2);
         assert!(
             s.handle_request(
                 LinkId::Gcs,

@@ -785,7 +785,7 @@ pub static PARAMS: [ParamDef; 70] = [
         "FXT_ADP_BASIS",
         "critic.basis",
         BASES,
-        1.0,
+        2.0,
         true,
         "Critic basis: gaussian (15 terms, eq. 50), quadratic (21 monomials) or quadratic-axis (3 per axis, learned per axis)",
         BASIS_VALUES,

@@ -18,10 +18,16 @@ pub const DT: f64 = 0.02;
 /// Length of the input ring the step benches cycle through.
 pub const RING: usize = 1024;
 
-/// `(label, scheme, basis)` of every control-step case: each observer (AFXDO, FIDO, ESO)
-/// with each critic basis, the other learners, AFXDO without learning, and the PID cascade
+/// `(label, scheme, basis)` of every control-step case: the flight default (AFXDO with the
+/// per-axis quadratic critic), each observer (AFXDO, FIDO, ESO) with the 21-term and the
+/// Gaussian basis, the other learners, AFXDO without learning, and the PID cascade
 /// (which has no basis; the label carries none).
-pub const STEP_CASES: [(&str, Scheme, BasisKind); 12] = [
+pub const STEP_CASES: [(&str, Scheme, BasisKind); 13] = [
+    (
+        "afxdo-adp/quadratic-axis",
+        Scheme::AfxdoAdp,
+        BasisKind::QuadraticAxis,
+    ),
     (
         "afxdo-adp/quadratic",
         Scheme::AfxdoAdp,
@@ -41,14 +47,15 @@ pub const STEP_CASES: [(&str, Scheme, BasisKind); 12] = [
 ];
 
 /// The bases of the learning-update cases, with their labels.
-pub const BASES: [(&str, BasisKind); 2] = [
+pub const BASES: [(&str, BasisKind); 3] = [
+    ("quadratic-axis", BasisKind::QuadraticAxis),
     ("quadratic", BasisKind::Quadratic),
     ("gaussian", BasisKind::Gaussian),
 ];
 
 /// `(label, preset)` of the simulation cases: `paper` is the paper's scenario with every
 /// value of the paper (Gaussian basis), `flight` the same scenario with the flight settings
-/// (local NED, quadratic basis), as `fxtrack sim --preset paper|flight`.
+/// (local NED, per-axis quadratic basis), as `fxtrack sim --preset paper|flight`.
 pub const SIM_PRESETS: [&str; 2] = ["paper", "flight"];
 
 /// The flight configuration `fxtrack fly` and `fxtrack sim` start from.

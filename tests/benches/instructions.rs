@@ -33,7 +33,7 @@ fn list() -> Vec<String> {
         .map(|(l, _, _)| format!("step/{l}"))
         .collect();
     out.extend(cases::BASES.iter().map(|(l, _)| format!("learn/{l}")));
-    out.extend(cases::BASES.iter().map(|(l, _)| format!("law/{l}")));
+    out.extend(["law/quadratic".to_string(), "law/gaussian".to_string()]);
     for preset in cases::SIM_PRESETS {
         out.extend(
             Scheme::ALL

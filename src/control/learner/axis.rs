@@ -20,6 +20,9 @@ use crate::control::basis::quadratic_axis::{AXES, AxisWeights, TERMS_PER_AXIS};
 use crate::control::config::{ControllerConfig, Feedforward};
 use crate::control::types::{Engagement, MAX_BASIS, Vec3, Vec6, Weights};
 
+/// The updates of the three axes, from [`AxisLearner::propose`].
+pub type AxisUpdates<L> = [<L as LearningLaw<TERMS_PER_AXIS>>::Update; AXES];
+
 /// Three per-axis laws over [`QuadraticAxis`].
 #[derive(Debug, Clone)]
 pub struct AxisLearner<L> {
@@ -51,7 +54,7 @@ impl<L: LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
         dt: f64,
         engagement: Engagement,
         cfg: &ControllerConfig,
-    ) -> Result<(LearnStep, Option<[L::Update; AXES]>), LearnError> {
+    ) -> Result<(LearnStep, Option<AxisUpdates<L>>), LearnError> {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
         let e2 = e.norm_squared();
@@ -91,7 +94,7 @@ impl<L: LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
     }
 
     /// Applies the per-axis updates from [`propose`](Self::propose).
-    pub fn commit(&mut self, updates: &[L::Update; AXES]) {
+    pub fn commit(&mut self, updates: &AxisUpdates<L>) {
         for (law, u) in self.laws.iter_mut().zip(updates) {
             law.commit(u);
         }
