@@ -14,11 +14,65 @@
 //! The cross-axis blocks of the 21-term critic's `M` are what this drops: they are exactly
 //! zero when only one axis is excited, and the two critics then step identically.
 
-use super::{LearnError, LearnStep, LearningLaw};
+use super::{ActorCritic, FilteredCritic, LearnError, LearnStep, LearningLaw, StepRates};
 use crate::control::basis::QuadraticAxis;
 use crate::control::basis::quadratic_axis::{AXES, AxisWeights, TERMS_PER_AXIS};
-use crate::control::config::{ControllerConfig, Feedforward};
+use crate::control::config::{ControllerConfig, CriticGains, Feedforward};
 use crate::control::types::{Engagement, MAX_BASIS, Vec3, Vec6, Weights};
+
+/// A law that the three blocks run, with the factors its step shares between blocks (the
+/// learning rate and filter decay) computed once per step instead of once per axis.
+pub trait AxisLaw: LearningLaw<TERMS_PER_AXIS> {
+    /// The shared factors of a step.
+    type Rates: Copy;
+    /// The shared factors at error norm squared `e2` over `dt`.
+    fn rates(e2: f64, dt: f64, g: &CriticGains) -> Self::Rates;
+    /// [`LearningLaw::propose`] with the shared factors.
+    fn propose_at(
+        &self,
+        phi: &AxisWeights,
+        psi: f64,
+        rates: &Self::Rates,
+        g: &CriticGains,
+    ) -> Result<Self::Update, LearnError>;
+}
+
+impl AxisLaw for FilteredCritic<TERMS_PER_AXIS> {
+    type Rates = StepRates;
+
+    fn rates(e2: f64, dt: f64, g: &CriticGains) -> StepRates {
+        StepRates::new(e2, dt, g)
+    }
+
+    fn propose_at(
+        &self,
+        phi: &AxisWeights,
+        psi: f64,
+        rates: &StepRates,
+        g: &CriticGains,
+    ) -> Result<Self::Update, LearnError> {
+        FilteredCritic::propose_at(self, phi, psi, rates, g)
+    }
+}
+
+impl AxisLaw for ActorCritic<TERMS_PER_AXIS> {
+    /// `(e2, dt)`: the actor-critic's factors are cheap.
+    type Rates = (f64, f64);
+
+    fn rates(e2: f64, dt: f64, _g: &CriticGains) -> (f64, f64) {
+        (e2, dt)
+    }
+
+    fn propose_at(
+        &self,
+        phi: &AxisWeights,
+        psi: f64,
+        &(e2, dt): &(f64, f64),
+        g: &CriticGains,
+    ) -> Result<Self::Update, LearnError> {
+        self.propose(phi, psi, e2, dt, g)
+    }
+}
 
 /// The updates of the three axes, from [`AxisLearner::propose`].
 pub type AxisUpdates<L> = [<L as LearningLaw<TERMS_PER_AXIS>>::Update; AXES];
@@ -35,7 +89,7 @@ fn axis_policy(w: &AxisWeights, e: &Vec6, a: usize, r: f64) -> f64 {
     -0.5 * QuadraticAxis::gradient(w, e, a).1 / r
 }
 
-impl<L: LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
+impl<L: AxisLaw> AxisLearner<L> {
     /// Three laws, one per axis.
     pub fn new(laws: [L; AXES]) -> Self {
         Self { laws }
@@ -57,8 +111,7 @@ impl<L: LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
     ) -> Result<(LearnStep, Option<AxisUpdates<L>>), LearnError> {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
-        let e2 = e.norm_squared();
-        let axis_update = |a: usize| {
+        let axis_update = |a: usize, rates: &L::Rates| {
             let (p, v) = (e[a], e[a + 3]);
             let v_q = axis_policy(self.laws[a].policy_weights(), e, a, c.r[a]);
             let (dp, dv) = match ff.structure {
@@ -67,10 +120,15 @@ impl<L: LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
             };
             let phi = QuadraticAxis::regressor(e, a, dp, dv);
             let psi = c.q[a] * p * p + c.q[a + 3] * v * v + c.r[a] * v_q * v_q;
-            self.laws[a].propose(&phi, psi, e2, dt, c)
+            self.laws[a].propose_at(&phi, psi, rates, c)
         };
         let updates = if engagement == Engagement::Engaged {
-            Some([axis_update(0)?, axis_update(1)?, axis_update(2)?])
+            let rates = L::rates(e.norm_squared(), dt, c);
+            Some([
+                axis_update(0, &rates)?,
+                axis_update(1, &rates)?,
+                axis_update(2, &rates)?,
+            ])
         } else {
             None
         };

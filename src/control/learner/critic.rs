@@ -50,21 +50,24 @@ pub struct FilteredUpdate<const P: usize> {
     input: f64,
 }
 
-/// Dot product with four accumulators (independent chains the CPU can overlap).
+/// Dot product with four accumulators (independent chains the CPU can overlap): lane `l`
+/// sums the products `4k + l` in order, then `(l0 + l1) + (l2 + l3)`, then the tail.
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f64; 4];
-    let chunks = n / 4;
-    for k in 0..chunks {
-        for (lane, acc) in acc.iter_mut().enumerate() {
-            *acc += a[4 * k + lane] * b[4 * k + lane];
-        }
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ta, tb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        acc[0] += x[0] * y[0];
+        acc[1] += x[1] * y[1];
+        acc[2] += x[2] * y[2];
+        acc[3] += x[3] * y[3];
     }
     let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for k in 4 * chunks..n {
-        sum += a[k] * b[k];
+    for (x, y) in ta.iter().zip(tb) {
+        sum += x * y;
     }
     sum
 }
@@ -123,6 +126,55 @@ fn solve_shifted<const P: usize>(
     Some(w)
 }
 
+/// The per-step factors of the law, the same for every block of a per-axis critic: the
+/// filters' decay `exp(-c dt)` and input weight `(1 - exp(-c dt)) / c`, and `h = dt Y`.
+#[derive(Debug, Clone, Copy)]
+pub struct StepRates {
+    decay: f64,
+    input: f64,
+    h: f64,
+}
+
+impl StepRates {
+    /// The factors at error norm squared `e2` over `dt`.
+    pub fn new(e2: f64, dt: f64, g: &CriticGains) -> Self {
+        let decay = (-g.c * dt).exp();
+        let input = (1.0 - decay) / g.c;
+        let rate = match g.learner {
+            LearnerKind::Vlr => g.y0 * (-e2 / (g.delta * g.delta)).exp(),
+            _ => g.y0,
+        };
+        Self {
+            decay,
+            input,
+            h: dt * rate,
+        }
+    }
+}
+
+impl<const P: usize> FilteredCritic<P> {
+    /// [`LearningLaw::propose`] with the step's factors computed once by the caller.
+    pub fn propose_at(
+        &self,
+        phi: &SVector<f64, P>,
+        psi: f64,
+        r: &StepRates,
+        g: &CriticGains,
+    ) -> Result<FilteredUpdate<P>, LearnError> {
+        let StepRates { decay, input, h } = *r;
+        let n = self.n * decay + phi * (psi * input);
+        let rhs = self.w - n * h;
+        let w = solve_shifted(&self.m, decay, input, phi, h, &rhs).ok_or(LearnError::Singular)?;
+        Ok(FilteredUpdate {
+            w: w.map(|w| w.clamp(-g.w_max, g.w_max)),
+            n,
+            phi: *phi,
+            decay,
+            input,
+        })
+    }
+}
+
 impl<const P: usize> LearningLaw<P> for FilteredCritic<P> {
     type Update = FilteredUpdate<P>;
 
@@ -146,34 +198,24 @@ impl<const P: usize> LearningLaw<P> for FilteredCritic<P> {
         dt: f64,
         g: &CriticGains,
     ) -> Result<Self::Update, LearnError> {
-        let decay = (-g.c * dt).exp();
-        let input = (1.0 - decay) / g.c;
-        let n = self.n * decay + phi * (psi * input);
-        let rate = match g.learner {
-            LearnerKind::Vlr => g.y0 * (-e2 / (g.delta * g.delta)).exp(),
-            _ => g.y0,
-        };
-        let h = dt * rate;
-        let rhs = self.w - n * h;
-        let w = solve_shifted(&self.m, decay, input, phi, h, &rhs).ok_or(LearnError::Singular)?;
-        Ok(FilteredUpdate {
-            w: w.map(|w| w.clamp(-g.w_max, g.w_max)),
-            n,
-            phi: *phi,
-            decay,
-            input,
-        })
+        self.propose_at(phi, psi, &StepRates::new(e2, dt, g), g)
     }
 
     fn commit(&mut self, u: &Self::Update) {
-        // M advances in place (it is the large part of the state); the outer product keeps
-        // it exactly symmetric entry by entry.
+        // M advances in place (it is the large part of the state). The upper triangle (the
+        // entries the solve reads) is computed, the lower one mirrors it, so M is exactly
+        // symmetric.
         let m = self.m.as_mut_slice();
         for j in 0..P {
             let pj = u.phi[j] * u.input;
-            for i in 0..P {
+            for i in 0..=j {
                 let k = j * P + i;
                 m[k] = u.decay * m[k] + u.phi[i] * pj;
+            }
+        }
+        for j in 0..P {
+            for i in j + 1..P {
+                m[j * P + i] = m[i * P + j];
             }
         }
         self.n = u.n;

@@ -12,7 +12,7 @@ mod critic;
 
 pub use adp2::{ActorCritic, ActorCriticUpdate};
 pub use axis::AxisLearner;
-pub use critic::{FilteredCritic, FilteredUpdate};
+pub use critic::{FilteredCritic, FilteredUpdate, StepRates};
 
 use nalgebra::{SMatrix, SVector};
 
