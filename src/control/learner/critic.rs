@@ -202,20 +202,15 @@ impl<const P: usize> LearningLaw<P> for FilteredCritic<P> {
     }
 
     fn commit(&mut self, u: &Self::Update) {
-        // M advances in place (it is the large part of the state). The upper triangle (the
-        // entries the solve reads) is computed, the lower one mirrors it, so M is exactly
-        // symmetric.
+        // M advances in place (it is the large part of the state). The solve reads only its
+        // upper triangle; the full update is kept because it vectorises (a triangle-only
+        // update with a mirrored lower half measured 1.6x the instructions at P = 15).
         let m = self.m.as_mut_slice();
         for j in 0..P {
             let pj = u.phi[j] * u.input;
-            for i in 0..=j {
+            for i in 0..P {
                 let k = j * P + i;
                 m[k] = u.decay * m[k] + u.phi[i] * pj;
-            }
-        }
-        for j in 0..P {
-            for i in j + 1..P {
-                m[j * P + i] = m[i * P + j];
             }
         }
         self.n = u.n;
