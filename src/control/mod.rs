@@ -4,9 +4,10 @@
 //! - [`controller`]: the [`Controller`] that composes the parts below, transactional on error.
 //! - [`feedforward`]: `u_f` and the known drift.
 //! - [`observer`]: AFXDO, FIDO, ESO (one file each behind [`observer::DisturbanceObserver`]).
-//! - [`basis`]: Gaussian and quadratic critic bases behind [`basis::Basis`].
+//! - [`basis`]: Gaussian and quadratic critic bases behind [`basis::Basis`], and the per-axis
+//!   quadratic basis (the flight default).
 //! - [`learner`]: the filtered critic (VLR/FRL) and the actor-critic ADP2 behind
-//!   [`learner::LearningLaw`].
+//!   [`learner::LearningLaw`], and their per-axis blocks ([`learner::AxisLearner`]).
 //! - [`pid`]: the PX4-style PID cascade baseline.
 //! - [`limits`]: output limits on the kinematic acceleration.
 //! - [`riccati`]: Lyapunov and Riccati solutions of the nominal error system.
