@@ -1,11 +1,12 @@
-//! A control step allocates nothing: a counting global allocator sees zero allocations over
-//! thousands of steps of every scheme with every basis.
+//! A control step allocates nothing: a counting global allocator sees zero allocations on the
+//! stepping thread over thousands of steps of every scheme with every basis.
 
 // A global allocator needs `unsafe impl GlobalAlloc`; it only forwards to the system
 // allocator and counts, which is the whole point of this test.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use fxtrack::control::Controller;
@@ -16,10 +17,22 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether this thread's allocations count: only the measured loop's, so that the test
+    /// harness's own threads (output capture, timers) cannot make the count flaky.
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 // SAFETY: forwards every call unchanged to `System`, which upholds the contract.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: same layout, forwarded.
         unsafe { System.alloc(layout) }
     }
@@ -30,7 +43,7 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: forwarded with the caller's guarantees.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -70,9 +83,11 @@ fn control_step_allocates_nothing() {
                 .collect();
             let before = ALLOCATIONS.load(Ordering::SeqCst);
             let mut sum = 0.0;
+            COUNTED.set(true);
             for inp in &inputs {
                 sum += c.step(inp).expect("step").u.x;
             }
+            COUNTED.set(false);
             let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
             assert!(sum.is_finite());
             assert_eq!(
