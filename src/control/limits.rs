@@ -6,10 +6,13 @@
 use super::config::Limits;
 use super::types::Vec3;
 
-/// The limiter's memory: the last applied kinematic acceleration (for the rate limit).
+/// The limiter's memory: the last applied kinematic acceleration (for the rate limit), and
+/// `tan(tilt_max)` for the tilt limit it was last computed for (a libm call per step
+/// otherwise).
 #[derive(Debug, Clone, Default)]
 pub struct Limiter {
     last: Option<Vec3>,
+    tan_tilt: Option<(f64, f64)>,
 }
 
 impl Limiter {
@@ -25,7 +28,15 @@ impl Limiter {
         let vertical = a.dot(up);
         let horizontal = a - up * vertical;
         let v = vertical.clamp(-l.a_down_max, l.a_up_max);
-        let h_max = l.a_h_max.min((gravity + v) * l.tilt_max.tan());
+        let tan_tilt = match self.tan_tilt {
+            Some((tilt, tan)) if tilt == l.tilt_max => tan,
+            _ => {
+                let tan = l.tilt_max.tan();
+                self.tan_tilt = Some((l.tilt_max, tan));
+                tan
+            }
+        };
+        let h_max = l.a_h_max.min((gravity + v) * tan_tilt);
         let h_norm = horizontal.norm();
         let h = if h_norm > h_max {
             horizontal * (h_max / h_norm)
