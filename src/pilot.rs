@@ -252,7 +252,7 @@ fn smoothstep(s: f64) -> (f64, f64, f64) {
 
 /// `origin + b(tau / T) r(tau)` with its derivatives: starts at `origin`, at rest, and
 /// joins the trajectory smoothly after `T` seconds.
-fn blended(origin: Vec3, r: Reference, tau: f64, blend: f64) -> Reference {
+pub(crate) fn blended(origin: Vec3, r: Reference, tau: f64, blend: f64) -> Reference {
     if blend <= 0.0 {
         return Reference {
             p: origin + r.p,

@@ -13,7 +13,7 @@ use crate::flightlog::{Frame, LogWriter, Sidecar, Source};
 use crate::params::{PARAMS, Preset, Settings};
 use crate::report::progress::Progress;
 use crate::sim::metrics::Metrics;
-use crate::sim::{SimSpec, simulate_config};
+use crate::sim::{SimSpec, TruthMetrics};
 use crate::trajectory::Trajectory;
 
 /// Which built-in base to start from.
@@ -90,6 +90,94 @@ pub struct SimArgs {
     /// Write every log and a plotted report (figures, summary.md, index.html) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The realism models (NOISE_SPEC.md; all off by default).
+    #[command(flatten)]
+    pub realism: RealismArgs,
+}
+
+/// The realism options of `fxtrack sim` (each also a `KEY=VALUE` of `fxtrack sweep
+/// --scenario`, same names and units).
+#[derive(Debug, Default, clap::Args)]
+pub struct RealismArgs {
+    /// Seed of every random model (each model draws from its own stream).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Estimate rate, Hz: the controller steps at this rate while the plant integrates at
+    /// --dt (default: every --dt).
+    #[arg(long, value_name = "HZ")]
+    pub rate: Option<String>,
+    /// White position-estimate noise, std per axis, m.
+    #[arg(long, value_name = "SIGMA")]
+    pub pos_noise: Option<String>,
+    /// White velocity-estimate noise, std per axis, m/s.
+    #[arg(long, value_name = "SIGMA")]
+    pub vel_noise: Option<String>,
+    /// Gauss-Markov position-estimate error: stationary std (m) and correlation time (s).
+    #[arg(long, value_name = "SIGMA,TAU")]
+    pub pos_gm: Option<String>,
+    /// Gauss-Markov velocity-estimate error: stationary std (m/s) and correlation time (s).
+    #[arg(long, value_name = "SIGMA,TAU")]
+    pub vel_gm: Option<String>,
+    /// Random-walk position drift, m per sqrt(s).
+    #[arg(long, value_name = "SIGMA")]
+    pub pos_drift: Option<String>,
+    /// Estimate delay, s: the estimate of t carries the true state of t - SECONDS.
+    #[arg(long, value_name = "SECONDS")]
+    pub est_delay: Option<String>,
+    /// First-order lag of the applied acceleration, time constant in s.
+    #[arg(long, value_name = "SECONDS")]
+    pub lag: Option<String>,
+    /// One-way link latency, ms: a setpoint acts 2 x MS after the state it answers.
+    #[arg(long, value_name = "MS")]
+    pub latency_ms: Option<String>,
+    /// Loss probability of every estimate and every setpoint (a lost estimate: the
+    /// controller skips the step and holds its command; a lost setpoint: the plant keeps
+    /// the previous one).
+    #[arg(long, value_name = "FRACTION")]
+    pub drop: Option<String>,
+    /// True mass over nominal: external forces divide by K x m, the commanded (specific
+    /// thrust) acceleration scales by 1/K, including the autopilot's hover thrust in NED.
+    #[arg(long, value_name = "K")]
+    pub mass_scale: Option<String>,
+    /// Mean wind, m/s, north-east-down.
+    #[arg(long, value_name = "N,E,D", allow_hyphen_values = true)]
+    pub wind: Option<String>,
+    /// Dryden turbulence of vertical intensity SIGMA_W, m/s.
+    #[arg(long, value_name = "SIGMA_W")]
+    pub gust: Option<String>,
+    /// Wind force per m/s of wind, N (default 0.5).
+    #[arg(long, value_name = "D")]
+    pub wind_drag: Option<String>,
+}
+
+impl RealismArgs {
+    /// The models these options enable.
+    pub fn realism(&self) -> Result<crate::sim::realism::Realism, CliError> {
+        let mut r = crate::sim::realism::Realism::default();
+        let given = [
+            ("rate", &self.rate),
+            ("pos-noise", &self.pos_noise),
+            ("vel-noise", &self.vel_noise),
+            ("pos-gm", &self.pos_gm),
+            ("vel-gm", &self.vel_gm),
+            ("pos-drift", &self.pos_drift),
+            ("est-delay", &self.est_delay),
+            ("lag", &self.lag),
+            ("latency-ms", &self.latency_ms),
+            ("drop", &self.drop),
+            ("mass-scale", &self.mass_scale),
+            ("wind", &self.wind),
+            ("gust", &self.gust),
+            ("wind-drag", &self.wind_drag),
+        ];
+        for (key, value) in given {
+            if let Some(v) = value {
+                r.set(key, v)
+                    .map_err(|e| CliError::Usage(format!("--{e}")))?;
+            }
+        }
+        Ok(r)
+    }
 }
 
 /// The settings and scenario the arguments describe.
@@ -135,6 +223,8 @@ pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError>
     }
     spec.dt = args.dt;
     spec.duration = args.duration;
+    spec.realism = args.realism.realism()?;
+    spec.seed = args.realism.seed;
     let (trajectory, _) = Trajectory::from_spec(&args.trajectory, &TrajectoryConfig::default())?;
     spec.trajectory = trajectory;
     spec.controller
@@ -150,6 +240,31 @@ pub fn settings_json(settings: &Settings) -> Value {
         .map(|d| (d.id.to_string(), json!((d.read)(settings))))
         .collect();
     Value::Object(map)
+}
+
+/// The realism settings of a run, for sidecars and JSON (`null` when every model is off).
+fn realism_json(spec: &SimSpec) -> Value {
+    let r = &spec.realism;
+    if *r == crate::sim::realism::Realism::default() {
+        return Value::Null;
+    }
+    json!({
+        "seed": spec.seed,
+        "rate": r.rate,
+        "pos_noise": r.pos_noise,
+        "vel_noise": r.vel_noise,
+        "pos_gm": r.pos_gm,
+        "vel_gm": r.vel_gm,
+        "pos_drift": r.pos_drift,
+        "est_delay": r.est_delay,
+        "lag": r.lag,
+        "latency_ms": r.latency_ms,
+        "drop": r.drop,
+        "mass_scale": r.mass_scale,
+        "wind": [r.wind.x, r.wind.y, r.wind.z],
+        "gust": r.gust,
+        "wind_drag": r.wind_drag,
+    })
 }
 
 fn csv_path_for(base: &Path, scheme: Scheme, compare: bool) -> PathBuf {
@@ -169,6 +284,7 @@ fn csv_path_for(base: &Path, scheme: Scheme, compare: bool) -> PathBuf {
 struct SchemeRun {
     scheme: Scheme,
     metrics: Metrics,
+    truth: TruthMetrics,
     logs: Vec<PathBuf>,
 }
 
@@ -191,12 +307,12 @@ fn run_scheme(
     let mut writers = Vec::new();
     for path in &targets {
         let mut sidecar = Sidecar::new(Source::Sim, frame, scheme.name(), settings_json(settings));
-        sidecar.extra = json!({ "dt": spec.dt, "duration": spec.duration, "trajectory": args.trajectory, "known_drag": args.known_drag });
+        sidecar.extra = json!({ "dt": spec.dt, "duration": spec.duration, "trajectory": args.trajectory, "known_drag": args.known_drag, "realism": realism_json(spec) });
         sidecar.write_next_to(path)?;
         writers.push(LogWriter::create(path)?);
     }
     let mut write_error = None;
-    let metrics = simulate_config(spec, &cfg, &mut |rec| {
+    let mut write = |rec: &crate::flightlog::LogRecord| {
         for w in &mut writers {
             if let Err(e) = w.write(rec)
                 && write_error.is_none()
@@ -204,7 +320,14 @@ fn run_scheme(
                 write_error = Some(e);
             }
         }
-    })?;
+    };
+    // Without a log, no record is built at all.
+    let sink: Option<&mut dyn FnMut(&crate::flightlog::LogRecord)> = if targets.is_empty() {
+        None
+    } else {
+        Some(&mut write)
+    };
+    let outcome = crate::sim::run(spec, &cfg, sink)?;
     if let Some(e) = write_error {
         return Err(e.into());
     }
@@ -213,7 +336,8 @@ fn run_scheme(
     }
     Ok(SchemeRun {
         scheme,
-        metrics,
+        metrics: outcome.metrics,
+        truth: outcome.truth,
         logs: targets,
     })
 }
@@ -323,6 +447,22 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
         if args.known_drag { ", drag known" } else { "" }
     );
     print!("{}", table(&runs));
+    if spec.realism != crate::sim::realism::Realism::default() {
+        for r in &runs {
+            let t = &r.truth;
+            println!(
+                "{}: true RMS pos {:.0}-{:.0} s {:.4} m, command smoothness {:.4} m/s^2, estimates lost {}/{}, setpoints lost {}",
+                r.scheme.name(),
+                spec.true_rms_window.0,
+                spec.true_rms_window.1,
+                t.rms_pos_true,
+                t.du_rms,
+                t.estimates_lost,
+                t.estimates,
+                t.setpoints_lost
+            );
+        }
+    }
     let theoretical = crate::sim::metrics::theoretical_settle(
         spec.controller.observer.alpha,
         spec.controller.observer.beta,
@@ -331,7 +471,13 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     if let Some(path) = &args.json {
         let schemes: serde_json::Map<String, Value> = runs
             .iter()
-            .map(|r| (r.scheme.name().to_string(), json!(r.metrics)))
+            .map(|r| {
+                let mut m = json!(r.metrics);
+                if let (Value::Object(m), Value::Object(t)) = (&mut m, json!(r.truth)) {
+                    m.extend(t);
+                }
+                (r.scheme.name().to_string(), m)
+            })
             .collect();
         let doc = json!({
             "preset": preset.name(),
@@ -340,6 +486,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
             "duration": spec.duration,
             "trajectory": args.trajectory,
             "known_drag": args.known_drag,
+            "realism": realism_json(&spec),
             "theoretical_settle": theoretical,
             "parameters": settings_json(&settings),
             "schemes": schemes,

@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::types::{Vec3, Vec6};
+use crate::control::types::{StepOutput, Vec3, Vec6, Weights};
 use crate::flightlog::record::LogRecord;
 
 /// How metrics are computed.
@@ -179,11 +179,21 @@ impl SettleTracker {
     }
 }
 
+/// What the accumulator keeps of the previous sample (what its integrals need).
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    t: f64,
+    e: Vec6,
+    v_q: Vec3,
+    u: Vec3,
+}
+
 /// Accumulates [`Metrics`] one record at a time.
 #[derive(Debug, Clone)]
 pub struct MetricsAccumulator {
     opts: MetricOptions,
-    prev: Option<LogRecord>,
+    prev: Option<Sample>,
+    w_last: Weights,
     t0: Option<f64>,
     settle_delta: [SettleTracker; 3],
     delta_max: [f64; 3],
@@ -208,6 +218,7 @@ impl MetricsAccumulator {
         Self {
             opts,
             prev: None,
+            w_last: Weights::default(),
             t0: None,
             settle_delta: Default::default(),
             delta_max: [0.0; 3],
@@ -229,31 +240,42 @@ impl MetricsAccumulator {
 
     /// Adds the next record (records must come in time order).
     pub fn push(&mut self, rec: &LogRecord) {
-        let t = rec.t;
+        self.push_output(rec.t, &rec.output, rec.delta_true.as_ref());
+    }
+
+    /// Adds the next sample from its parts: what [`MetricsAccumulator::push`] reads of a
+    /// record, without building one.
+    pub fn push_output(&mut self, t: f64, output: &StepOutput, delta_true: Option<&Vec3>) {
         self.t0.get_or_insert(t);
         if let Some(prev) = self.prev.take() {
             self.integrate(&prev, (t - prev.t).max(0.0));
         }
-        let e = rec.output.e;
+        let e = output.e;
         for i in 0..3 {
             self.settle_pos[i].push(t, e[i].abs());
             self.settle_vel[i].push(t, e[i + 3].abs());
-            self.u_peak[i] = self.u_peak[i].max(rec.output.u[i].abs());
+            self.u_peak[i] = self.u_peak[i].max(output.u[i].abs());
         }
-        if let Some(delta) = rec.delta_true {
+        if let Some(delta) = delta_true {
             self.delta_known = true;
             for i in 0..3 {
                 self.delta_max[i] = self.delta_max[i].max(delta[i].abs());
-                self.settle_delta[i].push(t, (delta[i] - rec.output.delta_hat[i]).abs());
+                self.settle_delta[i].push(t, (delta[i] - output.delta_hat[i]).abs());
             }
         }
         self.samples += 1;
-        self.prev = Some(rec.clone());
+        self.prev = Some(Sample {
+            t,
+            e,
+            v_q: output.v_q,
+            u: output.u,
+        });
+        self.w_last = output.w;
     }
 
     /// Left-rectangle integration of the sample `rec` over `dt`.
-    fn integrate(&mut self, rec: &LogRecord, dt: f64) {
-        let o = &rec.output;
+    fn integrate(&mut self, rec: &Sample, dt: f64) {
+        let o = rec;
         let ce: f64 = (0..6).map(|i| self.opts.q[i] * o.e[i] * o.e[i]).sum();
         let cv: f64 = (0..3).map(|i| self.opts.r[i] * o.v_q[i] * o.v_q[i]).sum();
         self.j_e += ce * dt;
@@ -306,7 +328,7 @@ impl MetricsAccumulator {
             settle_delta,
             settle_pos: settle3(&self.settle_pos, [self.opts.pos_band; 3]),
             settle_vel: settle3(&self.settle_vel, [self.opts.vel_band; 3]),
-            e_p_final: last.map_or([0.0; 3], |r| [r.output.e[0], r.output.e[1], r.output.e[2]]),
+            e_p_final: last.map_or([0.0; 3], |r| [r.e[0], r.e[1], r.e[2]]),
             j: self.j_e + self.j_v,
             j_10: self.j_10,
             j_e: self.j_e,
@@ -322,7 +344,7 @@ impl MetricsAccumulator {
                 }
             }),
             energy: self.u_sq_time.iter().sum(),
-            w_final: last.map_or_else(Vec::new, |r| r.output.w.as_slice().to_vec()),
+            w_final: last.map_or_else(Vec::new, |_| self.w_last.as_slice().to_vec()),
             theoretical_settle: theoretical_settle(alpha, beta),
             duration: t_end - t0,
             samples: self.samples,

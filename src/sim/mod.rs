@@ -1,8 +1,18 @@
-//! Offline simulation: the paper's plant, the closed-loop runner behind `fxtrack sim`, and
-//! the run metrics every report uses.
+//! Offline simulation: the paper's plant, the closed-loop runner behind `fxtrack sim` and
+//! `fxtrack sweep`, its realism models, and the run metrics every report uses.
+//!
+//! The runner steps the controller at the estimate rate (every integration step by
+//! default) while the plant integrates at the fine step `dt`. With every realism model off
+//! it computes exactly what it did before they existed (tests/sim_golden.rs).
 
 pub mod metrics;
 pub mod plant;
+pub mod realism;
+pub mod rng;
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
 
 use crate::control::config::{ControllerConfig, Scheme, VerticalAxis};
 use crate::control::types::{Engagement, StateEstimate, StepInput, Vec3};
@@ -11,6 +21,7 @@ use crate::flightlog::record::LogRecord;
 use crate::trajectory::Trajectory;
 use metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use plant::Plant;
+use realism::{Dryden, EstimateNoise, Realism};
 
 /// A closed-loop simulation: controller configuration, plant, reference and timing.
 #[derive(Debug, Clone)]
@@ -27,6 +38,16 @@ pub struct SimSpec {
     pub dt: f64,
     /// Simulated time, s.
     pub duration: f64,
+    /// Estimate errors, delay, lag, link, mass mismatch, wind (all off by default).
+    pub realism: Realism,
+    /// Seed of every random model.
+    pub seed: u64,
+    /// Start like a flight: the reference blends from the initial position onto the
+    /// trajectory over this many seconds (the pilot's `FXT_BLEND_T`); `None`: the
+    /// trajectory itself from t = 0 (the paper's scenario).
+    pub blend: Option<f64>,
+    /// Window of the true RMS position error, s (inclusive, sampled at every estimate).
+    pub true_rms_window: (f64, f64),
 }
 
 /// Why a simulation stopped.
@@ -43,6 +64,9 @@ pub enum SimError {
         /// Cause.
         source: StepError,
     },
+    /// The estimate rate does not fit the integration step, or a model is unusable.
+    #[error("{0}")]
+    Setup(String),
     /// The time step or duration is unusable.
     #[error("invalid timing: dt = {dt} s, duration = {duration} s")]
     Timing {
@@ -67,6 +91,10 @@ impl SimSpec {
             },
             dt: 0.001,
             duration: 20.0,
+            realism: Realism::default(),
+            seed: 1,
+            blend: None,
+            true_rms_window: (6.0, 20.0),
         }
     }
 
@@ -100,6 +128,32 @@ impl SimSpec {
     }
 }
 
+/// What a run measured beyond [`Metrics`]: the truth the controller cannot see and the
+/// link's counts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TruthMetrics {
+    /// RMS of the true position error `|p - p_d|` over `true_rms_window`, sampled at every
+    /// estimate time (the SITL tests' definition), m.
+    pub rms_pos_true: f64,
+    /// Command smoothness: RMS over control steps of `|u_k - u_(k-1)|`, m/s^2.
+    pub du_rms: f64,
+    /// Estimates published.
+    pub estimates: u64,
+    /// Estimates lost on the link (the controller skipped those steps).
+    pub estimates_lost: u64,
+    /// Setpoints lost on the link (the plant kept the previous one).
+    pub setpoints_lost: u64,
+}
+
+/// The result of one run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimOutcome {
+    /// The controller-side metrics (as logged).
+    pub metrics: Metrics,
+    /// The truth-side metrics.
+    pub truth: TruthMetrics,
+}
+
 /// Runs one scheme; every step's record goes to `sink`. Returns the run's metrics.
 pub fn simulate(
     spec: &SimSpec,
@@ -116,51 +170,293 @@ pub fn simulate_config(
     cfg: &ControllerConfig,
     sink: &mut dyn FnMut(&LogRecord),
 ) -> Result<Metrics, SimError> {
+    run(spec, cfg, Some(sink)).map(|o| o.metrics)
+}
+
+/// Sample of the true state history (for the estimate delay): linear interpolation at the
+/// fractional physics step `s`, clamped to the first stored step.
+fn delayed(history: &VecDeque<(u64, StateEstimate)>, s: f64) -> StateEstimate {
+    let Some(&(first, x_first)) = history.front() else {
+        return StateEstimate {
+            p: Vec3::zeros(),
+            v: Vec3::zeros(),
+        };
+    };
+    if s <= first as f64 {
+        return x_first;
+    }
+    let i0 = s.floor() as u64;
+    let frac = s - i0 as f64;
+    let idx = (i0 - first) as usize;
+    match (history.get(idx), history.get(idx + 1)) {
+        (Some((_, a)), Some((_, b))) => StateEstimate {
+            p: a.p + (b.p - a.p) * frac,
+            v: a.v + (b.v - a.v) * frac,
+        },
+        (Some((_, a)), None) => *a,
+        _ => history.back().map_or(x_first, |(_, x)| *x),
+    }
+}
+
+/// Runs the configuration as given; records go to `sink` when there is one (without one no
+/// record is built at all).
+pub fn run(
+    spec: &SimSpec,
+    cfg: &ControllerConfig,
+    mut sink: Option<&mut dyn FnMut(&LogRecord)>,
+) -> Result<SimOutcome, SimError> {
     let (dt, duration) = (spec.dt, spec.duration);
-    if !(dt.is_finite() && dt > 0.0 && dt <= cfg.dt_max && duration.is_finite() && duration >= 0.0)
-    {
+    if !(dt.is_finite() && dt > 0.0 && duration.is_finite() && duration >= 0.0) {
         return Err(SimError::Timing { dt, duration });
+    }
+    let r = &spec.realism;
+    // Integration steps per estimate.
+    let sub: u64 = match r.rate {
+        None => 1,
+        Some(hz) => {
+            let period = 1.0 / hz;
+            let n = (period / dt).round();
+            if !(n >= 1.0 && (n * dt - period).abs() <= 1e-9 * period) {
+                return Err(SimError::Setup(format!(
+                    "--rate {hz} Hz: the estimate period {period} s must be a whole number of integration steps (--dt {dt} s)"
+                )));
+            }
+            n as u64
+        }
+    };
+    let period = sub as f64 * dt;
+    if period > cfg.dt_max {
+        return Err(SimError::Timing {
+            dt: period,
+            duration,
+        });
     }
     let mut controller = Controller::new(*cfg)?;
     let mut acc = MetricsAccumulator::new(spec.metric_options(cfg));
     let frame = spec.frame();
-    let steps = (duration / dt).round() as u64;
+    let steps = (duration / period).round() as u64;
+
+    // The true plant: mass mismatch divides external forces by the true mass.
+    let plant = Plant {
+        mass: spec.plant.mass * r.mass_scale,
+        ..spec.plant
+    };
+    let actuated = r.plant_changed();
+    let up = plant.up();
+    // What the autopilot adds for gravity (NED runs, the plant's gravity is 0): with a
+    // mass mismatch its hover thrust is wrong too.
+    let hover = if plant.gravity == 0.0 { 9.80665 } else { 0.0 };
+    let target_of = |u: &Vec3| -> Vec3 {
+        if r.mass_scale == 1.0 {
+            *u
+        } else {
+            (u + up * hover) / r.mass_scale - up * hover
+        }
+    };
+    // Wind in the plant's frame (NED components; z-up mirrors z).
+    let to_frame = |w: Vec3| match frame {
+        VerticalAxis::ZDown => w,
+        VerticalAxis::ZUp => Vec3::new(w.x, w.y, -w.z),
+    };
+    let height = match frame {
+        VerticalAxis::ZDown => -spec.initial.p.z,
+        VerticalAxis::ZUp => spec.initial.p.z,
+    };
+    let mut gust =
+        (r.gust > 0.0).then(|| Dryden::new(r.gust, height, r.wind, dt, spec.seed));
+    let wind_accel = |gust: &Option<Dryden>| -> Vec3 {
+        let w = r.wind + gust.as_ref().map_or(Vec3::zeros(), Dryden::velocity);
+        to_frame(w) * (r.wind_drag / plant.mass)
+    };
+
+    let noisy = r.noisy_estimate();
+    let mut noise = noisy.then(|| EstimateNoise::new(r, spec.seed));
+    let delay_steps = r.est_delay / dt;
+    let mut history: VecDeque<(u64, StateEstimate)> = VecDeque::new();
+    let keep = if r.est_delay > 0.0 {
+        delay_steps.ceil() as usize + 2
+    } else {
+        0
+    };
+    if keep > 0 {
+        history.reserve(keep + 1);
+        history.push_back((0, spec.initial));
+    }
+    let mut link = (r.drop > 0.0).then(|| rng::Stream::new(spec.seed, "link"));
+    // Setpoints travel one way after the estimate did: they act 2 x latency after the
+    // state they were computed from, rounded up to the integration step.
+    let latency_steps = ((2.0 * r.latency_ms * 1e-3) / dt - 1e-9).ceil().max(0.0) as u64;
+    let mut pending: VecDeque<(u64, Vec3)> = VecDeque::with_capacity(
+        (latency_steps / sub.max(1)) as usize + 2,
+    );
+
     let mut x = spec.initial;
+    // The applied acceleration starts at hover.
+    let mut a = up * plant.gravity;
+    let mut u_plant = up * plant.gravity;
+    let mut u_prev: Option<Vec3> = None;
+    let mut skipped: u64 = 0;
+    let mut ext = plant.external_accel(0.0);
+    let mut truth = TruthMetrics {
+        rms_pos_true: 0.0,
+        du_rms: 0.0,
+        estimates: 0,
+        estimates_lost: 0,
+        setpoints_lost: 0,
+    };
+    let (mut sq_true, mut n_true, mut sq_du, mut n_du) = (0.0, 0u64, 0.0, 0u64);
+    let (w0, w1) = spec.true_rms_window;
     let mut record = None::<LogRecord>;
+    let mut n: u64 = 0; // physics step index
     for k in 0..=steps {
         // Time from the step index, not accumulated: no drift over long runs.
-        let t = k as f64 * dt;
-        let reference = spec.trajectory.sample_in(t, frame);
-        let input = StepInput {
-            state: x,
-            reference,
-            dt,
-            engagement: Engagement::Engaged,
+        let t = n as f64 * dt;
+        let raw = spec.trajectory.sample_in(t, frame);
+        let reference = match spec.blend {
+            Some(b) => crate::pilot::blended(spec.initial.p, raw, t, b),
+            None => raw,
         };
-        let out = controller
-            .step(&input)
-            .map_err(|source| SimError::Step { t, source })?;
-        let rec = record.get_or_insert_with(|| LogRecord {
-            t,
-            reference,
-            state: x,
-            output: out,
-            vehicle_time: None,
-            delta_true: None,
-            p_true: None,
-            phase: "sim".to_string(),
-            supervisor: "ok".to_string(),
-        });
-        rec.t = t;
-        rec.reference = reference;
-        rec.state = x;
-        rec.output = out;
-        rec.delta_true = Some(spec.plant.disturbance(t, &x.v));
-        acc.push(rec);
-        sink(rec);
-        if k < steps {
-            x = spec.plant.step(t, &x, &out.u, dt);
+        truth.estimates += 1;
+        if t >= w0 && t <= w1 {
+            sq_true += (x.p - reference.p).norm_squared();
+            n_true += 1;
+        }
+        // The published estimate.
+        let mut est = if keep > 0 {
+            delayed(&history, n as f64 - delay_steps)
+        } else {
+            x
+        };
+        if let Some(noise) = &mut noise {
+            let (ep, ev) = noise.next(period);
+            est.p += ep;
+            est.v += ev;
+        }
+        let (lost_est, lost_sp) = match &mut link {
+            Some(s) => (s.chance(r.drop), s.chance(r.drop)),
+            None => (false, false),
+        };
+        if lost_est {
+            truth.estimates_lost += 1;
+            skipped += 1;
+        } else {
+            // After lost estimates the step spans the gap (exactly `period` otherwise).
+            let step_dt = (skipped + 1) as f64 * period;
+            skipped = 0;
+            let input = StepInput {
+                state: est,
+                reference,
+                dt: step_dt,
+                engagement: Engagement::Engaged,
+            };
+            let out = controller
+                .step(&input)
+                .map_err(|source| SimError::Step { t, source })?;
+            if let Some(prev) = u_prev {
+                sq_du += (out.u - prev).norm_squared();
+                n_du += 1;
+            }
+            u_prev = Some(out.u);
+            let delta_true = if actuated {
+                // What the controller's model `v' = drift + u + Delta` has to explain: the
+                // applied acceleration falls short of the command (lag, mass mismatch), and
+                // the wind pushes.
+                let applied = if r.lag > 0.0 { a } else { target_of(&out.u) };
+                plant.disturbance_with(&x.v, &ext) + wind_accel(&gust) + (applied - out.u)
+            } else {
+                plant.disturbance_with(&x.v, &ext)
+            };
+            acc.push_output(t, &out, Some(&delta_true));
+            if let Some(sink) = sink.as_mut() {
+                let rec = record.get_or_insert_with(|| LogRecord {
+                    t,
+                    reference,
+                    state: est,
+                    output: out,
+                    vehicle_time: None,
+                    delta_true: None,
+                    p_true: None,
+                    phase: "sim".to_string(),
+                    supervisor: "ok".to_string(),
+                });
+                rec.t = t;
+                rec.reference = reference;
+                rec.state = est;
+                rec.output = out;
+                rec.delta_true = Some(delta_true);
+                rec.p_true = (noisy || keep > 0).then_some(x.p);
+                sink(rec);
+            }
+            if lost_sp {
+                truth.setpoints_lost += 1;
+            } else if latency_steps == 0 {
+                u_plant = out.u;
+            } else {
+                pending.push_back((n + latency_steps, out.u));
+            }
+        }
+        if k == steps {
+            break;
+        }
+        for _ in 0..sub {
+            let t = n as f64 * dt;
+            while let Some(&(at, u)) = pending.front() {
+                if at > n {
+                    break;
+                }
+                u_plant = u;
+                pending.pop_front();
+            }
+            let ext1 = if actuated {
+                let (next, a1, e1) = plant.step_actuated(
+                    t,
+                    &x,
+                    &a,
+                    &target_of(&u_plant),
+                    r.lag,
+                    &wind_accel(&gust),
+                    dt,
+                    &ext,
+                );
+                x = next;
+                a = a1;
+                if let Some(g) = &mut gust {
+                    g.advance();
+                }
+                e1
+            } else {
+                let (next, e1) = plant.step_cached(t, &x, &u_plant, dt, &ext);
+                x = next;
+                e1
+            };
+            n += 1;
+            // Reuse the force at t + dt when it is the force at the next step's time.
+            let t_next = n as f64 * dt;
+            ext = if (t + dt).to_bits() == t_next.to_bits() {
+                ext1
+            } else {
+                plant.external_accel(t_next)
+            };
+            if keep > 0 {
+                if history.len() >= keep {
+                    history.pop_front();
+                }
+                history.push_back((n, x));
+            }
         }
     }
-    Ok(acc.finish())
+    truth.rms_pos_true = if n_true > 0 {
+        (sq_true / n_true as f64).sqrt()
+    } else {
+        0.0
+    };
+    truth.du_rms = if n_du > 0 {
+        (sq_du / n_du as f64).sqrt()
+    } else {
+        0.0
+    };
+    Ok(SimOutcome {
+        metrics: acc.finish(),
+        truth,
+    })
 }

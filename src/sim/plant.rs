@@ -31,6 +31,9 @@ pub struct Plant {
     pub frame: VerticalAxis,
     /// Whether the paper's external force acts.
     pub external_force: bool,
+    /// The external force is `wp(t + force_t0)`: a SITL flight meets the force at the stub's
+    /// clock, which was already running when tracking started (0 in the paper scenario).
+    pub force_t0: f64,
 }
 
 impl Plant {
@@ -42,6 +45,7 @@ impl Plant {
             gravity: 9.8,
             frame: VerticalAxis::ZUp,
             external_force: true,
+            force_t0: 0.0,
         }
     }
 
@@ -54,24 +58,126 @@ impl Plant {
         }
     }
 
-    fn up(&self) -> Vec3 {
+    /// The unit vector up in the plant's frame.
+    pub fn up(&self) -> Vec3 {
         match self.frame {
             VerticalAxis::ZUp => Vec3::new(0.0, 0.0, 1.0),
             VerticalAxis::ZDown => Vec3::new(0.0, 0.0, -1.0),
         }
     }
 
+    /// The external part `wp(t) / m` of the disturbance in the plant's frame, m/s^2 (zero
+    /// without the paper's force).
+    pub fn external_accel(&self, t: f64) -> Vec3 {
+        if !self.external_force {
+            return Vec3::zeros();
+        }
+        let mut f = paper_force(t + self.force_t0);
+        if self.frame == VerticalAxis::ZDown {
+            f.z = -f.z;
+        }
+        f / self.mass
+    }
+
     /// The lumped disturbance `Delta(t, v)` on the velocity rows, m/s^2.
     pub fn disturbance(&self, t: f64, v: &Vec3) -> Vec3 {
-        let mut d = -self.drag.component_mul(v);
-        if self.external_force {
-            let mut f = paper_force(t);
-            if self.frame == VerticalAxis::ZDown {
-                f.z = -f.z;
-            }
-            d += f / self.mass;
+        self.disturbance_with(v, &self.external_accel(t))
+    }
+
+    /// `Delta` with the external acceleration `ext` at that time already computed.
+    pub fn disturbance_with(&self, v: &Vec3, ext: &Vec3) -> Vec3 {
+        let d = -self.drag.component_mul(v);
+        if self.external_force { d + ext } else { d }
+    }
+
+    /// [`Plant::step`] with the external acceleration at `t` given (`ext0`, from the
+    /// previous step or [`Plant::external_accel`]) and returned at `t + dt` for the next
+    /// step: two force evaluations per step instead of four, the same numbers bit for bit.
+    pub fn step_cached(
+        &self,
+        t: f64,
+        x: &StateEstimate,
+        u: &Vec3,
+        dt: f64,
+        ext0: &Vec3,
+    ) -> (StateEstimate, Vec3) {
+        let drift = -self.gravity * self.up() + u;
+        let ext_mid = self.external_accel(t + 0.5 * dt);
+        let ext1 = self.external_accel(t + dt);
+        let f = |v: &Vec3, ext: &Vec3| drift + self.disturbance_with(v, ext);
+        let (h2, h) = (0.5 * dt, dt);
+        let k1 = (x.v, f(&x.v, ext0));
+        let v2 = x.v + k1.1 * h2;
+        let k2 = (v2, f(&v2, &ext_mid));
+        let v3 = x.v + k2.1 * h2;
+        let k3 = (v3, f(&v3, &ext_mid));
+        let v4 = x.v + k3.1 * h;
+        let k4 = (v4, f(&v4, &ext1));
+        let next = StateEstimate {
+            p: x.p + (k1.0 + k2.0 * 2.0 + k3.0 * 2.0 + k4.0) * (dt / 6.0),
+            v: x.v + (k1.1 + k2.1 * 2.0 + k3.1 * 2.0 + k4.1) * (dt / 6.0),
+        };
+        (next, ext1)
+    }
+
+    /// One RK4 step of the plant with an actuation model: the target acceleration
+    /// `target` (the command after the mass mismatch) reaches the vehicle through a
+    /// first-order lag of time constant `lag` (state `a`, the applied acceleration; none
+    /// when `lag` is 0), and `extra` (wind and gusts, m/s^2) acts on top of `Delta`.
+    /// Returns the new state, the new applied acceleration and the external acceleration
+    /// at `t + dt`.
+    #[allow(clippy::too_many_arguments)] // one integration step of a three-part state
+    pub fn step_actuated(
+        &self,
+        t: f64,
+        x: &StateEstimate,
+        a: &Vec3,
+        target: &Vec3,
+        lag: f64,
+        extra: &Vec3,
+        dt: f64,
+        ext0: &Vec3,
+    ) -> (StateEstimate, Vec3, Vec3) {
+        let g = -self.gravity * self.up() + extra;
+        let ext_mid = self.external_accel(t + 0.5 * dt);
+        let ext1 = self.external_accel(t + dt);
+        let (h2, h) = (0.5 * dt, dt);
+        if lag <= 0.0 {
+            let drift = g + target;
+            let f = |v: &Vec3, ext: &Vec3| drift + self.disturbance_with(v, ext);
+            let k1 = f(&x.v, ext0);
+            let v2 = x.v + k1 * h2;
+            let k2 = f(&v2, &ext_mid);
+            let v3 = x.v + k2 * h2;
+            let k3 = f(&v3, &ext_mid);
+            let v4 = x.v + k3 * h;
+            let k4 = f(&v4, &ext1);
+            let next = StateEstimate {
+                p: x.p + (x.v + v2 * 2.0 + v3 * 2.0 + v4) * (dt / 6.0),
+                v: x.v + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0),
+            };
+            return (next, *target, ext1);
         }
-        d
+        let inv = 1.0 / lag;
+        let f = |v: &Vec3, acc: &Vec3, ext: &Vec3| {
+            (
+                g + acc + self.disturbance_with(v, ext),
+                (target - acc) * inv,
+            )
+        };
+        let k1 = f(&x.v, a, ext0);
+        let (v2, a2) = (x.v + k1.0 * h2, a + k1.1 * h2);
+        let k2 = f(&v2, &a2, &ext_mid);
+        let (v3, a3) = (x.v + k2.0 * h2, a + k2.1 * h2);
+        let k3 = f(&v3, &a3, &ext_mid);
+        let (v4, a4) = (x.v + k3.0 * h, a + k3.1 * h);
+        let k4 = f(&v4, &a4, &ext1);
+        let next = StateEstimate {
+            p: x.p + (x.v + v2 * 2.0 + v3 * 2.0 + v4) * (dt / 6.0),
+            v: x.v + (k1.0 + k2.0 * 2.0 + k3.0 * 2.0 + k4.0) * (dt / 6.0),
+        };
+        let a_next = a + (k1.1 + k2.1 * 2.0 + k3.1 * 2.0 + k4.1) * (dt / 6.0);
+        (next, a_next, ext1)
     }
 
     fn derivative(&self, t: f64, x: &StateEstimate, u: &Vec3) -> StateEstimate {
@@ -118,6 +224,77 @@ mod tests {
             x = plant.step(k as f64 * 0.001, &x, &u, 0.001);
         }
         assert!((x.p - Vec3::new(1.0 + 0.25, 0.0, 0.5)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn cached_step_is_bit_identical_to_the_plain_step() {
+        for plant in [Plant::paper(), Plant::paper_ned()] {
+            let mut x = StateEstimate {
+                p: Vec3::new(-5.0, 3.0, 2.0),
+                v: Vec3::new(0.1, -0.2, 0.3),
+            };
+            let mut y = x;
+            let dt = 0.001;
+            let mut ext = plant.external_accel(0.0);
+            for k in 0..3000 {
+                let t = k as f64 * dt;
+                let u = Vec3::new((0.01 * k as f64).sin(), 0.5, 9.8);
+                x = plant.step(t, &x, &u, dt);
+                let (next, ext1) = plant.step_cached(t, &y, &u, dt, &ext);
+                y = next;
+                // The runner reuses the returned value only when the times agree bit for bit.
+                let t_next = (k + 1) as f64 * dt;
+                ext = if (t + dt).to_bits() == t_next.to_bits() {
+                    ext1
+                } else {
+                    plant.external_accel(t_next)
+                };
+                assert_eq!(x, y, "step {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_lagged_acceleration_approaches_its_target_with_the_time_constant() {
+        let plant = Plant {
+            drag: Vec3::zeros(),
+            external_force: false,
+            ..Plant::paper_ned()
+        };
+        let (mut x, mut a) = (
+            StateEstimate {
+                p: Vec3::zeros(),
+                v: Vec3::zeros(),
+            },
+            Vec3::zeros(),
+        );
+        let target = Vec3::new(1.0, 0.0, 0.0);
+        let z = Vec3::zeros();
+        for k in 0..100 {
+            (x, a, _) =
+                plant.step_actuated(k as f64 * 0.001, &x, &a, &target, 0.1, &z, 0.001, &z);
+        }
+        // After one time constant: a = 1 - 1/e, v = t - tau (1 - e^-1) = 0.1 / e.
+        assert!((a.x - (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{}", a.x);
+        assert!((x.v.x - 0.1 * (-1.0f64).exp()).abs() < 1e-9, "{}", x.v.x);
+        // Without lag it is the plain step.
+        let u = Vec3::new(0.3, -0.2, 0.1);
+        let x0 = StateEstimate {
+            p: Vec3::new(1.0, 2.0, 3.0),
+            v: Vec3::new(0.5, 0.0, -0.5),
+        };
+        let ned = Plant::paper_ned();
+        let (y, _, _) = ned.step_actuated(
+            0.3,
+            &x0,
+            &z,
+            &u,
+            0.0,
+            &z,
+            0.001,
+            &ned.external_accel(0.3),
+        );
+        assert!((y.p - ned.step(0.3, &x0, &u, 0.001).p).norm() < 1e-15);
     }
 
     #[test]
