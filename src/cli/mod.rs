@@ -4,6 +4,7 @@
 mod flight;
 mod overrides;
 mod sim;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,6 +35,9 @@ pub enum Command {
     Demo(flight::DemoArgs),
     /// Offline closed-loop simulation of the paper's scenario (plant eq. 47-49, RK4).
     Sim(sim::SimArgs),
+    /// Monte Carlo and grid sweeps of `sim` over schemes, parameters, scenarios and seeds
+    /// (every core, JSON Lines, p50/p95/worst summary; `--shard K/N`, `sweep merge`).
+    Sweep(sweep::SweepArgs),
     /// Plot a flight or simulation log (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
     /// Read and change the persisted parameters offline.
@@ -123,6 +127,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Fly(args) => flight::fly(&args),
         Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Sweep(args) => sweep::run(&args),
         Command::Report(args) => report(&args),
         Command::Params(args) => params(&args),
     }

@@ -180,9 +180,12 @@ impl RealismArgs {
     }
 }
 
-/// The settings and scenario the arguments describe.
-pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError> {
-    let (preset, mut settings) = match (&args.config, args.preset) {
+/// The base settings of `--config` or `--preset` (flight by default).
+pub(super) fn base_settings(
+    config: Option<&Path>,
+    preset: Option<PresetArg>,
+) -> Result<(Preset, Settings), CliError> {
+    Ok(match (config, preset) {
         (Some(path), explicit) => {
             let file = crate::config::load(path)?;
             if let Some(p) = explicit
@@ -198,7 +201,22 @@ pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError>
         }
         (None, Some(PresetArg::Paper)) => (Preset::Paper, Settings::paper()),
         (None, _) => (Preset::Flight, Settings::flight()),
+    })
+}
+
+/// The scenario of `preset` with the controller of `settings`.
+pub(super) fn spec_for(preset: Preset, settings: &Settings) -> SimSpec {
+    let mut spec = match preset {
+        Preset::Paper => SimSpec::paper(),
+        Preset::Flight => SimSpec::flight(settings.controller),
     };
+    spec.controller = settings.controller;
+    spec
+}
+
+/// The settings and scenario the arguments describe.
+pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError> {
+    let (preset, mut settings) = base_settings(args.config.as_deref(), args.preset)?;
     apply_overrides(&mut settings, &args.set)?;
     let c = &mut settings.controller;
     if let Some(ff) = args.feedforward {
@@ -213,11 +231,7 @@ pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError>
             BasisArg::Quadratic => BasisKind::Quadratic,
         };
     }
-    let mut spec = match preset {
-        Preset::Paper => SimSpec::paper(),
-        Preset::Flight => SimSpec::flight(settings.controller),
-    };
-    spec.controller = settings.controller;
+    let mut spec = spec_for(preset, &settings);
     if args.known_drag {
         spec.controller.model.known_drag = spec.plant.drag;
     }

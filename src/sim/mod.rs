@@ -173,6 +173,20 @@ pub fn simulate_config(
     run(spec, cfg, Some(sink)).map(|o| o.metrics)
 }
 
+/// Integration steps per estimate at `rate` Hz (1 without a rate); refuses a rate whose
+/// period is not a whole number of steps `dt`.
+pub fn steps_per_estimate(dt: f64, rate: Option<f64>) -> Result<u64, SimError> {
+    let Some(hz) = rate else { return Ok(1) };
+    let period = 1.0 / hz;
+    let n = (period / dt).round();
+    if !(n >= 1.0 && (n * dt - period).abs() <= 1e-9 * period) {
+        return Err(SimError::Setup(format!(
+            "--rate {hz} Hz: the estimate period {period} s must be a whole number of integration steps (--dt {dt} s)"
+        )));
+    }
+    Ok(n as u64)
+}
+
 /// Sample of the true state history (for the estimate delay): linear interpolation at the
 /// fractional physics step `s`, clamped to the first stored step.
 fn delayed(history: &VecDeque<(u64, StateEstimate)>, s: f64) -> StateEstimate {
@@ -210,20 +224,7 @@ pub fn run(
         return Err(SimError::Timing { dt, duration });
     }
     let r = &spec.realism;
-    // Integration steps per estimate.
-    let sub: u64 = match r.rate {
-        None => 1,
-        Some(hz) => {
-            let period = 1.0 / hz;
-            let n = (period / dt).round();
-            if !(n >= 1.0 && (n * dt - period).abs() <= 1e-9 * period) {
-                return Err(SimError::Setup(format!(
-                    "--rate {hz} Hz: the estimate period {period} s must be a whole number of integration steps (--dt {dt} s)"
-                )));
-            }
-            n as u64
-        }
-    };
+    let sub = steps_per_estimate(dt, r.rate)?;
     let period = sub as f64 * dt;
     if period > cfg.dt_max {
         return Err(SimError::Timing {
