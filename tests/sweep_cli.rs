@@ -135,7 +135,7 @@ fn bad_grid_input_is_refused_clearly() {
     for (args, want) in [
         (vec!["--seeds", "3..1"], "empty range"),
         (vec!["--set", "nosuch=1,2"], "no such parameter"),
-        (vec!["--set", "FXT_OBS_K2=1,x"], "FXT_OBS_K2"),
+        (vec!["--set", "FXT_OBS_K2=1,x"], "k2=x"),
         (vec!["--scenario", "bogus=1"], "unknown option"),
         (vec!["--scenario", "pos-noise=-1"], "must be >= 0"),
         (vec!["--scheme", "nope"], "unknown scheme"),

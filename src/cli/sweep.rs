@@ -605,34 +605,49 @@ pub fn run(args: &SweepArgs) -> Result<ExitCode, CliError> {
         simulated / elapsed.max(1e-9) / jobs as f64,
         args.out.display()
     );
-    print!("{}", summary(&lines));
+    // The summary reads the lines back as `sweep merge` does, so both print the same.
+    let mut text = String::new();
+    for l in &lines {
+        text.push_str(&line_text(l)?);
+        text.push('\n');
+    }
+    let parsed: Vec<RunLine> = parse_lines(&text, "sweep")?
+        .into_iter()
+        .map(|(l, _)| l)
+        .collect();
+    print!("{}", summary(&parsed));
     Ok(ExitCode::SUCCESS)
 }
 
-/// Reads one sweep file.
-fn read_lines(path: &Path) -> Result<Vec<RunLine>, CliError> {
+/// Reads one sweep file: each line parsed, and its text as written.
+fn read_lines(path: &Path) -> Result<Vec<(RunLine, String)>, CliError> {
     let text = std::fs::read_to_string(path).map_err(|e| CliError::io(path, e))?;
+    parse_lines(&text, &path.display().to_string())
+}
+
+fn parse_lines(text: &str, name: &str) -> Result<Vec<(RunLine, String)>, CliError> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| {
-                CliError::Usage(format!(
-                    "{}:{}: not a sweep line: {e}",
-                    path.display(),
-                    i + 1
-                ))
-            })
+            serde_json::from_str(l)
+                .map(|r| (r, l.to_string()))
+                .map_err(|e| CliError::Usage(format!("{name}:{}: not a sweep line: {e}", i + 1)))
         })
         .collect()
 }
 
-/// Joins shard files: one sweep, every run exactly once.
-pub fn merge_lines(files: &[(PathBuf, Vec<RunLine>)]) -> Result<Vec<RunLine>, CliError> {
+/// One parsed line and its text as written.
+type Entry = (RunLine, String);
+
+/// Joins shard files: one sweep, every run exactly once. Returns the lines in run order,
+/// each with its text as written (re-serialising parsed floats could move a last digit).
+pub fn merge_lines(files: &[(PathBuf, Vec<Entry>)]) -> Result<Vec<Entry>, CliError> {
     let mut first: Option<(&Path, &str, usize)> = None;
-    let mut by_run: BTreeMap<usize, (&Path, &RunLine)> = BTreeMap::new();
+    let mut by_run: BTreeMap<usize, (&Path, &Entry)> = BTreeMap::new();
     for (path, lines) in files {
-        for line in lines {
+        for entry in lines {
+            let line = &entry.0;
             match first {
                 None => first = Some((path, &line.sweep, line.of)),
                 Some((p0, sweep, of)) => {
@@ -649,7 +664,7 @@ pub fn merge_lines(files: &[(PathBuf, Vec<RunLine>)]) -> Result<Vec<RunLine>, Cl
                     }
                 }
             }
-            if let Some((p, _)) = by_run.insert(line.run, (path, line)) {
+            if let Some((p, _)) = by_run.insert(line.run, (path, entry)) {
                 return Err(CliError::Usage(format!(
                     "run {} appears in both {} and {}: overlapping shards",
                     line.run,
@@ -662,6 +677,11 @@ pub fn merge_lines(files: &[(PathBuf, Vec<RunLine>)]) -> Result<Vec<RunLine>, Cl
     let Some((_, _, of)) = first else {
         return Err(CliError::Usage("the shard files hold no runs".into()));
     };
+    if let Some(&bad) = by_run.keys().find(|&&i| i >= of) {
+        return Err(CliError::Usage(format!(
+            "run {bad} is beyond the sweep's {of} runs"
+        )));
+    }
     let missing: Vec<usize> = (0..of).filter(|i| !by_run.contains_key(i)).collect();
     if !missing.is_empty() {
         let shown: Vec<String> = missing.iter().take(10).map(|i| i.to_string()).collect();
@@ -670,11 +690,6 @@ pub fn merge_lines(files: &[(PathBuf, Vec<RunLine>)]) -> Result<Vec<RunLine>, Cl
             missing.len(),
             shown.join(", "),
             if missing.len() > 10 { ", ..." } else { "" }
-        )));
-    }
-    if let Some(&bad) = by_run.keys().find(|&&i| i >= of) {
-        return Err(CliError::Usage(format!(
-            "run {bad} is beyond the sweep's {of} runs"
         )));
     }
     Ok(by_run.into_values().map(|(_, l)| l.clone()).collect())
@@ -687,8 +702,8 @@ fn merge(files: &[PathBuf], out: &Path) -> Result<ExitCode, CliError> {
     }
     let lines = merge_lines(&read)?;
     let mut text = String::new();
-    for l in &lines {
-        text.push_str(&line_text(l)?);
+    for (_, raw) in &lines {
+        text.push_str(raw);
         text.push('\n');
     }
     std::fs::write(out, text).map_err(|e| CliError::io(out, e))?;
@@ -698,7 +713,8 @@ fn merge(files: &[PathBuf], out: &Path) -> Result<ExitCode, CliError> {
         files.len(),
         out.display()
     );
-    print!("{}", summary(&lines));
+    let parsed: Vec<RunLine> = lines.into_iter().map(|(l, _)| l).collect();
+    print!("{}", summary(&parsed));
     Ok(ExitCode::SUCCESS)
 }
 
