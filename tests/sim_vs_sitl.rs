@@ -4,11 +4,12 @@
 //! 50 Hz estimates), must predict the true RMS position error over 6-20 s of a lockstep
 //! flight.
 //!
-//! Tolerance, stated: |sim - SITL| <= 15 % of the SITL figure + 5 mm. What legitimately
-//! differs: the stub's thrust and tilt limits (inactive here), f32 MAVLink fields, the
-//! millisecond clock, the controller state fxtrack carries into tracking from its hold
-//! phase, and, with noise, the random stream (the sim's figure is the mean of 5 seeds,
-//! the stub's one flight).
+//! Tolerances, stated: noise-free |sim - SITL| <= 3 % of the SITL figure + 2 mm (what
+//! legitimately differs: the stub's thrust and tilt limits, inactive here, f32 MAVLink
+//! fields, the integration step, the hold phase before tracking); with white noise 15 % + 5 mm,
+//! because the random streams differ: the sim's figure is the mean of 5 seeds, the stub's one
+//! flight, and single seeds spread by about +-8 % (measured: afxdo-adp 0.0183 vs 0.0183 m,
+//! pid 0.3066 vs 0.3067 m noise-free; 0.261 m SITL vs 0.247 m sim with noise).
 
 mod common;
 
@@ -82,7 +83,11 @@ fn agree(scheme: Scheme, noise: (f64, f64)) {
     };
     let sims: Vec<f64> = seeds.iter().map(|&s| sim(&o, scheme, noise, s)).collect();
     let offline = sims.iter().sum::<f64>() / sims.len() as f64;
-    let tol = 0.15 * stub + 0.005;
+    let tol = if noise == (0.0, 0.0) {
+        0.03 * stub + 0.002
+    } else {
+        0.15 * stub + 0.005
+    };
     println!(
         "{} noise {:?}: true RMS 6-20 s, SITL {stub:.4} m, sim {offline:.4} m (seeds {sims:.4?}), tolerance {tol:.4} m",
         scheme.name(),

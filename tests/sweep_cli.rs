@@ -80,7 +80,10 @@ fn threads_and_shards_give_the_same_runs() {
     // The summary has one row per scheme x setting x scenario.
     let table = String::from_utf8_lossy(&o1.stdout);
     assert_eq!(
-        table.lines().filter(|l| l.starts_with("| afxdo-adp") || l.starts_with("| pid")).count(),
+        table
+            .lines()
+            .filter(|l| l.starts_with("| afxdo-adp") || l.starts_with("| pid"))
+            .count(),
         8,
         "{table}"
     );
@@ -102,7 +105,11 @@ fn threads_and_shards_give_the_same_runs() {
         merged.to_str().expect("path"),
     ]);
     assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
-    assert_eq!(read(&merged), text, "merged shards differ from the unsharded run");
+    assert_eq!(
+        read(&merged),
+        text,
+        "merged shards differ from the unsharded run"
+    );
     assert_eq!(
         String::from_utf8_lossy(&m.stdout),
         table,
@@ -123,7 +130,7 @@ fn threads_and_shards_give_the_same_runs() {
     refuse(&[&s1, &s1], "overlapping");
     refuse(&[&s1], "missing");
     let other = dir.join("other.jsonl");
-    sweep(&other, &["--shard", "2/2", "--seeds", "1..2"]);
+    sweep(&other, &["--shard", "2/2", "--set", "FXT_BLEND_T=1"]);
     refuse(&[&s1, &other], "different sweeps");
 }
 

@@ -195,9 +195,7 @@ fn parse_schemes(text: &str) -> Result<Vec<Scheme>, CliError> {
             ))
         })?;
         if out.contains(&s) {
-            return Err(CliError::Usage(format!(
-                "--scheme: {name} appears twice"
-            )));
+            return Err(CliError::Usage(format!("--scheme: {name} appears twice")));
         }
         out.push(s);
     }
@@ -343,9 +341,7 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
         crate::sim::steps_per_estimate(args.dt, r.rate)
             .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
         if scenarios.iter().any(|(t, _): &(String, Realism)| t == text) {
-            return Err(CliError::Usage(format!(
-                "--scenario {text:?} given twice"
-            )));
+            return Err(CliError::Usage(format!("--scenario {text:?} given twice")));
         }
         scenarios.push((text.clone(), r));
     }
@@ -362,8 +358,7 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
             )));
         }
     };
-    if !(args.dt.is_finite() && args.dt > 0.0 && args.duration.is_finite() && args.duration > 0.0)
-    {
+    if !(args.dt.is_finite() && args.dt > 0.0 && args.duration.is_finite() && args.duration > 0.0) {
         return Err(CliError::Usage(format!(
             "--dt {} / --duration {}: both must be positive",
             args.dt, args.duration
@@ -422,11 +417,7 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
 
 impl Plan {
     fn run_spec(&self, index: usize) -> RunSpec {
-        let (n_seed, n_scen, n_set) = (
-            self.seeds.len(),
-            self.scenarios.len(),
-            self.settings.len(),
-        );
+        let (n_seed, n_scen, n_set) = (self.seeds.len(), self.scenarios.len(), self.settings.len());
         let seed = index % n_seed;
         let scenario = (index / n_seed) % n_scen;
         let setting = (index / (n_seed * n_scen)) % n_set;
@@ -573,9 +564,8 @@ pub fn run(args: &SweepArgs) -> Result<ExitCode, CliError> {
             done += 1;
             while let Some(Some(l)) = lines.get(written) {
                 if write_error.is_none()
-                    && let Err(e) = line_text(l).and_then(|t| {
-                        writeln!(out, "{t}").map_err(|e| CliError::io(&args.out, e))
-                    })
+                    && let Err(e) = line_text(l)
+                        .and_then(|t| writeln!(out, "{t}").map_err(|e| CliError::io(&args.out, e)))
                 {
                     write_error = Some(e);
                 }
@@ -729,15 +719,16 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// The summary table (markdown): p50 / p95 / worst of each metric per scheme, setting and
 /// scenario, over the seeds; failed runs are counted, not averaged.
 pub fn summary(lines: &[RunLine]) -> String {
+    // Groups in order of first appearance, so the table follows the sweep's order.
+    let mut order: BTreeMap<(&str, &str, &str), usize> = BTreeMap::new();
     let mut groups: BTreeMap<(usize, String, String, String), Vec<&RunLine>> = BTreeMap::new();
     for l in lines {
-        // Keyed by first appearance so the table follows the sweep's order.
-        let order = lines
-            .iter()
-            .position(|m| m.scheme == l.scheme && m.setting == l.setting && m.scenario == l.scenario)
-            .unwrap_or(0);
+        let next = order.len();
+        let at = *order
+            .entry((l.scheme.as_str(), l.setting.as_str(), l.scenario.as_str()))
+            .or_insert(next);
         groups
-            .entry((order, l.scheme.clone(), l.setting.clone(), l.scenario.clone()))
+            .entry((at, l.scheme.clone(), l.setting.clone(), l.scenario.clone()))
             .or_default()
             .push(l);
     }
@@ -831,9 +822,7 @@ mod tests {
     #[test]
     fn summary_rows_hold_the_percentiles_of_their_group() {
         // pid: 1..=20 (p50 10, p95 19, worst 20); afxdo-adp: 0.5 and a failed run.
-        let mut lines: Vec<RunLine> = (1..=20)
-            .map(|s| line("pid", s, Some(s as f64)))
-            .collect();
+        let mut lines: Vec<RunLine> = (1..=20).map(|s| line("pid", s, Some(s as f64))).collect();
         lines.push(line("afxdo-adp", 21, Some(0.5)));
         lines.push(line("afxdo-adp", 22, None));
         let t = summary(&lines);
@@ -842,8 +831,14 @@ mod tests {
             pid.contains("| 20 | 0 | 10.0000 / 19.0000 / 20.0000 | 20.0 / 38.0 / 40.0 |"),
             "{pid}"
         );
-        let adp = t.lines().find(|l| l.starts_with("| afxdo-adp")).expect("row");
-        assert!(adp.contains("| 2 | 1 | 0.5000 / 0.5000 / 0.5000 |"), "{adp}");
+        let adp = t
+            .lines()
+            .find(|l| l.starts_with("| afxdo-adp"))
+            .expect("row");
+        assert!(
+            adp.contains("| 2 | 1 | 0.5000 / 0.5000 / 0.5000 |"),
+            "{adp}"
+        );
         // Rows follow the sweep's order.
         assert!(t.find("| pid").expect("pid") < t.find("| afxdo-adp").expect("adp"));
     }
@@ -874,12 +869,6 @@ mod tests {
         ] {
             assert!(grid(&base, &[bad.to_string()]).is_err(), "{bad:?} accepted");
         }
-        assert!(
-            grid(
-                &base,
-                &["FXT_OBS_K2=1,2".to_string(), "k2=3".to_string()]
-            )
-            .is_err()
-        );
+        assert!(grid(&base, &["FXT_OBS_K2=1,2".to_string(), "k2=3".to_string()]).is_err());
     }
 }

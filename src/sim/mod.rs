@@ -34,7 +34,8 @@ pub struct SimSpec {
     pub trajectory: Trajectory,
     /// Initial state.
     pub initial: StateEstimate,
-    /// Control step (the plant's RK4 step too), s.
+    /// The plant's RK4 step, s; the control step too unless `realism.rate` sets an
+    /// estimate rate.
     pub dt: f64,
     /// Simulated time, s.
     pub duration: f64,
@@ -263,8 +264,7 @@ pub fn run(
         VerticalAxis::ZDown => -spec.initial.p.z,
         VerticalAxis::ZUp => spec.initial.p.z,
     };
-    let mut gust =
-        (r.gust > 0.0).then(|| Dryden::new(r.gust, height, r.wind, dt, spec.seed));
+    let mut gust = (r.gust > 0.0).then(|| Dryden::new(r.gust, height, r.wind, dt, spec.seed));
     let wind_accel = |gust: &Option<Dryden>| -> Vec3 {
         let w = r.wind + gust.as_ref().map_or(Vec3::zeros(), Dryden::velocity);
         to_frame(w) * (r.wind_drag / plant.mass)
@@ -287,9 +287,8 @@ pub fn run(
     // Setpoints travel one way after the estimate did: they act 2 x latency after the
     // state they were computed from, rounded up to the integration step.
     let latency_steps = ((2.0 * r.latency_ms * 1e-3) / dt - 1e-9).ceil().max(0.0) as u64;
-    let mut pending: VecDeque<(u64, Vec3)> = VecDeque::with_capacity(
-        (latency_steps / sub.max(1)) as usize + 2,
-    );
+    let mut pending: VecDeque<(u64, Vec3)> =
+        VecDeque::with_capacity((latency_steps / sub.max(1)) as usize + 2);
 
     let mut x = spec.initial;
     // The applied acceleration starts at hover.
@@ -460,4 +459,107 @@ pub fn run(
         metrics: acc.finish(),
         truth,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Settings;
+
+    fn flight_spec(realism: Realism) -> SimSpec {
+        let mut spec = SimSpec::flight(Settings::flight().controller);
+        spec.duration = 4.0;
+        spec.realism = Realism {
+            rate: Some(50.0),
+            ..realism
+        };
+        spec
+    }
+
+    fn records(spec: &SimSpec) -> (SimOutcome, Vec<LogRecord>) {
+        let mut recs = Vec::new();
+        let cfg = spec.controller;
+        let o = run(spec, &cfg, Some(&mut |r: &LogRecord| recs.push(r.clone()))).expect("runs");
+        (o, recs)
+    }
+
+    #[test]
+    fn the_estimate_delay_publishes_the_truth_of_one_period_earlier() {
+        // 0.02 s at 50 Hz: exactly the previous estimate's true position.
+        let (_, recs) = records(&flight_spec(Realism {
+            est_delay: 0.02,
+            ..Realism::default()
+        }));
+        assert_eq!(
+            recs[0].state.p,
+            SimSpec::flight(Settings::flight().controller).initial.p
+        );
+        for k in 1..recs.len() {
+            let truth_before = recs[k - 1].p_true.expect("truth logged");
+            assert!((recs[k].state.p - truth_before).norm() < 1e-12, "step {k}");
+        }
+    }
+
+    #[test]
+    fn losses_are_counted_at_their_rate_and_skipped_steps_span_the_gap() {
+        let spec = SimSpec {
+            duration: 40.0,
+            ..flight_spec(Realism {
+                drop: 0.2,
+                ..Realism::default()
+            })
+        };
+        let (o, recs) = records(&spec);
+        let t = &o.truth;
+        assert_eq!(t.estimates, 2001);
+        let lost = t.estimates_lost as f64 / t.estimates as f64;
+        // Binomial std sqrt(0.16 / 2001) = 0.009.
+        assert!((lost - 0.2).abs() < 0.04, "{lost}");
+        assert_eq!(recs.len() as u64, t.estimates - t.estimates_lost);
+        assert!(t.setpoints_lost > 0 && t.setpoints_lost < t.estimates_lost * 2);
+        // Records are only the steps taken: some 40 ms (or longer) apart.
+        assert!(recs.windows(2).any(|w| w[1].t - w[0].t > 0.039));
+    }
+
+    #[test]
+    fn a_mass_mismatch_leaves_the_hover_thrust_error_in_the_true_disturbance() {
+        let base = records(&flight_spec(Realism::default())).1;
+        let heavy = records(&flight_spec(Realism {
+            mass_scale: 1.25,
+            ..Realism::default()
+        }))
+        .1;
+        // At t = 0 both vehicles are at rest and the command is the same: the difference of
+        // Delta is the unscaled part of the command plus g (1 - 1/K) downwards.
+        let (a, b) = (&base[0], &heavy[0]);
+        assert_eq!(a.output.u, b.output.u);
+        let u = a.output.u;
+        // v = 0 at t = 0: the nominal Delta is the paper force over the nominal mass.
+        let force = a.delta_true.expect("delta");
+        let expect = (u + Vec3::new(0.0, 0.0, -9.80665)) / 1.25 - Vec3::new(0.0, 0.0, -9.80665) - u;
+        // The force divides by the true mass too.
+        let want = force / 1.25 + expect;
+        assert!((b.delta_true.expect("delta") - want).norm() < 1e-12);
+        assert!((expect.z - (9.80665 * 0.2 - 0.2 * u.z)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_same_seed_repeats_and_another_differs() {
+        let r = Realism {
+            pos_noise: 0.02,
+            vel_gm: Some((0.05, 1.0)),
+            gust: 1.0,
+            wind: Vec3::new(2.0, 0.0, 0.0),
+            lag: 0.05,
+            ..Realism::default()
+        };
+        let cfg = Settings::flight().controller;
+        let go = |seed| {
+            let mut spec = flight_spec(r);
+            spec.seed = seed;
+            run(&spec, &cfg, None).expect("runs")
+        };
+        assert_eq!(go(1), go(1));
+        assert_ne!(go(1).truth, go(2).truth);
+    }
 }

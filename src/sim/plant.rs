@@ -271,8 +271,7 @@ mod tests {
         let target = Vec3::new(1.0, 0.0, 0.0);
         let z = Vec3::zeros();
         for k in 0..100 {
-            (x, a, _) =
-                plant.step_actuated(k as f64 * 0.001, &x, &a, &target, 0.1, &z, 0.001, &z);
+            (x, a, _) = plant.step_actuated(k as f64 * 0.001, &x, &a, &target, 0.1, &z, 0.001, &z);
         }
         // After one time constant: a = 1 - 1/e, v = t - tau (1 - e^-1) = 0.1 / e.
         assert!((a.x - (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{}", a.x);
@@ -284,16 +283,8 @@ mod tests {
             v: Vec3::new(0.5, 0.0, -0.5),
         };
         let ned = Plant::paper_ned();
-        let (y, _, _) = ned.step_actuated(
-            0.3,
-            &x0,
-            &z,
-            &u,
-            0.0,
-            &z,
-            0.001,
-            &ned.external_accel(0.3),
-        );
+        let (y, _, _) =
+            ned.step_actuated(0.3, &x0, &z, &u, 0.0, &z, 0.001, &ned.external_accel(0.3));
         assert!((y.p - ned.step(0.3, &x0, &u, 0.001).p).norm() < 1e-15);
     }
 

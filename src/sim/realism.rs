@@ -416,7 +416,11 @@ impl Dryden {
         let airspeed = wind.norm().max(1.0);
         let (tu, tv) = (l_uv / airspeed, l_w / airspeed);
         let phi = (-h / tu).exp();
-        let u = (phi, sigma_uv * (1.0 - phi * phi).sqrt(), sigma_uv * stream.normal());
+        let u = (
+            phi,
+            sigma_uv * (1.0 - phi * phi).sqrt(),
+            sigma_uv * stream.normal(),
+        );
         let lateral = [
             SecondOrder::new(sigma_uv, tu, h, &mut stream),
             SecondOrder::new(sigma_w, tv, h, &mut stream),
@@ -460,7 +464,10 @@ mod tests {
     fn stats(xs: &[f64]) -> (f64, f64) {
         let n = xs.len() as f64;
         let m = xs.iter().sum::<f64>() / n;
-        (m, (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
+        (
+            m,
+            (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+        )
     }
 
     #[test]
@@ -532,10 +539,16 @@ mod tests {
         let (_, s0) = stats(&first);
         assert!((s0 - 0.3).abs() < 0.02, "stationary std at start {s0}");
         let rho = prod / sq;
-        assert!((rho - (-0.2f64).exp()).abs() < 0.02, "lag-1 correlation {rho}");
+        assert!(
+            (rho - (-0.2f64).exp()).abs() < 0.02,
+            "lag-1 correlation {rho}"
+        );
         let (_, sd) = stats(&last);
         let want = 0.2 * 4.9f64.sqrt();
-        assert!((sd - want).abs() < 0.05 * want, "drift std {sd}, want {want}");
+        assert!(
+            (sd - want).abs() < 0.05 * want,
+            "drift std {sd}, want {want}"
+        );
     }
 
     #[test]
@@ -561,7 +574,10 @@ mod tests {
         ] {
             let (_, s) = stats(xs);
             // 4000 s of a process with a correlation time below 1 s: a few % of noise.
-            assert!((s - want).abs() < 0.08 * want, "{name}: std {s}, want {want}");
+            assert!(
+                (s - want).abs() < 0.08 * want,
+                "{name}: std {s}, want {want}"
+            );
         }
     }
 }
