@@ -28,6 +28,7 @@ pub struct Cli {
 
 /// The commands.
 #[derive(Debug, Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once per process; boxing buys nothing
 pub enum Command {
     /// Fly a PX4 (OFFBOARD) or ArduPilot (GUIDED) vehicle with acceleration setpoints.
     Fly(flight::FlyArgs),

@@ -247,7 +247,7 @@ fn grid(base: &Settings, sets: &[String]) -> Result<Vec<Setting>, CliError> {
         .chunks(2)
         .map(|kv| format!("{}={}", kv[0], kv[1]))
         .collect();
-    let mut base = base.clone();
+    let mut base = *base;
     super::apply_overrides(&mut base, &fixed)?;
     // Cartesian product, the last axis varying fastest.
     let mut combos: Vec<Vec<(String, String)>> = vec![Vec::new()];
@@ -267,7 +267,7 @@ fn grid(base: &Settings, sets: &[String]) -> Result<Vec<Setting>, CliError> {
         .into_iter()
         .map(|combo| {
             let overrides: Vec<String> = combo.iter().map(|(k, v)| format!("{k}={v}")).collect();
-            let mut settings = base.clone();
+            let mut settings = base;
             super::apply_overrides(&mut settings, &overrides)?;
             settings
                 .controller
