@@ -397,7 +397,8 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
         args.duration,
         args.dt,
         args.window,
-        args.config,
+        // The file's contents count (below), not its path: shards may run elsewhere.
+        args.config.is_some(),
         env!("CARGO_PKG_VERSION"),
     );
     let fingerprint = format!(
