@@ -135,8 +135,8 @@ pub struct RealismArgs {
     /// the previous one).
     #[arg(long, value_name = "FRACTION")]
     pub drop: Option<String>,
-    /// True mass over nominal: external forces divide by K x m, the commanded (specific
-    /// thrust) acceleration scales by 1/K, including the autopilot's hover thrust in NED.
+    /// True mass over nominal: external forces divide by K x m and the commanded
+    /// acceleration's effect scales by 1/K (NED: the autopilot's hover thrust is right).
     #[arg(long, value_name = "K")]
     pub mass_scale: Option<String>,
     /// Mean wind, m/s, north-east-down.

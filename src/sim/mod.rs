@@ -245,14 +245,14 @@ pub fn run(
     };
     let actuated = r.plant_changed();
     let up = plant.up();
-    // What the autopilot adds for gravity (NED runs, the plant's gravity is 0): with a
-    // mass mismatch its hover thrust is wrong too.
-    let hover = if plant.gravity == 0.0 { 9.80665 } else { 0.0 };
+    // The commanded acceleration's effect scales by 1/K. In NED the autopilot's hover
+    // thrust is taken as right (PX4's hover-thrust estimator converged): only the
+    // commanded part scales; z-up, the command carries gravity, so it scales too.
     let target_of = |u: &Vec3| -> Vec3 {
         if r.mass_scale == 1.0 {
             *u
         } else {
-            (u + up * hover) / r.mass_scale - up * hover
+            u / r.mass_scale
         }
     };
     // Wind in the plant's frame (NED components; z-up mirrors z).
@@ -522,25 +522,24 @@ mod tests {
     }
 
     #[test]
-    fn a_mass_mismatch_leaves_the_hover_thrust_error_in_the_true_disturbance() {
+    fn a_mass_mismatch_scales_the_command_and_the_force() {
         let base = records(&flight_spec(Realism::default())).1;
         let heavy = records(&flight_spec(Realism {
             mass_scale: 1.25,
             ..Realism::default()
         }))
         .1;
-        // At t = 0 both vehicles are at rest and the command is the same: the difference of
-        // Delta is the unscaled part of the command plus g (1 - 1/K) downwards.
+        // At t = 0 both vehicles are at rest and the command is the same: the heavy one's
+        // Delta holds the paper force over the true mass and the fifth of the command the
+        // vehicle does not produce.
         let (a, b) = (&base[0], &heavy[0]);
         assert_eq!(a.output.u, b.output.u);
         let u = a.output.u;
         // v = 0 at t = 0: the nominal Delta is the paper force over the nominal mass.
         let force = a.delta_true.expect("delta");
-        let expect = (u + Vec3::new(0.0, 0.0, -9.80665)) / 1.25 - Vec3::new(0.0, 0.0, -9.80665) - u;
-        // The force divides by the true mass too.
-        let want = force / 1.25 + expect;
+        let want = force / 1.25 + (u / 1.25 - u);
         assert!((b.delta_true.expect("delta") - want).norm() < 1e-12);
-        assert!((expect.z - (9.80665 * 0.2 - 0.2 * u.z)).abs() < 1e-12);
+        assert!(u.norm() > 1.0, "a command to scale: {u:?}");
     }
 
     #[test]
