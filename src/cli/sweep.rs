@@ -38,16 +38,16 @@ pub struct SweepArgs {
     /// Configuration file for the controller settings.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Schemes, comma-separated, or `all`.
-    #[arg(long, default_value = "afxdo-adp")]
-    pub scheme: String,
+    /// Schemes, comma-separated, or `all` (default afxdo-adp).
+    #[arg(long)]
+    pub scheme: Option<String>,
     /// A parameter and its values, `KEY=V1,V2,...` (one value: fixed for every run; more:
     /// one grid axis). Keys as for `sim --set`. Repeatable.
     #[arg(long = "set", value_name = "KEY=V1,V2,...")]
     pub set: Vec<String>,
-    /// Seeds: `A..B` (inclusive), `A`, or a comma list of both (`1..10,42`).
-    #[arg(long, default_value = "1")]
-    pub seeds: String,
+    /// Seeds: `A..B` (inclusive), `A`, or a comma list of both (`1..10,42`) (default 1).
+    #[arg(long)]
+    pub seeds: Option<String>,
     /// A scenario: realism options `key=value,...` with the names of the `sim` options
     /// (`pos-noise=0.02,vel-noise=0.05`, `lag=0.15`, `wind=3,0,0,gust=1`), or `nominal`.
     /// Repeatable; default one nominal scenario.
@@ -78,6 +78,74 @@ pub struct SweepArgs {
     /// JSON Lines output, one line per run.
     #[arg(long, default_value = "sweep.jsonl")]
     pub out: PathBuf,
+    /// A TOML grid file: `scheme = [...]`, `seeds = "1..20"`, `scenario = [...]` and a
+    /// `[set]` table of `KEY = [values]`; its scenarios and sets add to the command line's,
+    /// and `scheme` or `seeds` may be given in one place only.
+    #[arg(long, value_name = "FILE")]
+    pub grid: Option<PathBuf>,
+}
+
+/// The grid file of `--grid`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridFile {
+    /// Schemes.
+    pub scheme: Option<Vec<String>>,
+    /// Seeds, as for `--seeds`.
+    pub seeds: Option<String>,
+    /// Scenarios, as for `--scenario`.
+    #[serde(default)]
+    pub scenario: Vec<String>,
+    /// Parameters and their values.
+    #[serde(default)]
+    pub set: BTreeMap<String, Vec<toml::Value>>,
+}
+
+/// The grid of the command line and `--grid` together: (schemes, seeds, sets, scenarios).
+fn combined(args: &SweepArgs) -> Result<(String, String, Vec<String>, Vec<String>), CliError> {
+    let file = match &args.grid {
+        None => GridFile::default(),
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|e| CliError::io(path, e))?;
+            toml::from_str(&text)
+                .map_err(|e| CliError::Usage(format!("--grid {}: {e}", path.display())))?
+        }
+    };
+    let once =
+        |name: &str, cli: &Option<String>, file: Option<String>, default: &str| match (cli, file) {
+            (Some(_), Some(_)) => Err(CliError::Usage(format!(
+                "--{name} is given both on the command line and in the --grid file"
+            ))),
+            (Some(c), None) => Ok(c.clone()),
+            (None, Some(f)) => Ok(f),
+            (None, None) => Ok(default.to_string()),
+        };
+    let schemes = once(
+        "scheme",
+        &args.scheme,
+        file.scheme.map(|v| v.join(",")),
+        "afxdo-adp",
+    )?;
+    let seeds = once("seeds", &args.seeds, file.seeds, "1")?;
+    let mut sets = args.set.clone();
+    for (key, values) in &file.set {
+        let text: Vec<String> = values
+            .iter()
+            .map(|v| match v {
+                toml::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            })
+            .collect();
+        if text.is_empty() {
+            return Err(CliError::Usage(format!(
+                "--grid: [set] {key} has no values"
+            )));
+        }
+        sets.push(format!("{key}={}", text.join(",")));
+    }
+    let mut scenarios = args.scenarios.clone();
+    scenarios.extend(file.scenario.iter().cloned());
+    Ok((schemes, seeds, sets, scenarios))
 }
 
 /// Subcommands of `fxtrack sweep`.
@@ -319,19 +387,20 @@ fn fnv(bytes: &[u8], mut h: u64) -> u64 {
 
 fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
     let (preset, base) = base_settings(args.config.as_deref(), args.preset)?;
-    let schemes = parse_schemes(&args.scheme)?;
-    let settings = grid(&base, &args.set)?;
-    let seeds = parse_seeds(&args.seeds)?;
+    let (scheme_text, seed_text, sets, scenario_texts) = combined(args)?;
+    let schemes = parse_schemes(&scheme_text)?;
+    let settings = grid(&base, &sets)?;
+    let seeds = parse_seeds(&seed_text)?;
     let mut base_realism = Realism::default();
     if args.rate.trim() != "off" {
         base_realism
             .set("rate", &args.rate)
             .map_err(|e| CliError::Usage(format!("--{e}")))?;
     }
-    let texts: Vec<String> = if args.scenarios.is_empty() {
+    let texts: Vec<String> = if scenario_texts.is_empty() {
         vec!["nominal".to_string()]
     } else {
-        args.scenarios.clone()
+        scenario_texts
     };
     let mut scenarios = Vec::new();
     for text in &texts {
@@ -389,7 +458,7 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
         "{}|{:?}|{:?}|{:?}|{:?}|{}|{}|{}|{:?}|{}|{:?}|{}",
         preset.name(),
         schemes.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        args.set,
+        sets,
         texts,
         seeds,
         args.rate,
@@ -785,6 +854,44 @@ mod tests {
         for bad in ["0/3", "4/3", "1", "a/b", "1/0"] {
             assert!(parse_shard(bad).is_err(), "{bad:?} accepted");
         }
+    }
+
+    #[test]
+    fn a_grid_file_adds_to_the_command_line_and_conflicts_are_refused() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            sweep: SweepArgs,
+        }
+        let dir = std::env::temp_dir().join(format!("fxtrack-grid-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let file = dir.join("grid.toml");
+        std::fs::write(
+            &file,
+            "scheme = [\"afxdo-adp\", \"pid\"]\nseeds = \"1..4\"\nscenario = [\"lag=0.15\"]\n[set]\nFXT_OBS_K2 = [2, 5.5]\n",
+        )
+        .expect("write");
+        let f = file.to_str().expect("path");
+        let args =
+            Cli::parse_from(["x", "--grid", f, "--scenario", "nominal", "--set", "c=2"]).sweep;
+        let (schemes, seeds, sets, scenarios) = combined(&args).expect("combined");
+        assert_eq!(schemes, "afxdo-adp,pid");
+        assert_eq!(seeds, "1..4");
+        assert_eq!(
+            sets,
+            vec!["c=2".to_string(), "FXT_OBS_K2=2,5.5".to_string()]
+        );
+        assert_eq!(
+            scenarios,
+            vec!["nominal".to_string(), "lag=0.15".to_string()]
+        );
+        let both = Cli::parse_from(["x", "--grid", f, "--seeds", "1"]).sweep;
+        assert!(combined(&both).is_err());
+        std::fs::write(&file, "schemes = [\"pid\"]\n").expect("write");
+        let typo = Cli::parse_from(["x", "--grid", f]).sweep;
+        assert!(combined(&typo).is_err(), "unknown keys are refused");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
