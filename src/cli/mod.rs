@@ -5,6 +5,7 @@ mod flight;
 mod overrides;
 mod replay;
 mod sim;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -28,6 +29,7 @@ pub struct Cli {
 
 /// The commands.
 #[derive(Debug, Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once per process; boxing buys nothing
 pub enum Command {
     /// Fly a PX4 (OFFBOARD) or ArduPilot (GUIDED) vehicle with acceleration setpoints.
     Fly(flight::FlyArgs),
@@ -35,6 +37,9 @@ pub enum Command {
     Demo(flight::DemoArgs),
     /// Offline closed-loop simulation of the paper's scenario (plant eq. 47-49, RK4).
     Sim(sim::SimArgs),
+    /// Monte Carlo and grid sweeps of `sim` over schemes, parameters, scenarios and seeds
+    /// (every core, JSON Lines, p50/p95/worst summary; `--shard K/N`, `sweep merge`).
+    Sweep(sweep::SweepArgs),
     /// Plot a flight or simulation log, or a MAVLink .tlog (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
     /// Run a recorded .tlog's LOCAL_POSITION_NED stream through fxtrack's controller open
@@ -151,6 +156,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Fly(args) => flight::fly(&args),
         Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Sweep(args) => sweep::run(&args),
         Command::Report(args) => report(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Params(args) => params(&args),
