@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use common::fake_px4::{FakePx4, pilot, rx};
 use fxtrack::control::Controller;
-use fxtrack::control::config::ControllerConfig;
+use fxtrack::control::config::{ControllerConfig, Scheme};
 use fxtrack::control::types::{Engagement, StepInput};
 use fxtrack::link::messages::{Inbound, LinkId, Outbound, ParamRequest, Target};
 use fxtrack::sim::SimSpec;
@@ -104,7 +104,9 @@ fn long_run(cfg: ControllerConfig, duration: f64, window: f64) -> (Vec<Maxima>, 
 fn one_hour_at_flight_settings_stays_bounded_and_the_printed_law_does_not() {
     let hour = 3600.0;
     let window = 600.0;
-    let bounded_cfg = ControllerConfig::flight();
+    // The AFXDO at flight settings (its gains bounded) against the printed law; the flight
+    // default's Kalman observer has no adaptive gains to grow.
+    let bounded_cfg = ControllerConfig::flight().with_scheme(Scheme::AfxdoAdp);
     let mut printed_cfg = bounded_cfg;
     printed_cfg.observer.lambda_max = None;
     // Both hours at once: two cores.
@@ -190,6 +192,32 @@ fn one_hour_at_flight_settings_stays_bounded_and_the_printed_law_does_not() {
         "{half} at 30 min, {} at the end",
         end.lambda1_min_end
     );
+}
+
+#[test]
+fn one_hour_of_the_flight_default_stays_bounded() {
+    // The Kalman observer and the per-axis critic for an hour: no state drifts once the
+    // first ten minutes are over, and tracking stays as good.
+    let cfg = ControllerConfig::flight();
+    let (windows, failed) = long_run(cfg, 3600.0, 600.0);
+    assert_eq!(failed, None, "the flight default refused a step");
+    assert_eq!(windows.len(), 6);
+    let settled = windows[1];
+    println!("flight default, 10-20 min maxima: {settled:?}");
+    for (i, w) in windows.iter().enumerate().skip(2) {
+        assert!(w.w < cfg.critic.w_max, "|W| reached the clip");
+        for (name, a, b) in [
+            ("|W|", settled.w, w.w),
+            ("|M|", settled.m, w.m),
+            ("|N|", settled.n, w.n),
+            ("|e_p|", settled.e_p, w.e_p),
+        ] {
+            assert!(
+                b <= 1.01 * a + 1e-6,
+                "{name} grew: {a} at 10-20 min, {b} in window {i}"
+            );
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------
