@@ -336,7 +336,7 @@ def fmt_entry(s: dict[str, Any] | None, pid: dict[str, Any] | None, is_pid: bool
     else:
         e = ba.ratio(s["energy_mean"], pid["energy_mean"]) if pid else None
         sm = ba.ratio(s["smooth_mean"], pid["smooth_mean"]) if pid else None
-        body = f"{rms} / {ba.fmt_num(e, 2)} / {ba.fmt_num(sm, 2)}"
+        body = f"{rms} / {ba.fmt_num(e)} / {ba.fmt_num(sm)}"
     if failed_note and s.get("failed"):
         body += f" [{s['failed']} failed]"
     return body
@@ -399,12 +399,12 @@ def evaluate_targets(summary: dict[str, Any], scheme: str = TARGET_SCHEME
             w, g = rms(model, f"white-{lv}"), rms(model, f"gm-{lv}")
             if w is not None and g is not None:
                 add(f"{model} gm-{lv}: RMS <= 1.5 x white-{lv}",
-                    f"{ba.fmt_num(g)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(g / w, 2)}x)",
+                    f"{ba.fmt_num(g)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(g / w)}x)",
                     g <= 1.5 * w)
         w, d = rms(model, "white-mid"), rms(model, "delay30")
         if w is not None and d is not None:
             add(f"{model} delay30: RMS <= 1.5 x white-mid",
-                f"{ba.fmt_num(d)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(d / w, 2)}x)",
+                f"{ba.fmt_num(d)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(d / w)}x)",
                 d <= 1.5 * w)
     for model in MODELS:
         for cell in CELLS:
@@ -421,7 +421,7 @@ def evaluate_targets(summary: dict[str, Any], scheme: str = TARGET_SCHEME
             ok_e, ok_s = e <= 1.2, sm <= 1.0
             out.append({"target": f"{model} {cell.name}: energy <= 1.2 x pid, "
                                   "smoothness <= pid",
-                        "measured": f"E {ba.fmt_num(e, 2)}x, S {ba.fmt_num(sm, 2)}x",
+                        "measured": f"E {ba.fmt_num(e)}x, S {ba.fmt_num(sm)}x",
                         "verdict": "met" if ok_e and ok_s else "missed (" + ", ".join(
                             x for x, ok in (("energy", ok_e), ("smoothness", ok_s))
                             if not ok) + ")"})
