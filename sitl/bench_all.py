@@ -1,7 +1,7 @@
 """Every fxtrack benchmark in one command, printed as one markdown table.
 
     python3 sitl/bench_all.py [--quick] [--json FILE] [--out DIR] [--no-build]
-        [--skip criterion,instructions,latency,offline,sitl] [--latency-duration S]
+        [--skip criterion,instructions,latency,offline,sitl,robust] [--latency-duration S]
 
 Run it from anywhere with the system ``python3`` (standard library only). It sets itself
 up: ``cargo build --release`` and ``cargo bench --no-run`` for the two bench targets, then
@@ -26,9 +26,14 @@ there. Then, in order:
   energy and cost J per scheme.
 - ``sitl``: ``fxtrack demo --scheme S --no-compare`` per scheme against the stub (point
   mass and rigid body): RMS over 6-20 s of tracking, energy, J.
+- ``robust``: ``sitl/bench_robust.py``'s robustness matrix (every scheme over estimate
+  noise, colored noise, estimate delay, link latency, slower actuation, mass mismatch, wind
+  and gusts, both models; scored on the stub's truth). Its targets (kf-adp) are rows of the
+  table; its matrix is printed after the table and kept in the JSON (``robust.table``).
 
 ``--quick`` is a smoke run of a few minutes: fewer cases, short criterion and latency
-windows (250 Hz only, 3 s), SITL point mass only for afxdo-adp and pid. Its figures are
+windows (250 Hz only, 3 s), SITL point mass only for afxdo-adp and pid, the robustness matrix
+on its own ``--quick`` plan (point mass, 4 cells, kf-adp/afxdo-adp/pid). Its figures are
 not for quoting. Results go to ``--out`` (default ``target/bench``) and ``--json``
 (default ``<out>/bench_all.json``, ``bench_all-quick.json`` with ``--quick``). Exit code 0
 when every section ran (a missed target is a result, not a failure), 1 when a section
@@ -58,7 +63,7 @@ SITL = Path(__file__).resolve().parent
 ROOT = SITL.parent
 SCHEMES = ["afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2", "afxdo-nolearn",
            "pid"]
-SECTIONS = ["criterion", "instructions", "latency", "offline", "sitl"]
+SECTIONS = ["criterion", "instructions", "latency", "offline", "sitl", "robust"]
 STEP_CASES = ["afxdo-adp/quadratic", "afxdo-adp/gaussian", "fido-adp/quadratic",
               "fido-adp/gaussian", "eso-adp/quadratic", "eso-adp/gaussian",
               "adpfrl/quadratic", "adpfrl/gaussian", "adp2/quadratic", "adp2/gaussian",
@@ -410,6 +415,22 @@ def compute_rows(res: dict[str, Any]) -> list[list[str]]:
             continue
         for ctx, block in (res[section].get("contexts") or {}).items():
             rows.extend(tracking_rows(label, ctx, block))
+
+    # Robustness matrix: its targets (the matrix itself is printed after the table).
+    miss = _skipped(res, "robust")
+    rb = res.get("robust") or {}
+    runs = rb.get("runs") or []
+    if miss and not runs:
+        rows.append(["robustness", "all", miss, "", "", ""])
+    elif rb:
+        failed = sum(1 for r in runs if r.get("error"))
+        rows.append(["robustness", "matrix", f"{len(runs)} flights, {failed} failed, "
+                     f"{fmt_num(rb.get('elapsed_s'))} s (matrix below the table)", "", "-",
+                     fmt_load(((rb.get("machine") or {}).get("load_start"),
+                               (rb.get("machine") or {}).get("load_end")))])
+        for t in rb.get("targets") or []:
+            target, _, bound = t["target"].partition(": ")
+            rows.append(["robustness", target, t["measured"], bound, t["verdict"], ""])
     return rows
 
 
@@ -707,6 +728,24 @@ def run_offline(plan: Plan, out: Path) -> dict[str, Any]:
     return {"contexts": contexts}
 
 
+def run_robust(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
+    """``bench_robust.py``'s matrix in process (its full plan, or its ``--quick`` one)."""
+    import bench_robust as br  # same directory; imports this module
+
+    if plan.quick:
+        models, cells, schemes = ["pointmass"], list(br.QUICK_CELLS), list(br.QUICK_SCHEMES)
+    else:
+        models, cells, schemes = list(br.MODELS), [c.name for c in br.CELLS], list(br.SCHEMES)
+    doc = br.bench(models, cells, schemes, 1, 1, out / "robust", python, plan.quick,
+                   jpath=out / ("bench_robust-quick.json" if plan.quick
+                                else "bench_robust.json"))
+    doc["table"] = doc.pop("tables", {}).get("all")
+    if any(r.get("error") for r in doc["runs"]):
+        doc["error"] = (f"{sum(1 for r in doc['runs'] if r.get('error'))} of "
+                        f"{len(doc['runs'])} flights failed")
+    return doc
+
+
 def run_sitl(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
     contexts: dict[str, Any] = {}
     env = dict(os.environ, FXTRACK_PYTHON=str(python))
@@ -754,6 +793,8 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError) as e:
             p.error(f"--render: {e}")
         print(render(doc))
+        if (doc.get("robust") or {}).get("table"):
+            print("\n" + doc["robust"]["table"])
         return 0
     skip = {s for s in ns.skip.split(",") if s}
     if skip - set(SECTIONS):
@@ -789,6 +830,7 @@ def main(argv: list[str] | None = None) -> int:
         ("latency", lambda: run_latency(plan, python, out)),
         ("offline", lambda: run_offline(plan, out)),
         ("sitl", lambda: run_sitl(plan, python, out)),
+        ("robust", lambda: run_robust(plan, python, out)),
     ]
     for name, fn in steps:
         if name in skip:
@@ -807,6 +849,8 @@ def main(argv: list[str] | None = None) -> int:
     res["table"] = table
     jpath.write_text(json.dumps(res, indent=1, default=str) + "\n")
     print(table)
+    if (res.get("robust") or {}).get("table"):
+        print("\n" + res["robust"]["table"])
     print(f"\n(results: {jpath}; {res['elapsed_s']:.0f} s)")
     return 1 if any((res.get(s) or {}).get("error") for s in SECTIONS) else 0
 

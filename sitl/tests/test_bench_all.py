@@ -257,3 +257,25 @@ def test_bad_arguments_exit_2() -> None:
         with pytest.raises(SystemExit) as e:
             ba.main(args)
         assert e.value.code == 2, args
+
+
+def test_robust_section_rows() -> None:
+    res = canned()
+    res["robust"] = {"elapsed_s": 70.0,
+                     "machine": {"load_start": [1.0, 1, 1], "load_end": [2.0, 1, 1]},
+                     "runs": [{"model": "pointmass"}, {"model": "pointmass", "error": "x"}],
+                     "targets": [{"target": "pointmass white-mid: RMS <= 0.0400 m",
+                                  "measured": "0.0428 m", "verdict": "missed"}],
+                     "error": "1 of 2 flights failed"}
+    rows = rows_by_case(ba.render(res))
+    assert rows["robustness :: matrix"][2] == \
+        "2 flights, 1 failed, 70.0 s (matrix below the table)"
+    assert rows["robustness :: matrix"][5] == "1.0 -> 2.0"
+    # A failed flight does not hide the targets of the others.
+    assert rows["robustness :: pointmass white-mid"][2:5] == ["0.0428 m", "RMS <= 0.0400 m",
+                                                              "missed"]
+    res["robust"] = {"skipped": "--skip"}
+    assert rows_by_case(ba.render(res))["robustness :: all"][2] == "skipped: --skip"
+    del res["robust"]
+    assert rows_by_case(ba.render(res))["robustness :: all"][2] == "not run"
+    assert "robust" in ba.SECTIONS
