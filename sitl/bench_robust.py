@@ -35,7 +35,7 @@ delay50         W + --est-delay 0.05                                    yes
 link            W + --latency-ms 10 --jitter-ms 10                      yes
 lag             --lag 0.15 (point mass only; its default is 0.05)       no
 lag-w           W + --lag 0.15 (point mass only)                        yes
-mass            --mass 2.6 (point mass, nominal 2.0), 1.3 (rigid, 1.0)   no
+mass            --mass 2.6 (point mass, nominal 2.0), 1.3 (rigid, 1.0)  no
 mass-w          W + the same mass                                       yes
 wind            --wind=3,2,0 (m/s NED; mean wind force, plus the paper  no
                 disturbance)
