@@ -63,7 +63,10 @@ to the next row, as fxtrack's own metrics), over the window 6 s <= t - t0 < 20 s
 The demo's stdout line "tracking: RMS position X m" (also truth based) is kept as
 ``rms_demo`` and compared (a mismatch is reported on stderr and in the JSON). Lockstep
 misses while fxtrack was in OFFBOARD (from ``events.jsonl``) are counted per run: a loaded
-machine shows up there, not silently in the figures.
+machine shows up there, not silently in the figures. So is a slow start (``tracking_start_s``
+from the demo's "phases:" line, flagged on stderr past 0.3 s): before tracking the stub runs
+free, and in the wind cells the vehicle drifts meanwhile, so their figures can vary a little
+with the machine's load (seen once: rigid body wind, afxdo-adp, 1.35 m against 1.16 m).
 
 Output on stdout: the matrix (rows cell x model, one column per scheme; each entry
 ``rms / E / S``: the mean RMS in m over the seeds (``mean (worst)`` with more than one seed),
@@ -116,6 +119,7 @@ QUICK_CELLS = ["clean", "white-mid", "gm-mid", "delay30"]
 QUICK_SCHEMES = ["kf-adp", "afxdo-adp", "pid"]
 TARGET_SCHEME = "kf-adp"
 RUN_TIMEOUT_S = 600.0
+SLOW_START_S = 0.3  # typical 0.03-0.1 s; more: the stub ran free longer before tracking
 
 
 @dataclass(frozen=True)
@@ -282,6 +286,17 @@ _RMS_RE = re.compile(r"tracking: RMS position ([-0-9.e+]+) m")
 
 def parse_demo_rms(stdout: str) -> float | None:
     m = _RMS_RE.search(stdout)
+    return float(m.group(1)) if m else None
+
+
+_START_RE = re.compile(r"tracking@([0-9.]+)s")
+
+
+def parse_tracking_start(stdout: str) -> float | None:
+    """Wall seconds from the demo's start to tracking (its "phases:" line). Before tracking
+    the stub runs free (Hold): with wind the vehicle drifts meanwhile, so a slow start (a
+    loaded machine) changes a wind cell's initial state; the noise-free cells hold still."""
+    m = _START_RE.search(stdout)
     return float(m.group(1)) if m else None
 
 
@@ -522,6 +537,7 @@ def fly(job: dict[str, Any], exe: str, out: Path, env: dict[str, str],
     res["rc"] = r.returncode
     (d / f"{job['scheme']}.stdout").write_text(r.stdout + "\n--- stderr\n" + r.stderr)
     res["rms_demo"] = parse_demo_rms(r.stdout)
+    res["tracking_start_s"] = parse_tracking_start(r.stdout)
     m = re.search(r"final: (\S+)", r.stdout)
     res["final"] = m.group(1) if m else None
     flight = demo_out / job["scheme"] / "flight.csv"
@@ -562,6 +578,8 @@ def run_matrix(jobs: list[dict[str, Any]], exe: str, out: Path, python: Path | N
             note = f" ERROR {r['error']}" if r.get("error") else ""
             if r.get("crosscheck_ok") is False:
                 note += f" (demo RMS {r.get('rms_demo')} differs)"
+            if (r.get("tracking_start_s") or 0.0) > SLOW_START_S:
+                note += f" (slow start: tracking at {r['tracking_start_s']} s)"
             if r.get("offboard_misses"):
                 note += f" ({r['offboard_misses']} lockstep misses)"
             ba.log(f"[{done[0]}/{len(jobs)}] {r['model']} {r['cell']} s{r['seed']} "

@@ -236,3 +236,10 @@ def test_bad_arguments_exit_2() -> None:
         with pytest.raises(SystemExit) as e:
             br.main(args)
         assert e.value.code == 2, args
+
+
+def test_tracking_start_from_the_phases_line() -> None:
+    line = ("   phases: wait_estimate@0.00s -> prestream@0.00s -> request_mode@0.48s -> "
+            "tracking@0.66s -> ending@2.22s -> done@2.22s\n")
+    assert br.parse_tracking_start(line) == 0.66
+    assert br.parse_tracking_start("no phases") is None
