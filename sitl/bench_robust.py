@@ -300,6 +300,20 @@ def parse_tracking_start(stdout: str) -> float | None:
     return float(m.group(1)) if m else None
 
 
+_LOG_RE = re.compile(r"^\s*log: (.+flight\.csv)\s*$", re.M)
+
+
+def find_flight_log(stdout: str, demo_out: Path) -> Path | None:
+    """The demo's flight log: the path of its "log:" line, else the one
+    ``demo_out/*/flight.csv``. (The demo names the directory after the scheme's label, which
+    is not always the name asked for: ``--scheme adpvlr`` flies as "afxdo-adp".)"""
+    m = _LOG_RE.search(stdout)
+    if m and Path(m.group(1)).exists():
+        return Path(m.group(1))
+    found = sorted(demo_out.glob("*/flight.csv"))
+    return found[0] if len(found) == 1 else None
+
+
 def crosscheck_ok(rms: float | None, rms_demo: float | None) -> bool | None:
     """Our RMS and the demo's agree (the demo prints 3 significant digits)."""
     if rms is None or rms_demo is None:
@@ -540,13 +554,14 @@ def fly(job: dict[str, Any], exe: str, out: Path, env: dict[str, str],
     res["tracking_start_s"] = parse_tracking_start(r.stdout)
     m = re.search(r"final: (\S+)", r.stdout)
     res["final"] = m.group(1) if m else None
-    flight = demo_out / job["scheme"] / "flight.csv"
-    if flight.exists():
+    flight = find_flight_log(r.stdout, demo_out)
+    if flight is not None:
         try:
             res.update(score_flight(flight))
         except (OSError, csv.Error) as e:
             res["error"] = f"flight.csv unreadable: {e}"
-    res["offboard_misses"] = offboard_misses(demo_out / job["scheme"] / "events.jsonl")
+    res["offboard_misses"] = (offboard_misses(flight.parent / "events.jsonl")
+                              if flight is not None else None)
     res["crosscheck_ok"] = crosscheck_ok(res.get("rms"), res["rms_demo"])
     if r.returncode != 0:
         res["error"] = f"fxtrack demo exited {r.returncode} (final {res['final']})"

@@ -243,3 +243,16 @@ def test_tracking_start_from_the_phases_line() -> None:
             "tracking@0.66s -> ending@2.22s -> done@2.22s\n")
     assert br.parse_tracking_start(line) == 0.66
     assert br.parse_tracking_start("no phases") is None
+
+
+def test_finds_the_flight_log_under_the_demos_label(tmp_path: Path) -> None:
+    (tmp_path / "afxdo-adp").mkdir()
+    log = tmp_path / "afxdo-adp" / "flight.csv"
+    log.write_text("t\n")
+    out = f"== afxdo-adp\n   log: {log}\nreport: 9 figures\n"
+    assert br.find_flight_log(out, tmp_path) == log
+    assert br.find_flight_log("no log line", tmp_path) == log  # the one flight.csv
+    (tmp_path / "pid").mkdir()
+    (tmp_path / "pid" / "flight.csv").write_text("t\n")
+    assert br.find_flight_log("no log line", tmp_path) is None  # ambiguous
+    assert br.find_flight_log(out, tmp_path / "nothing") == log
