@@ -489,6 +489,31 @@ def render(doc: dict[str, Any]) -> str:
                         render_targets(evaluate_targets(summary))])
 
 
+def merge_docs(docs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One document of several runs of the bench: the runs keyed by (model, cell, scheme,
+    seed), later documents replacing earlier ones; the plan the union (canonical order);
+    machine, date and elapsed time of the first, summed elapsed time."""
+    if len(docs) == 1:
+        return docs[0]
+    runs: dict[tuple[str, str, str, int], dict[str, Any]] = {}
+    for d in docs:
+        for r in d.get("runs") or []:
+            runs[(r["model"], r["cell"], r["scheme"], r["seed"])] = r
+    plans = [d.get("plan") or {} for d in docs]
+
+    def union(key: str, order: list[str]) -> list[str]:
+        got = {x for pl in plans for x in pl.get(key) or []}
+        return [x for x in order if x in got]
+
+    plan = {"models": union("models", MODELS), "schemes": union("schemes", SCHEMES),
+            "cells": union("cells", [c.name for c in CELLS]),
+            "seeds": max(int(pl.get("seeds") or 1) for pl in plans),
+            "jobs": plans[0].get("jobs", 1), "quick": any(pl.get("quick") for pl in plans)}
+    elapsed = sum(float(d.get("elapsed_s") or 0.0) for d in docs)
+    return {**docs[0], "plan": plan, "runs": list(runs.values()), "summary": None,
+            "elapsed_s": elapsed or None}
+
+
 # --------------------------------------------------------------------------------------
 # Running
 
@@ -659,13 +684,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="result document")
     p.add_argument("--no-build", action="store_true", help="skip cargo build --release")
     p.add_argument("--keep-logs", action="store_true", help="keep every flight's logs")
-    p.add_argument("--render", type=Path, default=None, metavar="JSON",
-                   help="only print the tables of an earlier result document")
+    p.add_argument("--render", type=Path, nargs="+", default=None, metavar="JSON",
+                   help="only print the tables of earlier result documents (several: merged, "
+                        "a later run of the same flight replacing an earlier one)")
     ns = p.parse_args(argv)
     if ns.render is not None:
         try:
-            doc = json.loads(ns.render.read_text())
-        except (OSError, ValueError) as e:
+            doc = merge_docs([json.loads(f.read_text()) for f in ns.render])
+        except (OSError, ValueError, KeyError, TypeError) as e:
             p.error(f"--render: {e}")
         print(render(doc))
         return 0

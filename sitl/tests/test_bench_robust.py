@@ -256,3 +256,26 @@ def test_finds_the_flight_log_under_the_demos_label(tmp_path: Path) -> None:
     (tmp_path / "pid" / "flight.csv").write_text("t\n")
     assert br.find_flight_log("no log line", tmp_path) is None  # ambiguous
     assert br.find_flight_log(out, tmp_path / "nothing") == log
+
+
+def test_render_merges_several_documents(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    a = {"runs": [run("pointmass", "clean", "pid", 1, 0.3, 50.0, 0.04),
+                  run("pointmass", "clean", "kf-adp", 1, 9.0, 50.0, 0.04, error="boom")],
+         "plan": {"schemes": ["kf-adp", "pid"], "cells": ["clean"], "models": ["pointmass"]},
+         "elapsed_s": 10.0}
+    b = {"runs": [run("pointmass", "clean", "kf-adp", 1, 0.02, 60.0, 0.08),
+                  run("pointmass", "clean", "eso-adp", 1, 0.1, 55.0, 0.04)],
+         "plan": {"schemes": ["kf-adp", "eso-adp"], "cells": ["clean"],
+                  "models": ["pointmass"]}, "elapsed_s": 5.0}
+    m = br.merge_docs([a, b])
+    assert m["plan"]["schemes"] == ["kf-adp", "eso-adp", "pid"] and m["elapsed_s"] == 15.0
+    assert len(m["runs"]) == 3 and not any(r.get("error") for r in m["runs"])
+    fa, fb = tmp_path / "a.json", tmp_path / "b.json"
+    fa.write_text(json.dumps(a))
+    fb.write_text(json.dumps(b))
+    assert br.main(["--render", str(fa), str(fb)]) == 0
+    out = capsys.readouterr().out
+    assert "| clean | pointmass | none | 0.0200 / 1.20 / 2.00 | 0.100 / 1.10 / 1.00 | " \
+        "0.300 / E 50.0 / S 0.0400 |" in out
+    assert "3 runs, 0 failed" in out
