@@ -18,11 +18,16 @@ pub const DT: f64 = 0.02;
 /// Length of the input ring the step benches cycle through.
 pub const RING: usize = 1024;
 
-/// `(label, scheme, basis)` of every control-step case: the flight default (AFXDO with the
-/// per-axis quadratic critic), each observer (AFXDO, FIDO, ESO) with the 21-term and the
+/// `(label, scheme, basis)` of every control-step case: the flight default (the Kalman
+/// observer with the per-axis quadratic critic), AFXDO with it, each observer (AFXDO, FIDO, ESO) with the 21-term and the
 /// Gaussian basis, the other learners, AFXDO without learning, and the PID cascade
 /// (which has no basis; the label carries none).
-pub const STEP_CASES: [(&str, Scheme, BasisKind); 13] = [
+pub const STEP_CASES: [(&str, Scheme, BasisKind); 14] = [
+    (
+        "kf-adp/quadratic-axis",
+        Scheme::KfAdp,
+        BasisKind::QuadraticAxis,
+    ),
     (
         "afxdo-adp/quadratic-axis",
         Scheme::AfxdoAdp,
