@@ -283,3 +283,57 @@ fn frozen_does_not_adapt() {
         last = Some((out.w, out.lambda1, out.delta_hat));
     }
 }
+
+/// Replaying a flight flown by someone else: a vehicle `v' = a + d` driven by an external
+/// command `a` (not fxtrack's) with a constant disturbance `d`. Open loop with the recorded
+/// command, the observers estimate `d`; fed their own (unflown) output instead, they cannot.
+#[test]
+fn open_loop_steps_estimate_the_disturbance_of_a_flight_flown_by_another_controller() {
+    let d = Vec3::new(0.8, -0.5, 0.3);
+    let dt = 0.02;
+    for scheme in [Scheme::KfAdp, Scheme::AfxdoAdp, Scheme::EsoAdp] {
+        let mut cfg = ControllerConfig::flight().with_scheme(scheme);
+        // The flown vehicle has no lag: the recorded command is what it flew.
+        cfg.observer.kf_act_lag = 0.0;
+        let mut open = Controller::new(cfg).expect("valid");
+        let mut own = Controller::new(cfg).expect("valid");
+        let (mut p, mut v) = (Vec3::zeros(), Vec3::zeros());
+        let (mut est_open, mut est_own) = (Vec3::zeros(), Vec3::zeros());
+        for k in 0..1500 {
+            let t = k as f64 * dt;
+            // Another controller's command: a PD on hold plus a wobble, not cancelling d.
+            let a = -1.5 * p - 1.2 * v + Vec3::new((0.7 * t).sin(), 0.0, (0.3 * t).cos()) * 0.5;
+            let inp = input(p, v, Reference::hold(Vec3::zeros()), dt);
+            est_open = open.step_open_loop(&inp, &a).expect("finite").delta_hat;
+            est_own = own.step(&inp).expect("finite").delta_hat;
+            let acc = a + d;
+            p += v * dt + acc * (0.5 * dt * dt);
+            v += acc * dt;
+        }
+        assert!(
+            (est_open - d).norm() < 0.05,
+            "{}: open loop {est_open:?} vs {d:?}",
+            scheme.name()
+        );
+        assert!(
+            (est_own - d).norm() > 0.3,
+            "{}: own output {est_own:?}",
+            scheme.name()
+        );
+    }
+}
+
+#[test]
+fn open_loop_refuses_a_non_finite_applied_command() {
+    let mut c = Controller::new(ControllerConfig::flight()).expect("valid");
+    let inp = input(
+        Vec3::zeros(),
+        Vec3::zeros(),
+        Reference::hold(Vec3::zeros()),
+        0.02,
+    );
+    let err = c
+        .step_open_loop(&inp, &Vec3::new(f64::NAN, 0.0, 0.0))
+        .expect_err("NaN applied");
+    assert!(matches!(err, StepError::NonFiniteInput { .. }), "{err}");
+}

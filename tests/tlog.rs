@@ -93,9 +93,10 @@ fn pymavlink_logs_are_read_reported_and_replayed() {
 
     let (code, out, err) = fxtrack(&dir, &["replay", "pymavlink.tlog", "--out", "replay"]);
     assert_eq!(code, Some(0), "replay: {out}{err}");
-    // Each estimate after the first follows the previous pair's setpoint in the log.
+    // The observer flies each step with the setpoint logged before the next estimate: every
+    // step but the last (after which the log ends) has one.
     assert!(
-        out.contains("299 with a recorded acceleration setpoint"),
+        out.contains("298 with a recorded acceleration setpoint"),
         "{out}"
     );
     let (_, rows) =

@@ -173,8 +173,10 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode, CliError> {
     let mut records = Vec::with_capacity(series.steps.len());
     let (mut gaps, mut failed) = (0usize, 0usize);
     let mut with_input = 0usize;
-    for pair in series.steps.windows(2) {
+    for (i, pair) in series.steps.windows(2).enumerate() {
         let (prev, step) = (&pair[0], &pair[1]);
+        // What the vehicle flew after this estimate: the setpoint recorded before the next.
+        let flown = series.steps.get(i + 2).and_then(|s| s.applied);
         let dt = (step.time_us - prev.time_us) as f64 * 1e-6;
         if dt > dt_max {
             // A hole in the stream: start the observer and critic afresh after it.
@@ -182,14 +184,19 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode, CliError> {
             controller.reset()?;
             continue;
         }
-        match controller.step(&StepInput {
+        let input = StepInput {
             state: step.state,
             reference: step.reference,
             dt,
             engagement: Engagement::Engaged,
-        }) {
+        };
+        let result = match &flown {
+            Some(a) => controller.step_open_loop(&input, a),
+            None => controller.step(&input),
+        };
+        match result {
             Ok(out) => {
-                with_input += usize::from(step.applied.is_some());
+                with_input += usize::from(flown.is_some());
                 records.push(LogRecord {
                     t: (step.time_us - t0) as f64 * 1e-6,
                     reference: step.reference,

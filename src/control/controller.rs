@@ -228,6 +228,32 @@ impl Controller {
 
     /// One control step (see the module contract).
     pub fn step(&mut self, input: &StepInput) -> Result<StepOutput, StepError> {
+        self.step_inner(input, None)
+    }
+
+    /// One step open loop, for replaying a recorded flight: the output is what fxtrack would
+    /// have commanded, but the observer propagates with `applied`, the kinematic
+    /// acceleration the vehicle was actually asked to fly over the next interval (the
+    /// recorded setpoint), because that, not fxtrack's output, drove the recorded states.
+    /// A non-finite `applied` is an error like any non-finite input.
+    pub fn step_open_loop(
+        &mut self,
+        input: &StepInput,
+        applied: &Vec3,
+    ) -> Result<StepOutput, StepError> {
+        if !finite3(applied) {
+            return Err(StepError::NonFiniteInput {
+                what: "applied acceleration",
+            });
+        }
+        self.step_inner(input, Some(*applied))
+    }
+
+    fn step_inner(
+        &mut self,
+        input: &StepInput,
+        applied: Option<Vec3>,
+    ) -> Result<StepOutput, StepError> {
         let x = &input.state;
         let r = &input.reference;
         for (what, ok) in [
@@ -345,21 +371,23 @@ impl Controller {
             }
         }
 
-        // The observer propagates with the command actually applied.
+        // The observer propagates with the command actually applied (open loop: the one
+        // the vehicle was given).
+        let flown = applied.map_or(u, |a| a - f0_v);
         if let NextLaw::Adp {
             observer: Observer::Kalman(k),
             ..
         } = &mut next
         {
-            k.set_input(&(f0_v + u));
+            k.set_input(&(f0_v + flown));
         } else if let NextLaw::Adp { observer, .. } = &mut next {
             let known = Vec6::new(
                 e[3],
                 e[4],
                 e[5],
-                f0_v[0] + u[0] - r.a[0],
-                f0_v[1] + u[1] - r.a[1],
-                f0_v[2] + u[2] - r.a[2],
+                f0_v[0] + flown[0] - r.a[0],
+                f0_v[1] + flown[1] - r.a[1],
+                f0_v[2] + flown[2] - r.a[2],
             );
             observer.set_known_dynamics(&known);
         }
