@@ -201,6 +201,12 @@ pub struct ObserverGains {
     /// Kalman observer: largest rate of change of the disturbance estimate the law uses,
     /// m/s^3; 0 = unlimited. Bounds what a long loop delay can make of the cancellation.
     pub kf_slew: f64,
+    /// Kalman observer: standard deviation of a slowly wandering error of the velocity
+    /// estimate (first-order Gauss-Markov, as an EKF's output wanders), m/s; 0 = white only.
+    /// The filter then tells it from the disturbance with the position measurement.
+    pub kf_vb_sd: f64,
+    /// Kalman observer: correlation time of that velocity error, s.
+    pub kf_vb_tau: f64,
 }
 
 /// Critic gains (spec "Critic-only ADP").
@@ -359,6 +365,8 @@ impl ControllerConfig {
                 kf_act_lag: 0.1,
                 kf_lead: true,
                 kf_slew: 8.0,
+                kf_vb_sd: 0.05,
+                kf_vb_tau: 1.0,
             },
             critic: CriticGains {
                 learner: LearnerKind::Vlr,
@@ -571,6 +579,18 @@ impl ControllerConfig {
             o.kf_slew,
             o.kf_slew >= 0.0,
             "must be >= 0 (0 = unlimited)",
+        )?;
+        check(
+            "observer.kf_vb_sd",
+            o.kf_vb_sd,
+            o.kf_vb_sd >= 0.0,
+            "must be >= 0 (0 = off)",
+        )?;
+        check(
+            "observer.kf_vb_tau",
+            o.kf_vb_tau,
+            o.kf_vb_tau > 0.0,
+            "must be > 0",
         )?;
         c.q.iter()
             .try_for_each(|&x| check("critic.q", x, x > 0.0, "must be > 0"))?;

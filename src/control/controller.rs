@@ -309,8 +309,10 @@ impl Controller {
                     }
                 };
                 let (learn, pending) = learner.propose(&e, dt, input.engagement, cfg)?;
-                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e) + lead;
-                let u_q = learn.v_q - delta_hat;
+                // `u_f` stays the spec's feedforward; the Kalman observer's lead on a lagging
+                // vehicle is part of its compensation, like the cancellation of Delta^.
+                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
+                let u_q = learn.v_q - delta_hat + lead;
                 let out = partial_output(
                     e,
                     delta_hat,

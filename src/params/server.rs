@@ -33,7 +33,7 @@
 //! - Types: REAL32 for reals; INT32 for integers, booleans and enums, encoded by the
 //!   vehicle's convention ([`IntEncoding`]).
 //! - Pacing: at most [`Pacing::burst`] messages at once, then one per [`Pacing::interval`]
-//!   (default 4, then one per 2 ms: a full list of 76 takes about 0.14 s at 500 messages/s,
+//!   (default 4, then one per 2 ms: a full list of 79 takes about 0.15 s at 500 messages/s,
 //!   about 19 kB/s of 37-byte PARAM_VALUE frames (25 kB/s signed), which UDP or a
 //!   921600-baud companion link carries easily; use about 10 ms on a 57600-baud radio). Replies to READ and SET go before announcements, warnings and list
 //!   items.

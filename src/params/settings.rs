@@ -277,6 +277,8 @@ mod tests {
                     kf_act_lag: nan,
                     kf_lead: false,
                     kf_slew: nan,
+                    kf_vb_sd: nan,
+                    kf_vb_tau: nan,
                 },
                 critic: CriticGains {
                     learner: LearnerKind::Adp2,

@@ -561,7 +561,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 77] = [
+pub static PARAMS: [ParamDef; 79] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -838,6 +838,26 @@ pub static PARAMS: [ParamDef; 77] = [
         "m/s^3",
         "Kalman observer: largest rate of the disturbance estimate the law uses; 0 = unlimited",
         controller.observer.kf_slew
+    ),
+    real!(
+        "FXT_KF_VB_SD",
+        "observer.kf_vb_sd",
+        0.05,
+        0.0,
+        10.0,
+        "m/s",
+        "Kalman observer: wandering (Gauss-Markov) error of the velocity estimate; 0 = white only",
+        controller.observer.kf_vb_sd
+    ),
+    real!(
+        "FXT_KF_VB_TAU",
+        "observer.kf_vb_tau",
+        1.0,
+        0.01,
+        100.0,
+        "s",
+        "Kalman observer: correlation time of that velocity error",
+        controller.observer.kf_vb_tau
     ),
     // critic
     choice!(

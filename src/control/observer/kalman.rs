@@ -65,26 +65,32 @@ const SIGMA_D0: f64 = 2.0;
 /// Initial standard deviation of the disturbance rate, m/s^3.
 const SIGMA_S0: f64 = 2.0;
 
-type M4 = [[f64; 4]; 4];
+/// State size per axis: `[p, v, d, s, b]`.
+const N: usize = 5;
 
-/// One axis: state `[p, v, d, s]` and its covariance, at the measurement's time.
+type M4 = [[f64; 4]; 4];
+type M5 = [[f64; N]; N];
+
+/// One axis: state `[p, v, d, s, b]` and its covariance, at the measurement's time
+/// (`b` is the velocity estimate's own slowly wandering error, see [`ObserverGains::kf_vb_sd`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Axis {
-    x: [f64; 4],
-    p: M4,
+    x: [f64; N],
+    p: M5,
 }
 
-fn initial_covariance(g: &ObserverGains) -> M4 {
-    let mut p = [[0.0; 4]; 4];
+fn initial_covariance(g: &ObserverGains) -> M5 {
+    let mut p = [[0.0; N]; N];
     p[0][0] = g.kf_pos_sd * g.kf_pos_sd;
     p[1][1] = g.kf_vel_sd * g.kf_vel_sd;
     p[2][2] = SIGMA_D0 * SIGMA_D0;
     p[3][3] = SIGMA_S0 * SIGMA_S0;
+    p[4][4] = g.kf_vb_sd * g.kf_vb_sd;
     p
 }
 
-/// Propagates a state `[p, v, d, s]` over `dt` with the known input `b` (exact: the model is
-/// a chain of integrators).
+/// Propagates the vehicle part `[p, v, d, s]` of a state over `dt` with the known input `b`
+/// (exact: the model is a chain of integrators).
 #[inline]
 fn propagate(x: &[f64; 4], b: f64, dt: f64) -> [f64; 4] {
     let dt2 = dt * dt / 2.0;
@@ -101,93 +107,121 @@ fn propagate(x: &[f64; 4], b: f64, dt: f64) -> [f64; 4] {
 impl Axis {
     fn anchored(p: f64, v: f64, d: f64, g: &ObserverGains) -> Self {
         Self {
-            x: [p, v, d, 0.0],
+            x: [p, v, d, 0.0, 0.0],
             p: initial_covariance(g),
         }
+    }
+
+    fn vehicle(&self) -> [f64; 4] {
+        [self.x[0], self.x[1], self.x[2], self.x[3]]
     }
 
     /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`.
     // Index loops: the triangular bounds are the point, and they read as the algebra does.
     #[allow(clippy::needless_range_loop)]
-    fn predict(&mut self, b: f64, dt: f64, q_j: f64) {
-        self.x = propagate(&self.x, b, dt);
-        // F = [[1, t, t^2/2, t^3/6], [0, 1, t, t^2/2], [0, 0, 1, t], [0, 0, 0, 1]].
+    fn predict(&mut self, b: f64, dt: f64, g: &ObserverGains) {
+        let vehicle = propagate(&self.vehicle(), b, dt);
+        // The velocity bias is a first-order Gauss-Markov process.
+        let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
+            let phi = (-dt / g.kf_vb_tau).exp();
+            (phi, g.kf_vb_sd * g.kf_vb_sd * (1.0 - phi * phi))
+        } else {
+            (0.0, 0.0)
+        };
+        self.x = [
+            vehicle[0],
+            vehicle[1],
+            vehicle[2],
+            vehicle[3],
+            phi_b * self.x[4],
+        ];
+        // F = [[1, t, t^2/2, t^3/6, 0], [0, 1, t, t^2/2, 0], [0, 0, 1, t, 0],
+        //      [0, 0, 0, 1, 0], [0, 0, 0, 0, phi_b]].
         let t = dt;
         let t2 = t * t / 2.0;
         let t3 = t2 * t / 3.0;
-        let f: M4 = [
-            [1.0, t, t2, t3],
-            [0.0, 1.0, t, t2],
-            [0.0, 0.0, 1.0, t],
-            [0.0, 0.0, 0.0, 1.0],
+        let f: M5 = [
+            [1.0, t, t2, t3, 0.0],
+            [0.0, 1.0, t, t2, 0.0],
+            [0.0, 0.0, 1.0, t, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, phi_b],
         ];
         // F P (upper-triangular F: skip the zeros).
-        let mut fp = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in 0..4 {
+        let mut fp = [[0.0; N]; N];
+        for i in 0..N {
+            for j in 0..N {
                 let mut s = 0.0;
-                for k in i..4 {
+                for k in i..N {
                     s += f[i][k] * self.p[k][j];
                 }
                 fp[i][j] = s;
             }
         }
         // (F P) F' + Q, symmetric: fill the upper triangle and mirror.
-        let q = process_noise(dt, q_j);
-        for i in 0..4 {
-            for j in i..4 {
+        let q = process_noise(dt, g.kf_jerk_psd);
+        for i in 0..N {
+            for j in i..N {
                 let mut s = 0.0;
-                for k in j..4 {
+                for k in j..N {
                     s += fp[i][k] * f[j][k];
                 }
-                let v = s + q[i][j];
+                let qij = if i < 4 && j < 4 {
+                    q[i][j]
+                } else if i == 4 && j == 4 {
+                    q_b
+                } else {
+                    0.0
+                };
+                let v = s + qij;
                 self.p[i][j] = v;
                 self.p[j][i] = v;
             }
         }
     }
 
-    /// Measurement update with position `zp` and velocity `zv` (Joseph form).
+    /// Measurement update with position `zp` and velocity `zv = v + b + noise` (Joseph form).
     #[allow(clippy::needless_range_loop)]
     fn correct(&mut self, zp: f64, zv: f64, rp: f64, rv: f64) {
         let p = &self.p;
-        // S = H P H' + R with H selecting p and v.
+        // H = [[1, 0, 0, 0, 0], [0, 1, 0, 0, 1]]; S = H P H' + R.
         let s00 = p[0][0] + rp;
-        let s01 = p[0][1];
-        let s11 = p[1][1] + rv;
+        let s01 = p[0][1] + p[0][4];
+        let s11 = p[1][1] + 2.0 * p[1][4] + p[4][4] + rv;
         let det = s00 * s11 - s01 * s01;
         if !(det.is_finite() && det > 0.0) {
             return;
         }
         let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
-        // K = P H' S^-1 (4 x 2).
-        let mut k = [[0.0; 2]; 4];
+        // K = P H' S^-1 (5 x 2).
+        let mut k = [[0.0; 2]; N];
         for (i, row) in k.iter_mut().enumerate() {
-            let (a, b) = (p[i][0], p[i][1]);
+            let (a, b) = (p[i][0], p[i][1] + p[i][4]);
             row[0] = a * i00 + b * i01;
             row[1] = a * i01 + b * i11;
         }
-        let (y0, y1) = (zp - self.x[0], zv - self.x[1]);
+        let (y0, y1) = (zp - self.x[0], zv - (self.x[1] + self.x[4]));
         for (x, row) in self.x.iter_mut().zip(&k) {
             *x += row[0] * y0 + row[1] * y1;
         }
         // Joseph form: P = (I - K H) P (I - K H)' + K R K'.
-        let mut a = [[0.0; 4]; 4]; // I - K H
-        for i in 0..4 {
+        let mut a = [[0.0; N]; N]; // I - K H
+        for i in 0..N {
             a[i][i] = 1.0;
             a[i][0] -= k[i][0];
             a[i][1] -= k[i][1];
+            a[i][4] -= k[i][1];
         }
-        let mut ap = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in 0..4 {
-                ap[i][j] = (0..4).map(|m| a[i][m] * p[m][j]).sum();
+        let mut ap = [[0.0; N]; N];
+        for i in 0..N {
+            for j in 0..N {
+                ap[i][j] = (0..N).map(|m| a[i][m] * p[m][j]).sum();
             }
         }
-        let mut out = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in i..4 {
-                let apa: f64 = (0..4).map(|m| ap[i][m] * a[j][m]).sum();
+        let mut out = [[0.0; N]; N];
+        for i in 0..N {
+            for j in i..N {
+                let apa: f64 = (0..N).map(|m| ap[i][m] * a[j][m]).sum();
                 let v = apa + k[i][0] * rp * k[j][0] + k[i][1] * rv * k[j][1];
                 out[i][j] = v;
                 out[j][i] = v;
@@ -348,7 +382,7 @@ impl KalmanObserver {
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
         for i in 0..3 {
             let axis = &mut self.axes[i];
-            axis.predict(b[i], dt, g.kf_jerk_psd);
+            axis.predict(b[i], dt, g);
             axis.correct(p[i], v[i], rp, rv);
         }
         let est = self.filtered(g);
@@ -425,7 +459,7 @@ impl KalmanObserver {
         };
         for i in 0..3 {
             let a = &self.axes[i];
-            let mut x = a.x;
+            let mut x = a.vehicle();
             if g.kf_delay > 0.0 {
                 x = self.predict_over_delay(i, x, g.kf_delay);
             }
@@ -667,6 +701,36 @@ mod tests {
         // 5 m/s^2 at 8 m/s^3 takes at least 0.6 s (31 steps); it does get there.
         let k = reached.expect("reaches the step");
         assert!(k >= 30, "reached at step {k}");
+    }
+
+    #[test]
+    fn a_velocity_bias_is_told_from_the_vehicle_s_motion() {
+        // A vehicle at rest whose velocity estimate reads 0.1 m/s too much (a slow EKF
+        // wander, here frozen) while its position estimate stays put: with the bias state
+        // the filter attributes the offset to the estimate, not to the vehicle.
+        let run = |vb_sd: f64| {
+            let mut g = gains();
+            g.kf_vb_sd = vb_sd;
+            let mut o = KalmanObserver::new(&g);
+            let mut est = o.current(&g);
+            for _ in 0..500 {
+                o.set_input(&Vec3::zeros());
+                est = o.update(
+                    &Vec3::zeros(),
+                    &Vec3::new(0.1, 0.0, 0.0),
+                    0.02,
+                    Engagement::Engaged,
+                    &g,
+                );
+            }
+            est.v[0].abs()
+        };
+        let (with, without) = (run(0.05), run(0.0));
+        assert!(
+            with < 0.3 * without,
+            "{with} m/s with the bias state, {without} without"
+        );
+        assert!(with < 0.04, "{with}");
     }
 
     #[test]
