@@ -6,6 +6,7 @@ mod overrides;
 mod replay;
 mod sim;
 mod sweep;
+pub mod tune;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -40,6 +41,9 @@ pub enum Command {
     /// Monte Carlo and grid sweeps of `sim` over schemes, parameters, scenarios and seeds
     /// (every core, JSON Lines, p50/p95/worst summary; `--shard K/N`, `sweep merge`).
     Sweep(sweep::SweepArgs),
+    /// Choose gains (FXT_* parameters within bounds) minimising p95 true RMS plus an energy
+    /// term over scenarios x seeds of `sim` (argmin Nelder-Mead); write a config file.
+    Tune(tune::TuneArgs),
     /// Plot a flight or simulation log, or a MAVLink .tlog (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
     /// Run a recorded .tlog's LOCAL_POSITION_NED stream through fxtrack's controller open
@@ -157,6 +161,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Demo(args) => flight::demo(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Sweep(args) => sweep::run(&args),
+        Command::Tune(args) => tune::run(&args),
         Command::Report(args) => report(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Params(args) => params(&args),
