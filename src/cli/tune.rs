@@ -531,7 +531,7 @@ pub fn optimise(problem: Problem, iterations: u64) -> Result<Tuned, CliError> {
     let (settings, _) = problem.settings_at(&best);
     let mut after = problem.evaluate(&settings);
     let mut chosen = settings;
-    if after.objective > before.objective {
+    if after.objective >= before.objective {
         after = before;
         chosen = problem.base;
     }
