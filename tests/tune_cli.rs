@@ -31,8 +31,11 @@ fn args(extra: &[&str]) -> TuneArgs {
 /// A small problem: 2 scenarios x 2 seeds of 8 s, from a config with a sluggish observer.
 fn small(dir: &std::path::Path, jobs: &str) -> TuneArgs {
     let config = dir.join("slow.toml");
-    std::fs::write(&config, "preset = \"flight\"\n[observer]\nkf_jerk_psd = 0.01\n")
-        .expect("config");
+    std::fs::write(
+        &config,
+        "preset = \"flight\"\n[observer]\nkf_jerk_psd = 0.01\n",
+    )
+    .expect("config");
     let config = config.to_str().expect("path").to_string();
     let a = args(&[
         "--config",
@@ -117,7 +120,10 @@ fn bad_param_input_is_refused() {
         ("FXT_KF_JERK_PSD=5:1", "must be below"),
         ("FXT_KF_JERK_PSD=1:x", "not a number"),
         ("FXT_KF_JERK_PSD=1:2:lin", "is not `log`"),
-        ("FXT_KF_JERK_PSD=-1:2", "outside what FXT_KF_JERK_PSD accepts"),
+        (
+            "FXT_KF_JERK_PSD=-1:2",
+            "outside what FXT_KF_JERK_PSD accepts",
+        ),
         ("FXT_KF_ACT_LAG=0:0.3:log", "LO > 0"),
         ("FXT_KF_LEAD=0:1", "only real-valued"),
     ] {
@@ -182,8 +188,14 @@ fn the_binary_writes_a_config_that_gives_the_printed_values() {
     assert!(stderr.contains("tune: iteration 2/3, best J "), "{stderr}");
     let loaded = fxtrack::config::load(&out_file).expect("loads");
     for (id, def) in [
-        ("FXT_KF_JERK_PSD", parse_bound("FXT_KF_JERK_PSD=1:2").expect("b").def),
-        ("FXT_KF_ACT_LAG", parse_bound("FXT_KF_ACT_LAG=0:1").expect("b").def),
+        (
+            "FXT_KF_JERK_PSD",
+            parse_bound("FXT_KF_JERK_PSD=1:2").expect("b").def,
+        ),
+        (
+            "FXT_KF_ACT_LAG",
+            parse_bound("FXT_KF_ACT_LAG=0:1").expect("b").def,
+        ),
     ] {
         let printed: f64 = stdout
             .lines()

@@ -226,7 +226,10 @@ impl Problem {
         for p in &args.params {
             let b = parse_bound(p)?;
             if bounds.iter().any(|o| o.def.id == b.def.id) {
-                return Err(CliError::Usage(format!("--param: {} given twice", b.def.id)));
+                return Err(CliError::Usage(format!(
+                    "--param: {} given twice",
+                    b.def.id
+                )));
             }
             bounds.push(b);
         }
@@ -280,7 +283,10 @@ impl Problem {
                 )));
             }
         };
-        if !(args.dt.is_finite() && args.dt > 0.0 && args.duration.is_finite() && args.duration > 0.0)
+        if !(args.dt.is_finite()
+            && args.dt > 0.0
+            && args.duration.is_finite()
+            && args.duration > 0.0)
         {
             return Err(CliError::Usage(format!(
                 "--dt {} / --duration {}: both must be positive",
@@ -583,8 +589,14 @@ pub fn config_text(problem: &Problem, tuned: &Tuned, command: &str) -> String {
             .collect::<Vec<_>>()
             .join("; ")
     ));
-    out.push_str(&format!("# before (defaults): {}\n", describe(&tuned.before)));
-    out.push_str(&format!("# after (tuned):     {}\n", describe(&tuned.after)));
+    out.push_str(&format!(
+        "# before (defaults): {}\n",
+        describe(&tuned.before)
+    ));
+    out.push_str(&format!(
+        "# after (tuned):     {}\n",
+        describe(&tuned.after)
+    ));
     out.push_str(&format!("# evaluations: {}\n", tuned.evaluations));
     for (def, v) in &tuned.values {
         out.push_str(&format!(
