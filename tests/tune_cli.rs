@@ -37,7 +37,7 @@ fn small(dir: &std::path::Path, jobs: &str) -> TuneArgs {
     )
     .expect("config");
     let config = config.to_str().expect("path").to_string();
-    let a = args(&[
+    args(&[
         "--config",
         &config,
         "--param",
@@ -54,8 +54,7 @@ fn small(dir: &std::path::Path, jobs: &str) -> TuneArgs {
         "3,8",
         "-j",
         jobs,
-    ]);
-    a
+    ])
 }
 
 #[test]
