@@ -34,6 +34,7 @@
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod flight_settings;
 pub mod flightlog;
 pub mod link;
 pub mod params;
@@ -44,6 +45,7 @@ pub mod sim;
 pub mod sitl;
 pub mod supervisor;
 pub mod trajectory;
+pub mod trajectory_config;
 pub mod vehicle;
 
 /// The first of `dir` and its ancestors that exists but is not a directory: what makes

@@ -19,8 +19,8 @@
 use std::time::Duration;
 
 use crate::control::types::Vec3;
+use crate::flight_settings::FlightSettings;
 use crate::link::messages::Estimate;
-use crate::pilot::FlightSettings;
 
 /// The largest step between two estimate stamps accepted while in control, s. Longer gaps
 /// cannot be genuine then (the 0.2 s staleness failsafe fires first), so such a stamp would

@@ -12,6 +12,7 @@ use std::path::Path;
 
 use crate::control::config::VerticalAxis;
 use crate::control::types::{Reference, Vec3};
+use crate::trajectory_config::TrajectoryConfig;
 
 /// A reference trajectory.
 #[derive(Debug, Clone, PartialEq)]
@@ -537,9 +538,9 @@ impl Trajectory {
     /// Builds the trajectory a configuration file describes; also returns the flight length
     /// (`None`: the trajectory's own, or until stopped).
     pub fn from_config(
-        cfg: &crate::config::TrajectoryConfig,
+        cfg: &TrajectoryConfig,
     ) -> Result<(Trajectory, Option<f64>), TrajectoryError> {
-        use crate::config::TrajectoryKind as K;
+        use crate::trajectory_config::TrajectoryKind as K;
         let traj = match cfg.kind {
             K::Paper => Trajectory::Paper,
             K::Hover => Trajectory::Hover {
@@ -572,9 +573,9 @@ impl Trajectory {
     /// taking the shape parameters from `base`.
     pub fn from_spec(
         spec: &str,
-        base: &crate::config::TrajectoryConfig,
+        base: &TrajectoryConfig,
     ) -> Result<(Trajectory, Option<f64>), TrajectoryError> {
-        use crate::config::TrajectoryKind as K;
+        use crate::trajectory_config::TrajectoryKind as K;
         let mut cfg = base.clone();
         if let Some(file) = spec.strip_prefix("csv:") {
             if file.trim().is_empty() {
@@ -640,7 +641,7 @@ mod tests {
             Ok(None)
         );
         // The configuration applies the same rule, with the same meaning of 0.
-        let mut cfg = crate::config::TrajectoryConfig {
+        let mut cfg = TrajectoryConfig {
             duration: 0.0,
             ..Default::default()
         };

@@ -15,10 +15,10 @@
 
 use std::time::Duration;
 
+use crate::flight_settings::{EndAction, FlightSettings};
 use crate::link::messages::{
     AutopilotKind, CommandAck, CommandLong, CommandResult, Heartbeat, Target, cmd,
 };
-use crate::pilot::{EndAction, FlightSettings};
 
 /// The autopilot family fxtrack is talking to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -7,7 +7,6 @@ use std::process::ExitCode;
 use serde_json::{Value, json};
 
 use super::{CliError, apply_overrides};
-use crate::config::TrajectoryConfig;
 use crate::control::config::{BasisKind, Feedforward, Scheme, VerticalAxis};
 use crate::flightlog::{Frame, LogWriter, Sidecar, Source};
 use crate::params::{PARAMS, Preset, Settings};
@@ -15,6 +14,7 @@ use crate::report::progress::Progress;
 use crate::sim::metrics::Metrics;
 use crate::sim::{SimSpec, TruthMetrics};
 use crate::trajectory::Trajectory;
+use crate::trajectory_config::TrajectoryConfig;
 
 /// Which built-in base to start from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

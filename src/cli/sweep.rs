@@ -18,12 +18,12 @@ use serde::{Deserialize, Serialize};
 
 use super::CliError;
 use super::sim::{PresetArg, base_settings, spec_for};
-use crate::config::TrajectoryConfig;
 use crate::control::config::Scheme;
 use crate::params::Settings;
 use crate::sim::SimSpec;
 use crate::sim::realism::Realism;
 use crate::trajectory::Trajectory;
+use crate::trajectory_config::TrajectoryConfig;
 
 /// `fxtrack sweep`.
 #[derive(Debug, clap::Args)]

@@ -2,7 +2,7 @@
 //! behaviour, built from the table's defaults or a preset, and checked as a whole.
 
 use crate::control::config::{ConfigError, ControllerConfig};
-use crate::pilot::FlightSettings;
+use crate::flight_settings::FlightSettings;
 
 use super::table::{PARAMS, ParamDef, ValueError};
 
@@ -235,8 +235,8 @@ mod tests {
         ObserverGains, ObserverKind, PidGains,
     };
     use crate::control::types::{Vec3, Vec6};
+    use crate::flight_settings::EndAction;
     use crate::params::table;
-    use crate::pilot::EndAction;
 
     use super::*;
 

@@ -22,7 +22,7 @@ use std::fmt;
 use toml::de::DeValue;
 
 use crate::control::config::{BasisKind, Feedforward, LawKind, LearnerKind, ObserverKind};
-use crate::pilot::EndAction;
+use crate::flight_settings::EndAction;
 
 use super::Settings;
 

@@ -1,0 +1,75 @@
+//! Flight behaviour settings ([`FlightSettings`], [`EndAction`]): plain data on the ground
+//! floor of the module graph, imported by the parameter table, the vehicle machine, the
+//! supervisor and the pilot, and importing nothing of fxtrack's own.
+
+/// What to do when the trajectory ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndAction {
+    /// Switch the vehicle to its own position hold (PX4 Hold, ArduPilot LOITER... BRAKE).
+    Hold,
+    /// Land.
+    Land,
+}
+
+/// Flight behaviour settings (timeouts, rates, failsafes); every one is a parameter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlightSettings {
+    /// Estimate age that counts as stale and triggers the failsafe, s (default 0.2).
+    pub stale_timeout: f64,
+    /// Consecutive invalid estimates that trigger the failsafe (default 5).
+    pub invalid_limit: u32,
+    /// Largest plausible position magnitude, m.
+    pub max_position: f64,
+    /// Largest plausible speed, m/s.
+    pub max_speed: f64,
+    /// Largest plausible position jump between consecutive estimates, m.
+    pub max_jump: f64,
+    /// Hold setpoints streamed before requesting OFFBOARD/GUIDED, s (>= 1 s for PX4).
+    pub prestream: f64,
+    /// First retry delay of a rejected mode request, s; doubles per retry.
+    pub retry_initial: f64,
+    /// Largest retry delay, s.
+    pub retry_max: f64,
+    /// Mode request attempts before giving up.
+    pub retry_attempts: u32,
+    /// Arm the vehicle if it is disarmed.
+    pub arm: bool,
+    /// Takeoff altitude above the start point for a landed vehicle (ArduPilot), m.
+    pub takeoff_altitude: f64,
+    /// Blend-in time from the vehicle's position onto the trajectory, s.
+    pub blend_time: f64,
+    /// What to do at the end of the trajectory.
+    pub end_action: EndAction,
+    /// Estimate rate requested from the vehicle, Hz.
+    pub estimate_rate: f64,
+    /// Live telemetry rate to ground stations, Hz (0 = off).
+    pub telemetry_rate: f64,
+    /// Smallest `dt` handed to the controller, s (shorter steps are clamped up).
+    pub dt_min: f64,
+    /// Largest `dt` handed to the controller, s (longer gaps are clamped down).
+    pub dt_max: f64,
+}
+
+impl Default for FlightSettings {
+    fn default() -> Self {
+        Self {
+            stale_timeout: 0.2,
+            invalid_limit: 5,
+            max_position: 10_000.0,
+            max_speed: 50.0,
+            max_jump: 5.0,
+            prestream: 1.2,
+            retry_initial: 0.5,
+            retry_max: 4.0,
+            retry_attempts: 8,
+            arm: false,
+            takeoff_altitude: 2.5,
+            blend_time: 2.0,
+            end_action: EndAction::Hold,
+            estimate_rate: 50.0,
+            telemetry_rate: 10.0,
+            dt_min: 0.001,
+            dt_max: 0.1,
+        }
+    }
+}
