@@ -15,6 +15,7 @@ pub mod endpoint;
 mod fixtures;
 pub mod frame;
 mod inbound;
+mod io;
 pub mod messages;
 mod serial;
 pub mod signing;
@@ -22,5 +23,6 @@ pub mod stats;
 pub mod transport;
 
 pub use endpoint::{Endpoint, EndpointError, parse_endpoint};
+pub use io::{Incoming, LinkError, SendOutcome};
 pub use stats::LinkStats;
-pub use transport::{Incoming, Link, LinkConfig, LinkError, SendOutcome};
+pub use transport::{Link, LinkConfig};

@@ -19,9 +19,9 @@ use tokio::sync::mpsc;
 
 use crate::link::codec::{EncodedFrame, WireMessage};
 use crate::link::inbound::InboundDecoder;
+use crate::link::io::{Incoming, LinkError, SendOutcome};
 use crate::link::signing;
 use crate::link::stats::LinkStats;
-use crate::link::transport::{Incoming, LinkError, SendOutcome};
 
 /// Frames waiting for the serial writer: at 57600 baud about 150 ms of setpoints; more
 /// would only deliver stale ones.

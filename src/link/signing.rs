@@ -268,8 +268,6 @@ struct Persister {
     confirmed: AtomicU64,
     /// A background renewal is running.
     in_flight: AtomicBool,
-    /// Renewals that failed (the next one retries; a sync write is the last resort).
-    failures: AtomicU64,
     /// Serialises writers and remembers the largest value written, so that a slow
     /// background write can never replace a larger value written after it.
     written: Mutex<u64>,
@@ -384,7 +382,6 @@ impl TimestampStore {
             path,
             confirmed: AtomicU64::new(0),
             in_flight: AtomicBool::new(false),
-            failures: AtomicU64::new(0),
             written: Mutex::new(persisted),
         });
         persister.persist(start.saturating_add(block).min(MAX_TIMESTAMP))?;
@@ -399,11 +396,6 @@ impl TimestampStore {
     /// The timestamp file.
     pub fn path(&self) -> &Path {
         &self.persister.path
-    }
-
-    /// Background renewals that failed so far.
-    pub fn renewal_failures(&self) -> u64 {
-        self.persister.failures.load(Ordering::Relaxed)
     }
 
     /// The next outgoing timestamp: `max(wall_now, last + 1)`, never beyond what is on disk.
@@ -433,7 +425,6 @@ impl TimestampStore {
             .name("fxtrack-sign-ts".into())
             .spawn(move || {
                 if let Err(e) = persister.persist(target) {
-                    persister.failures.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(error = %e, "renewing the signing timestamp reservation failed");
                 }
                 persister.in_flight.store(false, Ordering::Release);
@@ -446,7 +437,6 @@ impl TimestampStore {
                 }
             }
             Err(e) => {
-                self.persister.failures.fetch_add(1, Ordering::Relaxed);
                 self.persister.in_flight.store(false, Ordering::Release);
                 tracing::warn!(error = %e, "cannot start the signing timestamp renewal thread");
             }

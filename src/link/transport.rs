@@ -33,14 +33,13 @@ use tokio::io::AsyncReadExt;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 
-use crate::link::codec::{self, EncodeError, EncodedFrame, FrameIdentity, Signature};
+use crate::link::codec::{self, EncodedFrame, FrameIdentity, Signature};
 use crate::link::endpoint::{Endpoint, Remote};
 use crate::link::inbound::{InboundDecoder, StreamBuffer};
-use crate::link::messages::{LinkId, Outbound, Received};
+use crate::link::io::{Incoming, LinkError, SendOutcome};
+use crate::link::messages::{LinkId, Outbound};
 use crate::link::serial::Serial;
-use crate::link::signing::{
-    self, SigningConfig, SigningError, SigningKey, TimestampStore, Verifier,
-};
+use crate::link::signing::{self, SigningConfig, SigningKey, TimestampStore, Verifier};
 use crate::link::stats::LinkStats;
 
 /// Largest UDP payload; a smaller buffer would truncate datagrams silently.
@@ -73,68 +72,6 @@ impl LinkConfig {
             accept_unsigned: true,
         }
     }
-}
-
-/// A received frame with where it came from.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Incoming {
-    /// The decoded frame.
-    pub received: Received,
-    /// Source address (UDP, TCP); `None` on serial.
-    pub source: Option<SocketAddr>,
-    /// True if the frame came from the locked peer (always true on TCP and serial, which
-    /// have one peer; on `udpin`/`udpbcast` false until a peer is locked).
-    pub from_locked_peer: bool,
-}
-
-/// What happened to a frame handed to [`Link::send`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SendOutcome {
-    /// Written to the socket (or queued for the serial writer).
-    Sent {
-        /// Frame length.
-        bytes: usize,
-    },
-    /// Dropped because the socket, stream or serial queue would have blocked.
-    Dropped,
-    /// Not sent: no peer yet (`udpin` before [`Link::lock_peer`], `tcpin` without a client).
-    NoPeer,
-}
-
-/// Link failures. Decode problems are never errors (see [`LinkStats`]).
-#[derive(Debug, thiserror::Error)]
-pub enum LinkError {
-    /// A remote host name did not resolve.
-    #[error("cannot resolve {remote}")]
-    Resolve {
-        /// The host and port.
-        remote: Remote,
-        /// The resolver error.
-        source: io::Error,
-    },
-    /// Binding, connecting or opening failed.
-    #[error("cannot open {endpoint}")]
-    Open {
-        /// The endpoint, canonically spelled.
-        endpoint: String,
-        /// The IO error.
-        source: io::Error,
-    },
-    /// A socket, stream or port failed.
-    #[error("link IO error")]
-    Io(#[from] io::Error),
-    /// The TCP server closed the connection (`tcpout`).
-    #[error("the peer closed the connection")]
-    Closed,
-    /// The message could not be encoded (for example a non-finite setpoint).
-    #[error(transparent)]
-    Encode(#[from] EncodeError),
-    /// Signing failed (the timestamp could not be persisted).
-    #[error(transparent)]
-    Signing(#[from] SigningError),
-    /// The serial writer task stopped after a write error.
-    #[error("serial writer stopped: {0}")]
-    SerialWriter(String),
 }
 
 /// Outgoing signing state.
@@ -261,12 +198,6 @@ impl Link {
             Transport::Tcp(t) => t.recv(&self.stats).await,
             Transport::Serial(s) => s.recv(&self.stats).await,
         }
-    }
-
-    /// Encodes and sends a message without ever waiting (see [`try_send`](Self::try_send));
-    /// `async` only for call-site symmetry with [`recv`](Self::recv).
-    pub async fn send(&self, msg: &Outbound) -> Result<SendOutcome, LinkError> {
-        self.try_send(msg)
     }
 
     /// Encodes, signs (if configured) and writes a message, or drops it if the transport
@@ -735,6 +666,7 @@ mod tests {
 
     use super::*;
     use crate::control::types::Vec3;
+    use crate::link::codec::EncodeError;
     use crate::link::frame;
     use crate::link::messages::{AccelSetpoint, CompanionHeartbeat, Inbound, Target};
     use crate::link::signing::{SigningKey, TimestampStore, Verdict, Verifier, timestamp_now};
@@ -830,7 +762,7 @@ mod tests {
         link.lock_peer(vehicle.local_addr().expect("addr"));
         assert_eq!(link.peer(), vehicle.local_addr().ok());
         assert!(matches!(
-            link.send(&setpoint()).await.expect("send"),
+            link.try_send(&setpoint()).expect("send"),
             SendOutcome::Sent { bytes: 65 }
         ));
         // The NoPeer attempt did not use up sequence 0.
