@@ -31,6 +31,7 @@
 //! - [`sitl`]: finds or bootstraps the Python environment of the SITL stub and launches it.
 //! - [`cli`]: the command-line interface behind the `fxtrack` binary.
 
+mod atomic_file;
 pub mod cli;
 pub mod config;
 pub mod control;

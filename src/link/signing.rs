@@ -46,7 +46,7 @@
 
 use std::collections::HashMap;
 use std::fmt;
-use std::fs::{self, File, OpenOptions};
+use std::fs::{self, File};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -57,6 +57,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use mavlink::MAVLinkV2MessageRaw;
 use mavlink::consts::MAX_FRAME_SIZE;
 use mavlink::consts::v2::{SIGNATURE_TIMESTAMP_SIZE, SIGNATURE_VALUE_SIZE};
+
+use crate::atomic_file::{Access, write_atomic};
 
 /// Seconds from the unix epoch to 2015-01-01 00:00:00 UTC, the signing epoch.
 const SIGNING_EPOCH_UNIX_S: u64 = 1_420_070_400;
@@ -294,28 +296,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 fn write_atomically(path: &Path, value: u64) -> io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let mut options = OpenOptions::new();
-    options.write(true).create(true).truncate(true);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::OpenOptionsExt;
-        options.mode(0o600);
-    }
-    let mut file = options.open(&tmp)?;
-    writeln!(file, "{value}")?;
-    file.sync_all()?;
-    drop(file);
-    fs::rename(&tmp, path)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        // Make the rename itself durable; not every platform can open a directory.
-        if let Ok(dir) = File::open(dir) {
-            let _ = dir.sync_all();
-        }
-    }
-    Ok(())
+    write_atomic(path, Access::OwnerOnly, |file| writeln!(file, "{value}"))
 }
 
 /// Strictly increasing outgoing signing timestamps that survive restarts (see the module doc).

@@ -40,7 +40,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
-use std::fs::{self, File, OpenOptions};
+use std::fs;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -49,6 +49,7 @@ use toml::de::{DeTable, DeValue};
 
 use super::settings::{Settings, SettingsError};
 use super::table::{self, PARAMS};
+use crate::atomic_file::{Access, write_atomic};
 
 /// The parameter file and the overrides it holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -284,7 +285,9 @@ impl ParamStore {
             if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
                 fs::create_dir_all(dir)?;
             }
-            write_atomic(&self.path, |f| f.write_all(text.as_bytes()))
+            write_atomic(&self.path, Access::Default, |f| {
+                f.write_all(text.as_bytes())
+            })
         };
         write().map_err(|source| StoreError::Write {
             path: self.path.clone(),
@@ -374,54 +377,6 @@ fn set_aside(path: &Path, unix_secs: u64) -> Result<PathBuf, io::Error> {
         io::ErrorKind::AlreadyExists,
         "too many corrupt copies with this timestamp",
     ))
-}
-
-/// Writes `path` atomically: temporary file in the same directory, fsync, rename, fsync of
-/// the directory. On any error the temporary file is removed and `path` is untouched.
-pub(crate) fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut File) -> io::Result<()>,
-) -> io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "no file name"))?
-        .to_string_lossy()
-        .into_owned();
-    // The process id keeps two writers (flight and offline command) off each other's file.
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&tmp)?;
-        write(&mut f)?;
-        f.sync_all()?;
-        drop(f);
-        fs::rename(&tmp, path)?;
-        sync_dir(&dir)
-    })();
-    if result.is_err() {
-        // Gone already if the rename succeeded; nothing else to clean up.
-        let _ = fs::remove_file(&tmp);
-    }
-    result
-}
-
-/// Makes a rename durable.
-#[cfg(unix)]
-fn sync_dir(dir: &Path) -> io::Result<()> {
-    File::open(dir)?.sync_all()
-}
-
-/// Directories cannot be opened for syncing here; the rename is as durable as the OS makes it.
-#[cfg(not(unix))]
-fn sync_dir(_dir: &Path) -> io::Result<()> {
-    Ok(())
 }
 
 #[cfg(test)]
@@ -628,7 +583,7 @@ pub(crate) mod tests {
         let before = fs::read(&path).expect("read");
 
         // A writer that fails half-way (disk full, IO error).
-        let err = write_atomic(&path, |f| {
+        let err = write_atomic(&path, Access::Default, |f| {
             f.write_all(b"FXT_OBS_K1 = 9")?;
             Err(io::Error::other("injected"))
         })
