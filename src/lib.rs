@@ -30,6 +30,29 @@
 //! - [`report`]: PNG/SVG figures and markdown/HTML summaries of a log.
 //! - [`sitl`]: finds or bootstraps the Python environment of the SITL stub and launches it.
 //! - [`cli`]: the command-line interface behind the `fxtrack` binary.
+//! - [`flight_settings`], [`trajectory_config`]: plain settings data (timeouts, rates,
+//!   failsafes, end action; the `[trajectory]` fields) on the ground floor, so the layers
+//!   that read them need not import each other.
+//!
+//! ## Module graph
+//!
+//! Each layer imports only from the layers below it; the file graph of `src/` has no cycle
+//! (`tests/module_graph.rs` fails on one and prints it).
+//!
+//! ```text
+//! cli                                       the commands behind the binary
+//! report                                    figures and summaries of logs
+//! service   sim                             tokio shell; offline closed loop
+//! pilot                                     the sans-IO flight session
+//! params::cli > config > params             (parameter table, settings, server, store)
+//! vehicle   supervisor   trajectory
+//! link::transport, link::inbound > flightlog > link::codec, link::frame, link::messages
+//! control   flight_settings   trajectory_config   atomic_file   sitl
+//! ```
+//!
+//! `a > b` inside a layer: `a` imports `b`, never the other way round (`params::cli` writes
+//! configuration files; `link::transport` records `.tlog` files, which `flightlog::tlog`
+//! parses with the link's framer).
 
 mod atomic_file;
 pub mod cli;
