@@ -24,13 +24,13 @@ use argmin::solver::neldermead::NelderMead;
 
 use super::CliError;
 use super::sim::{PresetArg, base_settings, spec_for};
-use crate::config::TrajectoryConfig;
 use crate::control::config::Scheme;
 use crate::params::table::{ParamDef, ParamKind};
 use crate::params::{Preset, Settings};
 use crate::sim::SimSpec;
 use crate::sim::realism::Realism;
 use crate::trajectory::Trajectory;
+use crate::trajectory_config::TrajectoryConfig;
 
 /// The objective of a candidate with a failed or non-finite run.
 pub const FAILED: f64 = 1.0e3;
