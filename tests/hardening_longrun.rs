@@ -149,23 +149,7 @@ fn one_hour_at_flight_settings_stays_bounded_and_the_printed_law_does_not() {
     let lambda_max = bounded_cfg.observer.lambda_max.expect("flight bound");
     assert!(all.lambda1 <= lambda_max && all.lambda2 <= lambda_max);
     assert!(all.w < bounded_cfg.critic.w_max, "|W| reached the clip");
-    // No drift: once the initial transient is over (first ten minutes), no later window
-    // exceeds the second one by more than 1 % (plus 1e-6 for values near zero), for every
-    // state, and tracking stays as good.
-    let settled = bounded[1];
-    for (i, w) in bounded.iter().enumerate().skip(2) {
-        for (name, a, b) in [
-            ("|W|", settled.w, w.w),
-            ("|M|", settled.m, w.m),
-            ("|N|", settled.n, w.n),
-            ("|e_p|", settled.e_p, w.e_p),
-        ] {
-            assert!(
-                b <= 1.01 * a + 1e-6,
-                "{name} grew: {a} at 10-20 min, {b} in window {i}"
-            );
-        }
-    }
+    assert_no_drift(&bounded);
 
     // The printed law: lambda1' = l1 |e~|^(1-2 beta) + mu1 >= mu1, so lambda1(t) >= mu1 t.
     let mu1 = printed_cfg.observer.mu1;
@@ -202,10 +186,20 @@ fn one_hour_of_the_flight_default_stays_bounded() {
     let (windows, failed) = long_run(cfg, 3600.0, 600.0);
     assert_eq!(failed, None, "the flight default refused a step");
     assert_eq!(windows.len(), 6);
+    println!("flight default, 10-20 min maxima: {:?}", windows[1]);
+    assert!(
+        windows.iter().all(|w| w.w < cfg.critic.w_max),
+        "|W| reached the clip"
+    );
+    assert_no_drift(&windows);
+}
+
+/// No drift: once the initial transient is over (first ten minutes), no later window exceeds
+/// the second one by more than 1 % (plus 1e-6 for values near zero), for every state, and
+/// tracking stays as good.
+fn assert_no_drift(windows: &[Maxima]) {
     let settled = windows[1];
-    println!("flight default, 10-20 min maxima: {settled:?}");
     for (i, w) in windows.iter().enumerate().skip(2) {
-        assert!(w.w < cfg.critic.w_max, "|W| reached the clip");
         for (name, a, b) in [
             ("|W|", settled.w, w.w),
             ("|M|", settled.m, w.m),

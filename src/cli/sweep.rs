@@ -25,6 +25,89 @@ use crate::sim::realism::Realism;
 use crate::trajectory::Trajectory;
 use crate::trajectory_config::TrajectoryConfig;
 
+/// How every run of a sweep (or of `fxtrack tune`) is simulated: estimate rate, reference,
+/// length, integration step and the window of the true RMS error.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunOptions {
+    /// Estimate rate of every run, Hz, unless a scenario sets `rate`; `off`: one estimate
+    /// per integration step.
+    #[arg(long, default_value = "50")]
+    pub rate: String,
+    /// Reference: paper, hover, circle, figure8 or csv:FILE.
+    #[arg(long, default_value = "paper")]
+    pub trajectory: String,
+    /// Simulated time per run, s.
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+    /// Integration step, s.
+    #[arg(long, default_value_t = 0.001)]
+    pub dt: f64,
+    /// Window of the true RMS position error, `A,B` s.
+    #[arg(long, default_value = "6,20")]
+    pub window: String,
+}
+
+/// Run options resolved: the scenarios with their realism, the RMS window and the reference.
+pub(crate) struct ResolvedRuns {
+    pub scenarios: Vec<(String, Realism)>,
+    pub window: (f64, f64),
+    pub trajectory: Trajectory,
+}
+
+impl RunOptions {
+    /// Checks the options and builds every scenario of `texts` on top of the common rate.
+    pub(crate) fn resolve(&self, texts: &[String]) -> Result<ResolvedRuns, CliError> {
+        let mut base_realism = Realism::default();
+        if self.rate.trim() != "off" {
+            base_realism
+                .set("rate", &self.rate)
+                .map_err(|e| CliError::Usage(format!("--{e}")))?;
+        }
+        let mut scenarios: Vec<(String, Realism)> = Vec::new();
+        for text in texts {
+            let mut r = base_realism;
+            r.apply_scenario(text)
+                .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
+            crate::sim::steps_per_estimate(self.dt, r.rate)
+                .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
+            if scenarios.iter().any(|(t, _)| t == text) {
+                return Err(CliError::Usage(format!("--scenario {text:?} given twice")));
+            }
+            scenarios.push((text.clone(), r));
+        }
+        let window = match self
+            .window
+            .split_once(',')
+            .map(|(a, b)| (a.trim().parse::<f64>(), b.trim().parse::<f64>()))
+        {
+            Some((Ok(a), Ok(b))) if a.is_finite() && b.is_finite() && a <= b => (a, b),
+            _ => {
+                return Err(CliError::Usage(format!(
+                    "--window {:?}: expected A,B seconds with A <= B",
+                    self.window
+                )));
+            }
+        };
+        if !(self.dt.is_finite()
+            && self.dt > 0.0
+            && self.duration.is_finite()
+            && self.duration > 0.0)
+        {
+            return Err(CliError::Usage(format!(
+                "--dt {} / --duration {}: both must be positive",
+                self.dt, self.duration
+            )));
+        }
+        let (trajectory, _) =
+            Trajectory::from_spec(&self.trajectory, &TrajectoryConfig::default())?;
+        Ok(ResolvedRuns {
+            scenarios,
+            window,
+            trajectory,
+        })
+    }
+}
+
 /// `fxtrack sweep`.
 #[derive(Debug, clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -53,22 +136,9 @@ pub struct SweepArgs {
     /// Repeatable; default one nominal scenario.
     #[arg(long = "scenario", value_name = "KEY=VALUE,...")]
     pub scenarios: Vec<String>,
-    /// Estimate rate of every run, Hz, unless a scenario sets `rate`; `off`: one estimate
-    /// per integration step.
-    #[arg(long, default_value = "50")]
-    pub rate: String,
-    /// Reference: paper, hover, circle, figure8 or csv:FILE.
-    #[arg(long, default_value = "paper")]
-    pub trajectory: String,
-    /// Simulated time per run, s.
-    #[arg(long, default_value_t = 20.0)]
-    pub duration: f64,
-    /// Integration step, s.
-    #[arg(long, default_value_t = 0.001)]
-    pub dt: f64,
-    /// Window of the true RMS position error, `A,B` s.
-    #[arg(long, default_value = "6,20")]
-    pub window: String,
+    /// How each run is simulated.
+    #[command(flatten)]
+    pub run: RunOptions,
     /// Worker threads (default: every core).
     #[arg(short = 'j', long)]
     pub jobs: Option<usize>,
@@ -391,55 +461,22 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
     let schemes = parse_schemes(&scheme_text)?;
     let settings = grid(&base, &sets)?;
     let seeds = parse_seeds(&seed_text)?;
-    let mut base_realism = Realism::default();
-    if args.rate.trim() != "off" {
-        base_realism
-            .set("rate", &args.rate)
-            .map_err(|e| CliError::Usage(format!("--{e}")))?;
-    }
     let texts: Vec<String> = if scenario_texts.is_empty() {
         vec!["nominal".to_string()]
     } else {
         scenario_texts
     };
-    let mut scenarios = Vec::new();
-    for text in &texts {
-        let mut r = base_realism;
-        r.apply_scenario(text)
-            .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
-        crate::sim::steps_per_estimate(args.dt, r.rate)
-            .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
-        if scenarios.iter().any(|(t, _): &(String, Realism)| t == text) {
-            return Err(CliError::Usage(format!("--scenario {text:?} given twice")));
-        }
-        scenarios.push((text.clone(), r));
-    }
-    let (a, b) = match args
-        .window
-        .split_once(',')
-        .map(|(a, b)| (a.trim().parse::<f64>(), b.trim().parse::<f64>()))
-    {
-        Some((Ok(a), Ok(b))) if a.is_finite() && b.is_finite() && a <= b => (a, b),
-        _ => {
-            return Err(CliError::Usage(format!(
-                "--window {:?}: expected A,B seconds with A <= B",
-                args.window
-            )));
-        }
-    };
-    if !(args.dt.is_finite() && args.dt > 0.0 && args.duration.is_finite() && args.duration > 0.0) {
-        return Err(CliError::Usage(format!(
-            "--dt {} / --duration {}: both must be positive",
-            args.dt, args.duration
-        )));
-    }
-    let (trajectory, _) = Trajectory::from_spec(&args.trajectory, &TrajectoryConfig::default())?;
+    let ResolvedRuns {
+        scenarios,
+        window: (a, b),
+        trajectory,
+    } = args.run.resolve(&texts)?;
     let specs = settings
         .iter()
         .map(|s| {
             let mut spec = spec_for(preset, &s.settings);
-            spec.dt = args.dt;
-            spec.duration = args.duration;
+            spec.dt = args.run.dt;
+            spec.duration = args.run.duration;
             spec.trajectory = trajectory.clone();
             spec.true_rms_window = (a, b);
             spec
@@ -461,11 +498,11 @@ fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
         sets,
         texts,
         seeds,
-        args.rate,
-        args.trajectory,
-        args.duration,
-        args.dt,
-        args.window,
+        args.run.rate,
+        args.run.trajectory,
+        args.run.duration,
+        args.run.dt,
+        args.run.window,
         // The file's contents count (below), not its path: shards may run elsewhere.
         args.config.is_some(),
         env!("CARGO_PKG_VERSION"),
@@ -651,7 +688,7 @@ pub fn run(args: &SweepArgs) -> Result<ExitCode, CliError> {
     out.flush().map_err(|e| CliError::io(&args.out, e))?;
     let elapsed = started.elapsed().as_secs_f64();
     let lines: Vec<RunLine> = lines.into_iter().flatten().collect();
-    let simulated = lines.len() as f64 * args.duration;
+    let simulated = lines.len() as f64 * args.run.duration;
     eprintln!(
         "sweep: {} runs{} in {elapsed:.2} s on {jobs} thread{} ({:.0} runs/s, {:.0}x real time per thread); wrote {}",
         lines.len(),

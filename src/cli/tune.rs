@@ -29,8 +29,6 @@ use crate::params::table::{ParamDef, ParamKind};
 use crate::params::{Preset, Settings};
 use crate::sim::SimSpec;
 use crate::sim::realism::Realism;
-use crate::trajectory::Trajectory;
-use crate::trajectory_config::TrajectoryConfig;
 
 /// The objective of a candidate with a failed or non-finite run.
 pub const FAILED: f64 = 1.0e3;
@@ -70,22 +68,9 @@ pub struct TuneArgs {
     /// mass-scale=1.2.
     #[arg(long = "scenario", value_name = "KEY=VALUE,...")]
     pub scenarios: Vec<String>,
-    /// Estimate rate of every run, Hz, unless a scenario sets `rate`; `off`: one estimate
-    /// per integration step.
-    #[arg(long, default_value = "50")]
-    pub rate: String,
-    /// Reference: paper, hover, circle, figure8 or csv:FILE.
-    #[arg(long, default_value = "paper")]
-    pub trajectory: String,
-    /// Simulated time per run, s.
-    #[arg(long, default_value_t = 20.0)]
-    pub duration: f64,
-    /// Integration step, s.
-    #[arg(long, default_value_t = 0.001)]
-    pub dt: f64,
-    /// Window of the true RMS position error, `A,B` s.
-    #[arg(long, default_value = "6,20")]
-    pub window: String,
+    /// How each run is simulated (as for `fxtrack sweep`).
+    #[command(flatten)]
+    pub run: super::sweep::RunOptions,
     /// Weight `w` of the mean control-energy ratio to the defaults' (m per unit ratio).
     #[arg(long, default_value_t = 0.05)]
     pub energy_weight: f64,
@@ -247,63 +232,25 @@ impl Problem {
             })?),
         };
         let seeds = super::sweep::parse_seeds(&args.seeds)?;
-        let mut base_realism = Realism::default();
-        if args.rate.trim() != "off" {
-            base_realism
-                .set("rate", &args.rate)
-                .map_err(|e| CliError::Usage(format!("--{e}")))?;
-        }
         let texts: Vec<String> = if args.scenarios.is_empty() {
             DEFAULT_SCENARIOS.iter().map(|s| s.to_string()).collect()
         } else {
             args.scenarios.clone()
         };
-        let mut scenarios: Vec<(String, Realism)> = Vec::new();
-        for text in &texts {
-            let mut r = base_realism;
-            r.apply_scenario(text)
-                .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
-            crate::sim::steps_per_estimate(args.dt, r.rate)
-                .map_err(|e| CliError::Usage(format!("--scenario {text:?}: {e}")))?;
-            if scenarios.iter().any(|(t, _)| t == text) {
-                return Err(CliError::Usage(format!("--scenario {text:?} given twice")));
-            }
-            scenarios.push((text.clone(), r));
-        }
-        let window = match args
-            .window
-            .split_once(',')
-            .map(|(a, b)| (a.trim().parse::<f64>(), b.trim().parse::<f64>()))
-        {
-            Some((Ok(a), Ok(b))) if a.is_finite() && b.is_finite() && a <= b => (a, b),
-            _ => {
-                return Err(CliError::Usage(format!(
-                    "--window {:?}: expected A,B seconds with A <= B",
-                    args.window
-                )));
-            }
-        };
-        if !(args.dt.is_finite()
-            && args.dt > 0.0
-            && args.duration.is_finite()
-            && args.duration > 0.0)
-        {
-            return Err(CliError::Usage(format!(
-                "--dt {} / --duration {}: both must be positive",
-                args.dt, args.duration
-            )));
-        }
+        let super::sweep::ResolvedRuns {
+            scenarios,
+            window,
+            trajectory,
+        } = args.run.resolve(&texts)?;
         if !(args.energy_weight.is_finite() && args.energy_weight >= 0.0) {
             return Err(CliError::Usage(format!(
                 "--energy-weight {}: must be >= 0",
                 args.energy_weight
             )));
         }
-        let (trajectory, _) =
-            Trajectory::from_spec(&args.trajectory, &TrajectoryConfig::default())?;
         let mut template = spec_for(preset, &base);
-        template.dt = args.dt;
-        template.duration = args.duration;
+        template.dt = args.run.dt;
+        template.duration = args.run.duration;
         template.trajectory = trajectory;
         template.true_rms_window = window;
         let jobs = match args.jobs {
