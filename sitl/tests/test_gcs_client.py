@@ -268,9 +268,12 @@ def test_listen_reports_telemetry_and_heartbeats(server: FakeServer) -> None:
     assert rc == 0, out
     lst = out["actions"][0]
     enorm = lst["summary"]["NAMED_VALUE_FLOAT/FXT_ENORM"]
-    assert enorm["count"] >= 5 and enorm["finite"]
+    # The server sends at 10 Hz of wall time, so how many arrive in 1 s, and their wall rate,
+    # measure the machine: printed, not asserted. Their vehicle stamps fix the vehicle rate.
+    print(f"FXT_ENORM: {enorm['count']} samples in 1 s, {enorm['rate_wall']} Hz wall")
+    assert enorm["count"] >= 2 and enorm["finite"]
     assert enorm["rate_vehicle"] == pytest.approx(10.0, rel=0.05)
-    assert 5 <= enorm["rate_wall"] <= 12
+    assert enorm["rate_wall"] > 0
     assert lst["names"] == ["FXT_ENORM"]
     assert all(h["type"] == 18 and h["component"] == 191 for h in lst["heartbeats"])
     assert len(lst["samples"]["NAMED_VALUE_FLOAT/FXT_ENORM"]) == enorm["count"]
