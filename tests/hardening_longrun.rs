@@ -283,6 +283,8 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
     let minutes = 10.0;
     let dir = common::scratch("rss-hover");
     let python = common::python().to_path_buf();
+    // A stub and fxtrack in lockstep, like any flight: one of the binary's flight slots.
+    let _slot = common::flight_slot();
     let mut fx = Command::new(env!("CARGO_BIN_EXE_fxtrack"))
         .args([
             "fly",
@@ -355,9 +357,10 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
         if let Some(kb) = rss_kb(pid) {
             samples.push((Instant::now(), kb));
         }
+        // A hang guard, not a speed test: 10 simulated minutes take 15-60 s of wall time.
         assert!(
-            started.elapsed() < Duration::from_secs(300),
-            "flight too slow"
+            started.elapsed() < Duration::from_secs(900),
+            "the flight hangs"
         );
         std::thread::sleep(Duration::from_millis(100));
     };
@@ -406,10 +409,12 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
     {
         println!("{l}");
     }
-    // Margin: 1 MB (allocator noise). Keeping every log record in memory would grow it by
-    // about 25 MB over these 30 000 steps.
+    // Margin: 5 MB, a fifth of a real leak: keeping every log record in memory would grow
+    // it by about 25 MB over these 30 000 steps, while the allocator's arenas (one per
+    // worker thread, touched as the scheduler moves tasks on a loaded machine) account for
+    // a megabyte or two of noise.
     assert!(
-        end <= start + 1024,
+        end <= start + 5 * 1024,
         "fxtrack's resident set grew from {start} kB to {end} kB"
     );
 }

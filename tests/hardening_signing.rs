@@ -363,7 +363,12 @@ fn vehicle_telemetry_must_be_signed_with_our_key_unless_configured() {
         }
         f.signing_key = Some(key_path.clone());
         f.accept_unsigned_telemetry = accept;
-        f.wall_limit = 3.0;
+        // A refused vehicle is never identified, so only the wall clock ends that session
+        // (3 s: hundreds of frames to drop at the stub's pace); an accepted one flies to its
+        // end under the default hang guard.
+        if !accept {
+            f.wall_limit = 3.0;
+        }
         fly(f)
     };
     // An unsigned vehicle: every frame dropped, the vehicle never identified.

@@ -329,9 +329,16 @@ fn shutdown_stops_the_stream_and_commands_hold() {
         Some(300.0),
         40.0,
     );
-    // Lockstep runs 20-40x real time: 0.3 s of wall time lands well inside the 40 s flight.
-    f.wall_limit = 0.3;
+    // An event trigger, not a wall-clock window: stop after 100 tracking records (2 s of
+    // vehicle time at 50 Hz), however fast the machine runs the lockstep beside siblings.
+    f.stop_after_tracking = Some(100);
     let o = fly(f);
+    let tracked = o.records.iter().filter(|r| r.phase == "tracking").count();
+    // The shutdown is seen on the service loop's next turn: a few records at most.
+    assert!(
+        (100..150).contains(&tracked),
+        "stopped right after the 100th tracking record, not after {tracked}"
+    );
     let (_, last, why) = o.report.phases.last().expect("phases").clone();
     assert_eq!(last, "done", "{:?}", o.report.phases);
     assert!(why.contains("operator"), "{why}");

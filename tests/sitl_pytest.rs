@@ -13,7 +13,16 @@ fn sitl_pytest_suite_passes() {
     let python = common::python();
     let root = project_root();
     let out = Command::new(python)
-        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "sitl/tests"])
+        // The ten slowest tests are listed at the end: where the suite's time goes.
+        .args([
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "--durations=10",
+        ])
+        .arg("sitl/tests")
         .current_dir(&root)
         .output()
         .expect("run pytest");

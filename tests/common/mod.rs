@@ -8,7 +8,7 @@ pub mod fake_px4;
 pub mod frames;
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Condvar, Mutex, OnceLock, PoisonError};
 use std::time::Duration;
 
 use fxtrack::control::config::Limits;
@@ -31,6 +31,50 @@ pub fn python() -> &'static Path {
         ensure_python(&project_root())
             .unwrap_or_else(|e| panic!("SITL tests need Python 3 with pip: {e}"))
     })
+}
+
+/// How many SITL flights (a stub plus fxtrack, both busy in lockstep) one test binary runs at
+/// once: `FXTRACK_TEST_FLIGHTS`, default 1. Cargo runs the test binaries one after another
+/// and the tests inside one binary in parallel, so this bounds the flights on the machine.
+/// Flights that share two cores with their siblings slow each other down, and their
+/// wall-clock bounds (hang guards) then measure the neighbours, not the flight.
+pub fn flight_slots() -> usize {
+    static N: OnceLock<usize> = OnceLock::new();
+    *N.get_or_init(|| {
+        std::env::var("FXTRACK_TEST_FLIGHTS")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .filter(|n| *n > 0)
+            .unwrap_or(1)
+    })
+}
+
+/// A held slot of [`flight_slots`]; released on drop (also when the test panics).
+pub struct FlightSlot(());
+
+impl Drop for FlightSlot {
+    fn drop(&mut self) {
+        let (count, cv) = slots();
+        *count.lock().unwrap_or_else(PoisonError::into_inner) -= 1;
+        cv.notify_one();
+    }
+}
+
+fn slots() -> &'static (Mutex<usize>, Condvar) {
+    static SLOTS: OnceLock<(Mutex<usize>, Condvar)> = OnceLock::new();
+    SLOTS.get_or_init(|| (Mutex::new(0), Condvar::new()))
+}
+
+/// Waits for a free flight slot. [`fly`] takes one; a test that runs the stub itself
+/// should hold one for as long as the stub runs.
+pub fn flight_slot() -> FlightSlot {
+    let (count, cv) = slots();
+    let mut n = count.lock().unwrap_or_else(PoisonError::into_inner);
+    while *n >= flight_slots() {
+        n = cv.wait(n).unwrap_or_else(PoisonError::into_inner);
+    }
+    *n += 1;
+    FlightSlot(())
 }
 
 /// A fresh scratch directory for one test.
@@ -58,8 +102,11 @@ pub struct Flight {
     pub stub_args: Vec<String>,
     /// Simulated seconds the stub runs.
     pub stub_duration: f64,
-    /// Wall-clock bound on fxtrack's session, s.
+    /// Wall-clock bound on fxtrack's session, s: a hang guard, generous on purpose.
     pub wall_limit: f64,
+    /// Inject the shutdown (Ctrl-C in the binary) right after fxtrack's `n`-th tracking
+    /// record: an event trigger, independent of how fast the machine runs the lockstep.
+    pub stop_after_tracking: Option<usize>,
     /// The stub's pace when it runs free (before and after fxtrack streams).
     pub speed: f64,
     /// fxtrack's own ground-station link (e.g. `udpin:127.0.0.1:0`), if any.
@@ -106,6 +153,7 @@ impl Flight {
             stub_args: Vec::new(),
             stub_duration,
             wall_limit: 60.0,
+            stop_after_tracking: None,
             speed: 5.0,
             fxtrack_gcs: None,
             stub_gcs: false,
@@ -186,6 +234,7 @@ pub fn fly(flight: Flight) -> Outcome {
 /// example a longer linger after a failsafe).
 pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> Outcome {
     let python = python().to_path_buf();
+    let _slot = flight_slot();
     let dir = scratch(&flight.name);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -269,10 +318,28 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
             stub_link: stub.ready.link_port,
         };
         let client = flight.client.take().map(|start| start(ports));
-        let mut records = Vec::new();
-        let limit = tokio::time::sleep(Duration::from_secs_f64(flight.wall_limit));
+        let mut records: Vec<LogRecord> = Vec::new();
+        let wall = tokio::time::sleep(Duration::from_secs_f64(flight.wall_limit));
+        let stop = tokio::sync::Notify::new();
+        let shutdown = async {
+            tokio::select! {
+                () = wall => {}
+                () = stop.notified() => {}
+            }
+        };
+        let stop_after = flight.stop_after_tracking;
+        let mut tracked = 0usize;
         let report = service
-            .run(limit, |r| records.push(r))
+            .run(shutdown, |r| {
+                if r.phase == "tracking" {
+                    tracked += 1;
+                    if stop_after == Some(tracked) {
+                        // Stored permit: the shutdown future sees it on its next poll.
+                        stop.notify_one();
+                    }
+                }
+                records.push(r);
+            })
             .await
             .expect("service runs");
         let stub = tokio::time::timeout(Duration::from_secs(120), stub.wait())
