@@ -242,10 +242,14 @@ fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
         .collect();
     let first = hold.first().expect("Hold commanded");
-    // The last estimate went out at 8 s minus one period; Hold within 0.2 s (+ one period
-    // of the stub's pacing).
+    // The last estimate went out at 8 s minus one period. The 0.2 s staleness limit runs on
+    // fxtrack's wall clock and the stub paces the blackout on its own, so on a loaded machine
+    // the vehicle time of the Hold measures the load (8.38 s seen beside other builds, over
+    // the old 8.24 s bound): printed here; the limit itself is checked on a simulated clock in
+    // pilot_sans_io::stale_estimates_fail_safe_within_the_timeout. Asserted: the Hold came
+    // during the blackout, so the silence caused it.
     println!("blackout at 8.00 s, Hold commanded at {:.3} s", first.0);
-    assert!(first.0 >= 8.0 && first.0 <= 8.0 + 0.2 + 0.04, "{first:?}");
+    assert!(first.0 >= 8.0 && first.0 < 12.0, "{first:?}");
     // No resumption: nothing after the estimates come back.
     let after = o
         .events_of("lockstep_engaged")
