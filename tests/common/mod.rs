@@ -34,10 +34,11 @@ pub fn python() -> &'static Path {
 }
 
 /// How many SITL flights (a stub plus fxtrack, both busy in lockstep) one test binary runs at
-/// once: `FXTRACK_TEST_FLIGHTS`, default 1. Cargo runs the test binaries one after another
-/// and the tests inside one binary in parallel, so this bounds the flights on the machine.
-/// Flights that share two cores with their siblings slow each other down, and their
-/// wall-clock bounds (hang guards) then measure the neighbours, not the flight.
+/// once: `FXTRACK_TEST_FLIGHTS`, default 2. Cargo runs the test binaries one after another
+/// and the tests inside one binary in parallel (one thread per core), so this bounds the
+/// flights on the machine whatever its core count. Measured on the 2-core development
+/// machine (tests/sitl_flight.rs, 11 flights): one at a time 70 s, two at a time 46 s, so
+/// two; the assertions hold either way (no wall-clock windows, only hang guards).
 pub fn flight_slots() -> usize {
     static N: OnceLock<usize> = OnceLock::new();
     *N.get_or_init(|| {
@@ -45,7 +46,7 @@ pub fn flight_slots() -> usize {
             .ok()
             .and_then(|v| v.parse::<usize>().ok())
             .filter(|n| *n > 0)
-            .unwrap_or(1)
+            .unwrap_or(2)
     })
 }
 
