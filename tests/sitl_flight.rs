@@ -242,10 +242,14 @@ fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
         .collect();
     let first = hold.first().expect("Hold commanded");
-    // The last estimate went out at 8 s minus one period; Hold within 0.2 s (+ one period
-    // of the stub's pacing).
+    // The last estimate went out at 8 s minus one period. The 0.2 s staleness limit runs on
+    // fxtrack's wall clock and the stub paces the blackout on its own, so on a loaded machine
+    // the vehicle time of the Hold measures the load (8.38 s seen beside other builds, over
+    // the old 8.24 s bound): printed here; the limit itself is checked on a simulated clock in
+    // pilot_sans_io::stale_estimates_fail_safe_within_the_timeout. Asserted: the Hold came
+    // during the blackout, so the silence caused it.
     println!("blackout at 8.00 s, Hold commanded at {:.3} s", first.0);
-    assert!(first.0 >= 8.0 && first.0 <= 8.0 + 0.2 + 0.04, "{first:?}");
+    assert!(first.0 >= 8.0 && first.0 < 12.0, "{first:?}");
     // No resumption: nothing after the estimates come back.
     let after = o
         .events_of("lockstep_engaged")
@@ -329,9 +333,16 @@ fn shutdown_stops_the_stream_and_commands_hold() {
         Some(300.0),
         40.0,
     );
-    // Lockstep runs 20-40x real time: 0.3 s of wall time lands well inside the 40 s flight.
-    f.wall_limit = 0.3;
+    // An event trigger, not a wall-clock window: stop after 100 tracking records (2 s of
+    // vehicle time at 50 Hz), however fast the machine runs the lockstep beside siblings.
+    f.stop_after_tracking = Some(100);
     let o = fly(f);
+    let tracked = o.records.iter().filter(|r| r.phase == "tracking").count();
+    // The shutdown is seen on the service loop's next turn: a few records at most.
+    assert!(
+        (100..150).contains(&tracked),
+        "stopped right after the 100th tracking record, not after {tracked}"
+    );
     let (_, last, why) = o.report.phases.last().expect("phases").clone();
     assert_eq!(last, "done", "{:?}", o.report.phases);
     assert!(why.contains("operator"), "{why}");
