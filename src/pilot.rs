@@ -197,6 +197,13 @@ pub(crate) fn blended(origin: Vec3, r: Reference, tau: f64, blend: f64) -> Refer
     }
 }
 
+/// The system id fxtrack's frames carry before the vehicle is identified when the
+/// configuration leaves it to the vehicle (`system_id = 0`): 1, the default of PX4's
+/// `MAV_SYS_ID`, ArduPilot's `SYSID_THISMAV` and MAVROS's `system_id`, so on a vehicle with
+/// default ids the heartbeats already name the right system. The parameter server answers to
+/// it too: a ground station that heard fxtrack's first heartbeat addresses that system.
+pub const PROVISIONAL_SYSTEM_ID: u8 = 1;
+
 impl Pilot {
     /// A session waiting for its vehicle.
     pub fn new(cfg: PilotConfig) -> Result<Self, ControllerError> {
@@ -206,7 +213,14 @@ impl Pilot {
             vehicle: VehicleMachine::new(flight),
             supervisor: Supervisor::new(flight),
             controller,
-            params: ParamServer::new(cfg.settings, cfg.system_id, cfg.component_id),
+            params: ParamServer::new(
+                cfg.settings,
+                match cfg.system_id {
+                    0 => PROVISIONAL_SYSTEM_ID,
+                    id => id,
+                },
+                cfg.component_id,
+            ),
             system_id: cfg.system_id,
             setpoint: None,
             queue: VecDeque::new(),
@@ -416,7 +430,7 @@ impl Pilot {
             // that listens (a `udpin` endpoint, a mavlink-router server) sends nothing until
             // it has heard someone, so waiting for its HEARTBEAT first would wait forever.
             // MAVSDK and MAVROS heartbeat at once too. Until the vehicle is identified the
-            // links stamp a provisional system id (see `service::PROVISIONAL_SYSTEM_ID`).
+            // links stamp a provisional system id ([`PROVISIONAL_SYSTEM_ID`]).
             let system_status = match self.vehicle.phase() {
                 Phase::Failsafe => 5,
                 p if p.streams() => 4,

@@ -42,11 +42,7 @@ pub struct ServiceConfig {
     pub params_store: Option<(ParamStore, Settings)>,
 }
 
-/// The system id fxtrack's frames carry before the vehicle is identified when the
-/// configuration leaves it to the vehicle (`system_id = 0`): 1, the default of PX4's
-/// `MAV_SYS_ID`, ArduPilot's `SYSID_THISMAV` and MAVROS's `system_id`, so on a vehicle with
-/// default ids the heartbeats already name the right system.
-pub const PROVISIONAL_SYSTEM_ID: u8 = 1;
+pub use crate::pilot::PROVISIONAL_SYSTEM_ID;
 
 /// Why the service stopped with an error.
 #[derive(Debug, thiserror::Error)]
