@@ -160,10 +160,21 @@ impl DisturbanceObserver for Afxdo {
             let chi_e = self.exponent(abs_et, g);
             let delta_dot = g.k2 * pow_abs(abs_h, chi_e) * sign + self.lambda2[i] * sign;
             self.delta_hat[i] += dt * delta_dot;
-            let l1_dot = g.l1 * pow_abs(abs_et, gain_exp) + g.mu1;
-            let l2_dot = g.l2 * pow_abs(abs_h, gain_exp) + g.mu2;
-            self.lambda1[i] = (self.lambda1[i] + dt * l1_dot).min(lambda_cap);
-            self.lambda2[i] = (self.lambda2[i] + dt * l2_dot).min(lambda_cap);
+            // The gain laws only grow (every term is >= 0, and `min` drops a NaN), so a gain
+            // at or above its bound ends the step at the bound: skip the powf that `min`
+            // would discard (bit-identical; most steps of a flight once the bound is reached).
+            self.lambda1[i] = if self.lambda1[i] < lambda_cap {
+                let l1_dot = g.l1 * pow_abs(abs_et, gain_exp) + g.mu1;
+                (self.lambda1[i] + dt * l1_dot).min(lambda_cap)
+            } else {
+                lambda_cap
+            };
+            self.lambda2[i] = if self.lambda2[i] < lambda_cap {
+                let l2_dot = g.l2 * pow_abs(abs_h, gain_exp) + g.mu2;
+                (self.lambda2[i] + dt * l2_dot).min(lambda_cap)
+            } else {
+                lambda_cap
+            };
             self.e_tilde[i] = et;
         }
         self.output()
