@@ -19,10 +19,12 @@
 //!
 //! ```text
 //! p' = v
-//! v' = b + d          b = f0_v + u_applied (the known kinematic acceleration, held over a step)
+//! v' = a + d          a = the acceleration the vehicle flies
+//! a' = (b - a) / tau_a     b = f0_v + u_applied (the command, held over a step); tau_a = 0: a = b
 //! d' = s              d = Delta, the lumped unknown dynamics (the quantity eq. 12 cancels)
 //! s' = w,   E[w w] = q_j delta(t)      (the disturbance rate is a random walk)
-//! measured: p + n_p, v + n_v,   n_p ~ N(0, sigma_p^2), n_v ~ N(0, sigma_v^2)
+//! c' = -c / tau_c + w_c,   stationary std sigma_c   (the velocity estimate's slow wander)
+//! measured: p + n_p, v + c + n_v,   n_p ~ N(0, sigma_p^2), n_v ~ N(0, sigma_v^2)
 //! ```
 //!
 //! The disturbance as an integrated random walk (constant-rate model) makes the filter track a
@@ -34,6 +36,25 @@
 //! continuous noise), the covariance is propagated every step (so an irregular estimate rate
 //! is handled exactly), and the update uses the Joseph form, which keeps the covariance
 //! symmetric and positive in floating point.
+//!
+//! Why each of the other parts (all measured on the SITL stub, true RMS 6-20 s):
+//!
+//! - **Actuation lag** (`kf_act_lag`): the lag is deterministic, so it is applied to the input
+//!   (its exact mean over the step) rather than estimated. Without it the linear cancellation
+//!   acts faster than the vehicle responds and the loop `Delta^ -> u -> vehicle -> Delta^`
+//!   goes unstable on the rigid body (2.2 m RMS; with the 0.1 s model 0.15 m).
+//! - **Lead** (`kf_lead`, [`KalmanObserver::lead`]): a lagging vehicle flies the command late;
+//!   the command leads by the lag times the rate of its smooth parts (reference acceleration,
+//!   disturbance cancellation, feedback along the model). It is part of `u_q`, not `u_f`.
+//! - **Velocity bias** `c` (`kf_vb_sd`, `kf_vb_tau`): an EKF's velocity output wanders slowly;
+//!   read as white noise, that wander looks like a disturbance and is cancelled into the
+//!   command. As a Gauss-Markov state it is told apart by the position measurement, which
+//!   integrates the true velocity only (colored noise 0.02 m / 0.05 m/s: 0.185 m without,
+//!   0.104 m with; white noise unchanged).
+//! - **Slew limit** (`kf_slew`): the estimate the law uses moves at most `kf_slew` m/s^3 (the
+//!   filter's own state is not limited). A long loop delay (120-160 ms dead time) made the
+//!   linear cancellation oscillate and grow (1.84 m); bounded, it stays small (0.23 m), as the
+//!   AFXDO's fixed slew rate does (0.15 m). 8 m/s^3 is above the paper disturbance's 3.5.
 //!
 //! # Estimate delay
 //!
@@ -51,8 +72,8 @@
 //! disturbance estimate, as the AFXDO does. The covariance restarts from its initial value, so
 //! the first engaged steps converge at the filter's own pace.
 //!
-//! Cost: three independent 4-state filters (about 400 floating-point operations per step),
-//! no allocation, deterministic.
+//! Cost: three independent 5-state filters (about 8,000 instructions per controller step with
+//! the per-axis critic, callgrind), no allocation, deterministic.
 
 use crate::control::config::{Feedforward, FeedforwardGains, ObserverGains};
 use crate::control::types::{Engagement, Reference, Vec3};
