@@ -36,14 +36,13 @@ fn config(vehicle: &str, system_id: u8, duration: f64) -> ServiceConfig {
     }
 }
 
-/// A silent UDP peer: fxtrack's first datagram must arrive without the peer having sent
-/// anything, and must be fxtrack's HEARTBEAT from component 191.
-async fn first_heartbeat_from_udpout(system_id: u8) -> (u32, u8) {
-    let peer = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
-    let port = peer.local_addr().expect("addr").port();
-    let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), system_id, 5.0))
-        .await
-        .expect("service opens");
+/// Runs `service` on its own task until the returned sender fires (or is dropped).
+fn run_until_stopped(
+    service: Service,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<fxtrack::service::FlightReport, fxtrack::service::ServiceError>>,
+) {
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let run = tokio::spawn(async move {
         service
@@ -55,6 +54,18 @@ async fn first_heartbeat_from_udpout(system_id: u8) -> (u32, u8) {
             )
             .await
     });
+    (stop_tx, run)
+}
+
+/// A silent UDP peer: fxtrack's first datagram must arrive without the peer having sent
+/// anything, and must be fxtrack's HEARTBEAT from component 191.
+async fn first_heartbeat_from_udpout(system_id: u8) -> (u32, u8) {
+    let peer = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
+    let port = peer.local_addr().expect("addr").port();
+    let service = Service::open(config(&format!("udpout:127.0.0.1:{port}"), system_id, 5.0))
+        .await
+        .expect("service opens");
+    let (stop_tx, run) = run_until_stopped(service);
     let mut buf = vec![0u8; 2048];
     let (n, _) = tokio::time::timeout(Duration::from_secs(3), peer.recv_from(&mut buf))
         .await
@@ -100,17 +111,7 @@ async fn tcpout_heartbeats_at_once() {
     );
     let (mut stream, _) = accepted.expect("accept");
     let service = service.expect("service opens");
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let run = tokio::spawn(async move {
-        service
-            .run(
-                async {
-                    let _ = stop_rx.await;
-                },
-                |_| {},
-            )
-            .await
-    });
+    let (stop_tx, run) = run_until_stopped(service);
     let mut buf = vec![0u8; 256];
     let n = tokio::time::timeout(Duration::from_secs(3), stream.read(&mut buf))
         .await
