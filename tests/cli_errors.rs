@@ -1,8 +1,9 @@
 //! The binary's error texts for bad input: each names what failed and each cause once (no
 //! repeated `os error`, no `:0:` locations, no empty names), and exits with code 2.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -16,16 +17,8 @@ fn scratch(name: &str) -> PathBuf {
 
 /// Runs `fxtrack ARGS` in `dir`; returns (exit code, stderr).
 fn run(dir: &Path, args: &[&str]) -> (Option<i32>, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_fxtrack"))
-        .args(args)
-        .current_dir(dir)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("fxtrack runs");
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let (code, _, err) = common::run_fxtrack(dir, args);
+    (code, err)
 }
 
 fn count(haystack: &str, needle: &str) -> usize {

@@ -79,6 +79,22 @@ pub fn flight_slot() -> FlightSlot {
 }
 
 /// A fresh scratch directory for one test.
+/// Runs the `fxtrack` binary with `args` in `dir` (no `RUST_LOG`); returns (exit code,
+/// stdout, stderr).
+pub fn run_fxtrack(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fxtrack"))
+        .args(args)
+        .current_dir(dir)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("fxtrack runs");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 pub fn scratch(name: &str) -> PathBuf {
     let dir = project_root()
         .join("target")
