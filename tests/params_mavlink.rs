@@ -12,8 +12,6 @@
 
 mod common;
 
-use std::sync::Mutex;
-
 use serde_json::Value;
 
 use common::{Flight, GcsRoute, Outcome, fly, gcs_client_hook, scratch};
@@ -22,14 +20,6 @@ use fxtrack::params::store::ParamStore;
 use fxtrack::params::table::by_id;
 use fxtrack::params::{PARAMS, ParamKind, Settings};
 use fxtrack::trajectory::Trajectory;
-
-/// One flight at a time: the latency test measures the control loop, and two lockstep
-/// flights on two shared cores would measure each other.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|s| s.to_string()).collect()
@@ -143,7 +133,6 @@ fn assert_full_list(list: &Value, settings: &Settings) {
 /// List, read by id and index, set (accepted, out of range, unknown id, an integer) and
 /// read back, over one route.
 fn protocol_session(route: GcsRoute) {
-    let _serial = serial();
     let name = match route {
         GcsRoute::Forwarded => "params-forwarded",
         GcsRoute::Direct => "params-direct",
@@ -279,7 +268,6 @@ fn residual(r: &fxtrack::flightlog::LogRecord, kp: f64, kv: f64) -> f64 {
 
 #[test]
 fn a_gain_set_mid_flight_applies_at_the_next_step_without_a_jump() {
-    let _serial = serial();
     let (kv_old, kv_new) = (1.0, 3.0);
     let mut f = Flight::new(
         "params-midflight",
@@ -428,7 +416,6 @@ fn a_gain_set_mid_flight_applies_at_the_next_step_without_a_jump() {
 
 #[test]
 fn latency_stays_within_budget_while_lists_are_served() {
-    let _serial = serial();
     let mut f = Flight::new(
         "params-latency",
         Trajectory::Circle {
@@ -568,7 +555,6 @@ fn latency_stays_within_budget_while_lists_are_served() {
 
 #[test]
 fn a_change_persists_across_a_restart() {
-    let _serial = serial();
     let dir = scratch("params-persist-store");
     let path = dir.join("params.toml");
 
@@ -626,7 +612,6 @@ fn a_change_persists_across_a_restart() {
 
 #[test]
 fn a_corrupt_params_file_is_set_aside_and_defaults_are_used() {
-    let _serial = serial();
     let dir = scratch("params-corrupt-store");
     let garbage: &[u8] = b"FXT_OBS_K1 = = 12\n\x00\xff[[[ not toml\n";
 
@@ -682,7 +667,6 @@ fn a_corrupt_params_file_is_set_aside_and_defaults_are_used() {
 
 #[test]
 fn a_structural_change_waits_for_the_end_of_control() {
-    let _serial = serial();
     let mut f = Flight::new(
         "params-structural",
         Trajectory::Hover { altitude: 0.0 },
@@ -747,7 +731,6 @@ fn a_structural_change_waits_for_the_end_of_control() {
 fn a_structural_change_is_refused_during_a_px4_takeoff_climb() {
     // PX4 from the ground: fxtrack arms and flies the climb itself in OFFBOARD, with the
     // controller engaged, before tracking starts.
-    let _serial = serial();
     let mut f = Flight::new(
         "params-structural-climb",
         Trajectory::Hover { altitude: 0.0 },
@@ -794,7 +777,6 @@ fn a_structural_change_is_refused_during_a_px4_takeoff_climb() {
 fn ardupilot_integers_travel_c_cast_and_accept_real32_sets() {
     // On an ArduPilot system fxtrack follows ArduPilot's convention: integers as plain
     // numbers, and a REAL32 PARAM_SET (what MAVProxy sends for every parameter) accepted.
-    let _serial = serial();
     let mut f = parked_flight("params-ardupilot", PARK, 5.0).stub(&["--autopilot", "ardupilot"]);
     f.stub_gcs = true;
     let settings = f.settings;
