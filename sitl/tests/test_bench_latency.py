@@ -19,10 +19,10 @@ def echo_then_exit(duration: float, code: int) -> str:
     return f"sh -c {shlex.quote(inner)}"
 
 
-def test_an_exit_after_the_window_is_not_a_death() -> None:
+def test_an_exit_after_the_window_is_not_a_death(tmp_path: Path) -> None:
     # Window 1 s, grace 2 s: the echo leaves about 0.5 s after the window and exits 1, as
     # fxtrack does when it commands Hold on stale estimates.
-    r = bench.run_one(bench.RunConfig(rate=100, background=0, duration=1.0,
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=100, background=0, duration=1.0,
                                       controller_cmd=echo_then_exit(1.5, 1),
                                       warmup_timeout=10, grace=2.0))
     assert r["ok"], r["error"]
@@ -33,8 +33,8 @@ def test_an_exit_after_the_window_is_not_a_death() -> None:
     assert r["rss_kb_start"] > 0 and r["rss_kb_end"] > 0
 
 
-def test_an_exit_inside_the_window_still_fails_the_run() -> None:
-    r = bench.run_one(bench.RunConfig(rate=100, background=0, duration=3.0,
+def test_an_exit_inside_the_window_still_fails_the_run(tmp_path: Path) -> None:
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=100, background=0, duration=3.0,
                                       controller_cmd=echo_then_exit(0.5, 1),
                                       warmup_timeout=10))
     assert not r["ok"] and r["error"] == "controller exited with code 1"

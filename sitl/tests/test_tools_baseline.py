@@ -129,8 +129,8 @@ def test_non_finite_input_sends_nothing_and_keeps_the_state() -> None:
     assert np.array_equal(law.critic.w, before[1])
 
 
-def test_holds_a_hover_against_the_bench_vehicle_with_wind_and_background() -> None:
-    r = bench.run_one(bench.RunConfig(rate=50, background=500, duration=3.0,
+def test_holds_a_hover_against_the_bench_vehicle_with_wind_and_background(tmp_path: Path) -> None:
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=50, background=500, duration=3.0,
                                       controller_cmd=baseline_cmd(), warmup_timeout=20,
                                       wind=(0.5, -0.3, 0.2)))
     assert r["ok"], r["error"]
@@ -148,10 +148,10 @@ def test_holds_a_hover_against_the_bench_vehicle_with_wind_and_background() -> N
     assert r["misdirected"] == 0 and r["foreign_answered"] == 0 and r["unmatched"] == 0
 
 
-def test_naive_udpin_reply_is_caught_by_the_bench() -> None:
+def test_naive_udpin_reply_is_caught_by_the_bench(tmp_path: Path) -> None:
     # pymavlink's udpin writes to every address that ever sent it something: the bench's
     # background socket then receives setpoints meant for the vehicle.
-    r = bench.run_one(bench.RunConfig(rate=50, background=500, duration=2.0,
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=50, background=500, duration=2.0,
                                       controller_cmd=baseline_cmd("--reply-to-all"),
                                       warmup_timeout=20))
     assert r["ok"], r["error"]

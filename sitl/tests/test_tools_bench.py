@@ -78,10 +78,11 @@ def test_measures_the_echo_controller_with_background(tmp_path: Path) -> None:
     assert runs[1]["background_sent"] > 0 and runs[1]["background_achieved_hz"] > 0
 
 
-def test_a_controller_that_exits_fails_the_run(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_controller_that_exits_fails_the_run(capsys: pytest.CaptureFixture[str],
+                                               tmp_path: Path) -> None:
     cmd = f"{sys.executable} -c 'import sys; sys.exit(3)' {{port}}"
     rc = bench.main(["--controller-cmd", cmd, "--rate", "50", "--background", "0",
-                     "--duration", "1", "--warmup-timeout", "10"])
+                     "--duration", "1", "--warmup-timeout", "10", "--log-dir", str(tmp_path)])
     assert rc == 1
     out = capsys.readouterr().out
     assert "controller exited with code 3" in out and "| 50 | 0 |" in out
@@ -91,7 +92,7 @@ def test_a_silent_controller_fails_in_bounded_time_and_is_killed(tmp_path: Path)
     pidfile = tmp_path / "pid"
     cmd = (f"{sys.executable} -c 'import os, sys, time; open(sys.argv[1], \"w\")"
            f".write(str(os.getpid())); time.sleep(120)' {pidfile} {{port}}")
-    r = bench.run_one(bench.RunConfig(rate=50, background=0, duration=1.0,
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=50, background=0, duration=1.0,
                                       controller_cmd=cmd, warmup_timeout=1.5))
     assert not r["ok"] and "no OFFBOARD within 1.5 s (no setpoint received)" in r["error"]
     pid = int(pidfile.read_text())
@@ -99,8 +100,8 @@ def test_a_silent_controller_fails_in_bounded_time_and_is_killed(tmp_path: Path)
         os.kill(pid, 0)
 
 
-def test_a_controller_that_stops_mid_window_fails_the_run() -> None:
-    r = bench.run_one(bench.RunConfig(rate=100, background=0, duration=3.0,
+def test_a_controller_that_stops_mid_window_fails_the_run(tmp_path: Path) -> None:
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=100, background=0, duration=3.0,
                                       controller_cmd=echo_cmd().replace(
                                           "--duration {duration}", "--duration 0.5"),
                                       warmup_timeout=10))
@@ -115,8 +116,8 @@ def test_bad_arguments_exit_2() -> None:
         assert e.value.code == 2, args
 
 
-def test_a_controller_that_cannot_start_fails_the_run() -> None:
-    r = bench.run_one(bench.RunConfig(rate=50, background=0, duration=1.0,
+def test_a_controller_that_cannot_start_fails_the_run(tmp_path: Path) -> None:
+    r = bench.run_one(bench.RunConfig(log_dir=tmp_path, rate=50, background=0, duration=1.0,
                                       controller_cmd="/nonexistent/fxtrack {port}"))
     assert not r["ok"] and r["error"].startswith("cannot start the controller")
 
