@@ -37,7 +37,7 @@ pub fn python() -> &'static Path {
 /// once: `FXTRACK_TEST_FLIGHTS`, default 2. Cargo runs the test binaries one after another
 /// and the tests inside one binary in parallel (one thread per core), so this bounds the
 /// flights on the machine whatever its core count. Measured on the 2-core development
-/// machine (tests/sitl_flight.rs, 11 flights): one at a time 70 s, two at a time 46 s, so
+/// machine (the sitl_flight tests, 11 flights): one at a time 70 s, two at a time 46 s, so
 /// two; the assertions hold either way (no wall-clock windows, only hang guards).
 pub fn flight_slots() -> usize {
     static N: OnceLock<usize> = OnceLock::new();

@@ -3,14 +3,14 @@
 //! does not); ten minutes of SITL hover keep fxtrack's memory flat; the pilot never queues
 //! stale setpoints and its outbound queues stay bounded.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::fake_px4::{FakePx4, pilot, rx};
+use crate::common::fake_px4::{FakePx4, pilot, rx};
 use fxtrack::control::Controller;
 use fxtrack::control::config::{ControllerConfig, Scheme};
 use fxtrack::control::types::{Engagement, StepInput};
@@ -395,14 +395,21 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
             .iter()
             .find(|(_, l)| l.contains(needle))
             .map(|(t, _)| *t)
-            .unwrap_or_else(|| panic!("no `{needle}` in fxtrack's log"))
+            .unwrap_or_else(|| panic!("no `{needle}` in fxtrack's log: {out:?}"))
     };
-    let engaged = at("tracking: offboard control engaged");
-    let ended = at("tracking -> ending");
+    let tail: Vec<&str> = lines
+        .iter()
+        .rev()
+        .take(20)
+        .rev()
+        .map(|(_, l)| l.as_str())
+        .collect();
     assert!(
         status.success(),
-        "fxtrack fly exited with {status}: {out:?}"
+        "fxtrack fly exited with {status}: {out:?}; its log ends {tail:#?}"
     );
+    let engaged = at("tracking: offboard control engaged");
+    let ended = at("tracking -> ending");
     // Start: once the first tenth of the hover is flown (buffers and the log file are
     // warm); end: the last sample before the trajectory ends.
     let span = ended - engaged;

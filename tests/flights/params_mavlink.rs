@@ -10,11 +10,9 @@
 //! vehicle and serves parameters but waits for estimates, which gives the client a window of
 //! wall time before the lockstep flight (many times faster than real time) begins.
 
-mod common;
-
 use serde_json::Value;
 
-use common::{Flight, GcsRoute, Outcome, fly, gcs_client_hook, scratch};
+use crate::common::{Flight, GcsRoute, Outcome, fly, gcs_client_hook, scratch};
 use fxtrack::control::config::BasisKind;
 use fxtrack::params::store::ParamStore;
 use fxtrack::params::table::by_id;

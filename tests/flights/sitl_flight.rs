@@ -2,9 +2,9 @@
 //! accuracy with the paper disturbance, ArduPilot GUIDED, mode refusal and retry, takeover,
 //! estimate blackout, NaN estimates and the sign of vertical acceleration.
 
-mod common;
+use crate::common;
 
-use common::{Flight, fly};
+use crate::common::{Flight, fly};
 use fxtrack::control::config::Scheme;
 use fxtrack::trajectory::Trajectory;
 

@@ -8,14 +8,14 @@
 //! accepted): fxtrack acts on no inbound COMMAND_LONG and ignores SETUP_SIGNING (a new key
 //! only comes from the key file), which the sans-IO test below pins down.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use common::fake_px4::{FakePx4, pilot_with, rx};
-use common::{Flight, fly};
+use crate::common::fake_px4::{FakePx4, pilot_with, rx};
+use crate::common::{Flight, fly};
 use fxtrack::link::messages::{
     CommandLong, Inbound, ParamId, ParamRequest, ParamType, SetupSigning, Target, cmd,
 };

@@ -9,11 +9,11 @@
 //! none arrive only wall time moves it, so the blackout and restart tests run the stub at
 //! (or below) real time, where 0.2 s of fxtrack's clock is 0.2 s of the vehicle's.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 
-use common::{Flight, Outcome, fly, fly_with};
+use crate::common::{Flight, Outcome, fly, fly_with};
 use fxtrack::params::Settings;
 use fxtrack::trajectory::Trajectory;
 

@@ -2,7 +2,7 @@
 //! HEARTBEAT at once, whatever `[link] system_id` is), as MAVSDK and MAVROS do, or a vehicle
 //! behind a pymavlink `udpin` endpoint or a mavlink-router server never answers.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

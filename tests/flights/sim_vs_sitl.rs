@@ -11,9 +11,7 @@
 //! flight, and single seeds spread by about +-8 % (measured: afxdo-adp 0.0183 vs 0.0183 m,
 //! pid 0.3066 vs 0.3067 m noise-free; 0.261 m SITL vs 0.247 m sim with noise).
 
-mod common;
-
-use common::{Flight, Outcome, fly};
+use crate::common::{Flight, Outcome, fly};
 use fxtrack::control::config::Scheme;
 use fxtrack::control::types::StateEstimate;
 use fxtrack::sim::realism::Realism;

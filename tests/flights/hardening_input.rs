@@ -2,9 +2,9 @@
 //! with explicit time, a proptest fuzz of the inbound decode and pilot path, and hostile
 //! traffic aimed at fxtrack's vehicle port while it flies the paper trajectory in SITL.
 
-mod common;
+use crate::common;
 
-use common::fake_px4::{FakePx4, OFFBOARD, PERIOD_MS, pilot, rx_from};
+use crate::common::fake_px4::{FakePx4, OFFBOARD, PERIOD_MS, pilot, rx_from};
 use fxtrack::control::types::Vec3;
 use fxtrack::link::messages::{Estimate, Inbound};
 use fxtrack::params::Settings;
@@ -263,7 +263,7 @@ mod fuzz {
     use proptest::prelude::*;
 
     use super::*;
-    use common::frames::{Mutation, corpus, decode_datagram, mutate};
+    use crate::common::frames::{Mutation, corpus, decode_datagram, mutate};
     use fxtrack::link::codec::{FrameIdentity, encode_frame};
     use fxtrack::link::messages::{LinkId, Outbound};
     use fxtrack::link::stats::Rejected;
@@ -432,8 +432,8 @@ mod hostile {
         MavAutopilot, MavCmd, MavParamType, MavResult, MavType,
     };
 
-    use common::Flight;
-    use common::frames::{
+    use crate::common::Flight;
+    use crate::common::frames::{
         Mutation, PX4_HOLD, PX4_OFFBOARD, PX4_POSCTL, SPECIAL_F32, command_ack, command_long,
         corpus, decode_datagram, heartbeat, local_position, mutate, odometry, param_set,
         px4_heartbeat, v1, v2,

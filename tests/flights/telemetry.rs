@@ -5,13 +5,11 @@
 //! vehicle time: the lockstep simulator runs many times faster than real time), types and
 //! values against fxtrack's own records.
 
-mod common;
-
 use std::collections::BTreeMap;
 
 use serde_json::Value;
 
-use common::{Flight, GcsRoute, Outcome, fly, gcs_client_hook};
+use crate::common::{Flight, GcsRoute, Outcome, fly, gcs_client_hook};
 use fxtrack::flightlog::LogRecord;
 use fxtrack::trajectory::Trajectory;
 
