@@ -18,15 +18,17 @@ use crate::link::messages::{
 use crate::link::signing::{SigningKey, TICKS_PER_SECOND, Verifier};
 use crate::link::stats::LinkStats;
 
+/// The bytes of a recorded fixture, `tests/fixtures/mavlink/NAME.hex`.
 macro_rules! fixture {
     ($name:literal) => {
-        hex(include_str!(concat!(
+        $crate::link::fixtures::hex(include_str!(concat!(
             "../../tests/fixtures/mavlink/",
             $name,
             ".hex"
         )))
     };
 }
+pub(crate) use fixture;
 
 /// A HEARTBEAT frame as from the vehicle (system 1, component 1) with `sequence`, signed
 /// with `(key, timestamp)` if given: the link's unit tests build their traffic from it.
@@ -49,7 +51,15 @@ pub(crate) fn vehicle_heartbeat(sequence: u8, sign: Option<(&SigningKey, u64)>) 
     .to_vec()
 }
 
-fn hex(text: &str) -> Vec<u8> {
+/// A fresh, empty scratch directory for one test (`tag` keeps tests apart).
+pub(crate) fn temp_dir(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("fxtrack-link-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+pub(crate) fn hex(text: &str) -> Vec<u8> {
     let text = text.trim();
     assert!(text.len().is_multiple_of(2), "odd hex length");
     (0..text.len())

@@ -17,6 +17,7 @@ pub mod frame;
 mod inbound;
 mod io;
 pub mod messages;
+mod outbound;
 mod serial;
 pub mod signing;
 pub mod stats;

@@ -26,20 +26,20 @@
 use std::collections::VecDeque;
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
-use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use tokio::io::AsyncReadExt;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
 
-use crate::link::codec::{self, EncodedFrame, FrameIdentity, Signature};
+use crate::link::codec::EncodedFrame;
 use crate::link::endpoint::{Endpoint, Remote};
 use crate::link::inbound::{InboundDecoder, StreamBuffer};
 use crate::link::io::{Incoming, LinkError, SendOutcome};
 use crate::link::messages::{LinkId, Outbound};
+use crate::link::outbound::OutboundEncoder;
 use crate::link::serial::Serial;
-use crate::link::signing::{self, SigningConfig, SigningKey, TimestampStore, Verifier};
+use crate::link::signing::{self, SigningConfig, Verifier};
 use crate::link::stats::LinkStats;
 
 /// Largest UDP payload; a smaller buffer would truncate datagrams silently.
@@ -74,21 +74,12 @@ impl LinkConfig {
     }
 }
 
-/// Outgoing signing state.
-struct OutSigning {
-    key: Arc<SigningKey>,
-    link_id: u8,
-    timestamps: Arc<TimestampStore>,
-}
-
 /// One MAVLink connection (see the module doc).
 pub struct Link {
-    system_id: AtomicU8,
-    component_id: u8,
-    signing: Option<OutSigning>,
-    /// The next sequence number. Held across encode, sign and write so that sequence numbers
-    /// and signing timestamps reach the wire in increasing order even with several senders.
-    send_sequence: Mutex<u8>,
+    /// Identity, sequence numbers and signing of outgoing frames. Held across encode, sign
+    /// and write so that sequence numbers and signing timestamps reach the wire in
+    /// increasing order even with several senders.
+    encoder: Mutex<OutboundEncoder>,
     stats: Mutex<LinkStats>,
     transport: Transport,
     /// The `.tlog` recording of every frame sent and received, once attached.
@@ -100,7 +91,7 @@ impl std::fmt::Debug for Link {
         f.debug_struct("Link")
             .field("local_addr", &self.local_addr())
             .field("peer", &self.peer())
-            .field("signing", &self.signing.is_some())
+            .field("signing", &lock(&self.encoder).signs())
             .finish()
     }
 }
@@ -175,16 +166,9 @@ impl Link {
                 Transport::Serial(Serial::open(path, *baud, decoder).await?)
             }
         };
-        let signing = cfg.signing.filter(|s| s.sign_outgoing).map(|s| OutSigning {
-            key: s.key,
-            link_id: s.link_id,
-            timestamps: s.timestamps,
-        });
+        let encoder = OutboundEncoder::new(cfg.system_id, cfg.component_id, cfg.signing.as_ref());
         Ok(Link {
-            system_id: AtomicU8::new(cfg.system_id),
-            component_id: cfg.component_id,
-            signing,
-            send_sequence: Mutex::new(0),
+            encoder: Mutex::new(encoder),
             stats: Mutex::new(LinkStats::default()),
             transport,
             tap,
@@ -205,33 +189,18 @@ impl Link {
     /// there is no peer. A frame that is not sent for lack of a peer does not use up a
     /// sequence number; a dropped one does, so the receiver sees the loss.
     pub fn try_send(&self, msg: &Outbound) -> Result<SendOutcome, LinkError> {
-        let mut sequence = lock(&self.send_sequence);
-        let identity = FrameIdentity {
-            system_id: self.system_id.load(Ordering::Relaxed),
-            component_id: self.component_id,
-            sequence: *sequence,
-        };
-        let frame = match &self.signing {
-            Some(s) => {
-                let timestamp = s.timestamps.next(signing::timestamp_now())?;
-                let signature = Signature {
-                    key: &s.key,
-                    link_id: s.link_id,
-                    timestamp,
-                };
-                codec::encode_frame(msg, identity, Some(signature))?
-            }
-            None => codec::encode_frame(msg, identity, None)?,
-        };
+        let mut encoder = lock(&self.encoder);
+        let frame = encoder.encode(msg, signing::timestamp_now())?;
         let outcome = match &self.transport {
             Transport::Udp(u) => u.try_write(&frame)?,
             Transport::Tcp(t) => t.try_write(&frame)?,
             Transport::Serial(s) => s.try_write(&frame)?,
         };
         if outcome != SendOutcome::NoPeer {
-            *sequence = sequence.wrapping_add(1);
+            encoder.advance();
         }
-        drop(sequence);
+        let signed = encoder.signs();
+        drop(encoder);
         if let (SendOutcome::Sent { .. }, Some(sink)) = (outcome, self.tap.get()) {
             sink.record(frame.as_bytes());
         }
@@ -240,7 +209,7 @@ impl Link {
             SendOutcome::Sent { bytes } => {
                 stats.sent.frames += 1;
                 stats.sent.bytes += bytes as u64;
-                if self.signing.is_some() {
+                if signed {
                     stats.sent.signed += 1;
                 }
             }
@@ -277,12 +246,12 @@ impl Link {
 
     /// Sets the system id of outgoing frames (fxtrack adopts the vehicle's once known).
     pub fn set_system_id(&self, system_id: u8) {
-        self.system_id.store(system_id, Ordering::Relaxed);
+        lock(&self.encoder).set_system_id(system_id);
     }
 
     /// The system id of outgoing frames.
     pub fn system_id(&self) -> u8 {
-        self.system_id.load(Ordering::Relaxed)
+        lock(&self.encoder).system_id()
     }
 
     /// The local socket address (UDP socket, TCP listener or connection); `None` on serial.
