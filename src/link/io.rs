@@ -1,9 +1,10 @@
 //! What every transport of a [`Link`](crate::link::Link) hands back ([`Incoming`], [`SendOutcome`],
-//! [`LinkError`]), in their own file so that `transport` and `serial` both import them
-//! instead of each other.
+//! [`LinkError`]) and the one lock helper they share, in their own file so that `transport`,
+//! `udp`, `tcp`, `serial` and `outbound` all import them instead of each other.
 
 use std::io;
 use std::net::SocketAddr;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use crate::link::codec::EncodeError;
 use crate::link::endpoint::Remote;
@@ -70,4 +71,10 @@ pub enum LinkError {
     /// The serial writer task stopped after a write error.
     #[error("serial writer stopped: {0}")]
     SerialWriter(String),
+}
+
+/// Locks a transport's mutex, poisoned or not: every value guarded in the link (counters,
+/// addresses, the send state) stays consistent if a holder panicked.
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
 }

@@ -21,7 +21,11 @@ mod outbound;
 mod serial;
 pub mod signing;
 pub mod stats;
+mod tcp;
+#[cfg(test)]
+mod test_support;
 pub mod transport;
+mod udp;
 
 pub use endpoint::{Endpoint, EndpointError, parse_endpoint};
 pub use io::{Incoming, LinkError, SendOutcome};

@@ -287,7 +287,9 @@ mod tests {
         let bad = setpoint(0, Vec3::new(0.0, f64::INFINITY, 0.0));
         assert!(matches!(
             encoder.encode(&bad, 0),
-            Err(LinkError::Encode(EncodeError::NonFinite { field: "accel.y" }))
+            Err(LinkError::Encode(EncodeError::NonFinite {
+                field: "accel.y"
+            }))
         ));
     }
 }
