@@ -16,8 +16,11 @@
 //! - [`params`]: the parameter table (ids, types, ranges, units), the validated gains
 //!   snapshot it produces, persistence, and the sans-IO parameter protocol server.
 //! - [`link`]: the MAVLink boundary. `link::messages` holds fxtrack's own message types;
-//!   `link::codec` is the only module that sees generated MAVLink types; `link::transport`
-//!   owns the sockets and serial ports.
+//!   `link::codec` is the only module that sees generated MAVLink types; `link::inbound`
+//!   and `link::outbound` are the sans-IO receive and send pipelines (sequence numbers,
+//!   signing, framing); `link::transport` joins them to the sockets and serial ports of
+//!   `link::udp`, `link::tcp` and `link::serial`; `link::signing` holds the key file, the
+//!   persistent timestamps and verification.
 //! - [`vehicle`]: the sans-IO vehicle state machine (PX4 and ArduPilot modes, arming,
 //!   offboard entry), fed with events and time, returning actions.
 //! - [`supervisor`]: pure failsafe decisions (stale or invalid estimates, mode changes,
@@ -46,7 +49,8 @@
 //! pilot                                     the sans-IO flight session
 //! params::cli > config > params             (parameter table, settings, server, store)
 //! vehicle   supervisor   trajectory
-//! link::transport, link::inbound > flightlog > link::codec, link::frame, link::messages
+//! link::transport > link::udp, link::tcp, link::serial, link::inbound, link::outbound
+//!   > flightlog > link::codec, link::frame, link::messages
 //! control   flight_settings   trajectory_config   atomic_file   sitl
 //! ```
 //!

@@ -4,10 +4,14 @@
 //! - [`messages`]: fxtrack's own message types, spoken by everything above this module.
 //! - [`codec`]: messages <-> generated MAVLink types <-> frame bytes.
 //! - [`frame`]: finding CRC-valid frames in bytes, counting what is skipped.
-//! - [`signing`]: MAVLink 2 signing keys, persistent timestamps, verification.
+//! - `inbound` / `outbound`: the sans-IO receive pipeline (bytes -> messages, signing policy,
+//!   sequence accounting, stream reassembly) and send pipeline (messages -> bytes: sequence
+//!   numbers, signing, framing), shared by every transport.
+//! - [`signing`]: MAVLink 2 signing: the key file, persistent timestamps, verification.
 //! - [`endpoint`]: connection strings in mavlink-crate, pymavlink and MAVSDK spellings.
 //! - [`stats`]: link counters.
-//! - [`transport`]: the async [`Link`] over UDP, TCP or serial.
+//! - [`transport`]: the async [`Link`], which joins the pipelines to one of `udp`, `tcp` or
+//!   `serial` (the sockets and ports, nothing else); `io` holds what they all return.
 
 pub mod codec;
 pub mod endpoint;
