@@ -4,6 +4,7 @@ link faults, plant mismatch and wind, scored against the stub's truth (issue 13,
     python3 sitl/bench_robust.py [--quick] [--models pointmass,rigidbody]
         [--schemes kf-adp,...] [--cells clean,white-mid,...] [--seeds K] [--jobs N]
         [--json FILE] [--out DIR] [--no-build] [--keep-logs] [--render JSON]
+        [--config FILE] [--set KEY=VALUE ...]
 
 Standard library only; run it with the system ``python3``. It builds ``cargo build
 --release`` (unless ``--no-build``), sets up ``target/sitl-venv`` the way ``bench_all.py``
@@ -13,7 +14,8 @@ does, then flies, for every model x cell x scheme x seed, one lockstep demo flig
         --stub-arg=--seed=N --stub-arg=--OPT=VALUE ...
 
 (the demo's own stub options: PX4, paper trajectory, paper disturbance, lockstep, 20 s;
-the cell's options are appended, so they win). Runs are independent (own ``--out``, ephemeral
+the cell's options are appended, so they win; ``--config FILE`` and ``--set KEY=VALUE``
+go to every demo, e.g. to fly the output of ``fxtrack tune``). Runs are independent (own ``--out``, ephemeral
 ports) and ``--jobs N`` flies N at once.
 
 Cells (stub options added to the demo's; W = ``--pos-noise 0.02 --vel-noise 0.05``, the
@@ -529,8 +531,10 @@ def parse_list(value: str, allowed: list[str], what: str) -> list[str]:
     return [x for x in allowed if x in items]
 
 
-def plan_runs(models: list[str], cells: list[str], schemes: list[str], seeds: int
-              ) -> list[dict[str, Any]]:
+def plan_runs(models: list[str], cells: list[str], schemes: list[str], seeds: int,
+              demo_args: list[str] | None = None) -> list[dict[str, Any]]:
+    """Every flight of the matrix; ``demo_args`` (``--config FILE``, ``--set K=V``) go to
+    every demo."""
     jobs = []
     for model in models:
         for cname in cells:
@@ -541,13 +545,15 @@ def plan_runs(models: list[str], cells: list[str], schemes: list[str], seeds: in
                 for scheme in schemes:
                     jobs.append({"model": model, "cell": cname, "scheme": scheme,
                                  "seed": seed, "stub_args": [f"--seed={seed}"]
-                                 + cell.args[model]})
+                                 + cell.args[model],
+                                 "demo_args": list(demo_args or [])})
     return jobs
 
 
 def demo_cmd(exe: str, job: dict[str, Any], out: Path) -> list[str]:
     return [exe, "demo", "--scheme", job["scheme"], "--no-compare", "--model", job["model"],
-            "--out", str(out)] + [f"--stub-arg={a}" for a in job["stub_args"]]
+            "--out", str(out)] + list(job.get("demo_args", [])) + [
+                f"--stub-arg={a}" for a in job["stub_args"]]
 
 
 def run_dir(out: Path, job: dict[str, Any]) -> Path:
@@ -640,15 +646,16 @@ def build() -> None:
 
 def bench(models: list[str], cells: list[str], schemes: list[str], seeds: int, jobs: int,
           out: Path, python: Path | None, quick: bool, keep_logs: bool = False,
-          jpath: Path | None = None) -> dict[str, Any]:
+          jpath: Path | None = None, demo_args: list[str] | None = None) -> dict[str, Any]:
     """Fly the matrix and return its result document (written to ``jpath`` as it goes)."""
     doc: dict[str, Any] = {
         "bench": "fxtrack bench_robust", "version": 1, "machine": ba.machine_info(quick),
         "plan": {"models": models, "cells": cells, "schemes": schemes, "seeds": seeds,
-                 "jobs": jobs, "quick": quick, "window_s": list(WINDOW)},
+                 "jobs": jobs, "quick": quick, "window_s": list(WINDOW),
+                 "demo_args": list(demo_args or [])},
         "cells": {c.name: {"desc": c.desc, "args": c.args, "noisy": c.noisy}
                   for c in CELLS if c.name in cells}}
-    plan = plan_runs(models, cells, schemes, seeds)
+    plan = plan_runs(models, cells, schemes, seeds, demo_args)
     ba.log(f"bench_robust: {len(plan)} flights, {jobs} at a time")
     t0 = time.time()
 
@@ -684,6 +691,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="result document")
     p.add_argument("--no-build", action="store_true", help="skip cargo build --release")
     p.add_argument("--keep-logs", action="store_true", help="keep every flight's logs")
+    p.add_argument("--config", type=Path, default=None,
+                   help="configuration file for every demo (fxtrack demo --config), e.g. "
+                        "the output of fxtrack tune")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="parameter override for every demo (fxtrack demo --set); repeatable")
     p.add_argument("--render", type=Path, nargs="+", default=None, metavar="JSON",
                    help="only print the tables of earlier result documents (several: merged, "
                         "a later run of the same flight replacing an earlier one)")
@@ -704,6 +716,15 @@ def main(argv: list[str] | None = None) -> int:
             list(QUICK_CELLS) if ns.quick else [c.name for c in CELLS])
     except ValueError as e:
         p.error(str(e))
+    demo_args: list[str] = []
+    if ns.config is not None:
+        if not ns.config.is_file():
+            p.error(f"--config {ns.config}: no such file")
+        demo_args += ["--config", str(ns.config.resolve())]
+    for kv in ns.set:
+        if "=" not in kv:
+            p.error(f"--set {kv!r}: expected KEY=VALUE")
+        demo_args += ["--set", kv]
     if not 1 <= ns.seeds <= 100:
         p.error("--seeds must be in 1..100")
     if not 1 <= ns.jobs <= 64:
@@ -727,7 +748,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     doc = bench(models, cells, schemes, ns.seeds, ns.jobs, out, python, ns.quick,
-                ns.keep_logs, jpath)
+                ns.keep_logs, jpath, demo_args)
     print(doc["tables"]["all"])
     print(f"\n(results: {jpath}; {doc['elapsed_s']:.0f} s)")
     return 1 if any(r.get("error") for r in doc["runs"]) else 0

@@ -279,3 +279,24 @@ def test_render_merges_several_documents(tmp_path: Path,
     assert "| clean | pointmass | none | 0.0200 / 1.20 / 2.00 | 0.100 / 1.10 / 1.00 | " \
         "0.300 / E 50.0 / S 0.0400 |" in out
     assert "3 runs, 0 failed" in out
+
+
+def test_config_and_set_go_to_every_demo(tmp_path: Path) -> None:
+    cfg = tmp_path / "tuned.toml"
+    cfg.write_text('preset = "flight"\n')
+    jobs = br.plan_runs(["pointmass"], ["clean", "delay30"], ["kf-adp"], 1,
+                        ["--config", str(cfg), "--set", "FXT_KF_DELAY=0.03"])
+    assert len(jobs) == 2
+    for job in jobs:
+        cmd = br.demo_cmd("fxtrack", job, tmp_path)
+        i = cmd.index("--config")
+        assert cmd[i + 1] == str(cfg)
+        assert cmd[cmd.index("--set") + 1] == "FXT_KF_DELAY=0.03"
+        # The stub's options stay after the demo's own.
+        assert all(a.startswith("--stub-arg=") for a in cmd[i + 4:])
+    assert "demo_args" not in br.plan_runs(["pointmass"], ["clean"], ["pid"], 1)[0] or \
+        br.plan_runs(["pointmass"], ["clean"], ["pid"], 1)[0]["demo_args"] == []
+    for args in (["--config", str(tmp_path / "missing.toml")], ["--set", "FXT_KF_DELAY"]):
+        with pytest.raises(SystemExit) as e:
+            br.main(args)
+        assert e.value.code == 2, args

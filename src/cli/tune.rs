@@ -83,6 +83,14 @@ pub struct TuneArgs {
     /// The configuration file written.
     #[arg(long, default_value = "tuned.toml")]
     pub out: PathBuf,
+    /// Then set the tuned values on a running fxtrack over MAVLink: PARAM_SET to component
+    /// 191, each echo checked, e.g. `udpout:127.0.0.1:14551` for a service started with
+    /// `--gcs udpin:0.0.0.0:14551`. Exit status 1 if any value is refused or unanswered.
+    #[arg(long, value_name = "CONNECTION")]
+    pub push: Option<String>,
+    /// Seconds to wait for fxtrack's heartbeat with `--push`.
+    #[arg(long, default_value_t = 10.0, requires = "push")]
+    pub push_wait: f64,
 }
 
 /// A parameter to tune.
@@ -573,9 +581,71 @@ pub fn config_text(problem: &Problem, tuned: &Tuned, command: &str) -> String {
     out
 }
 
+/// Sets `values` on the fxtrack reached over `connection` and prints one line per
+/// parameter (stdout) and a summary; returns true when every value was applied. An error
+/// when the connection cannot be used or fxtrack's heartbeat never comes.
+pub fn push_values(
+    connection: &str,
+    values: &[(&'static ParamDef, f64)],
+    heartbeat_wait: std::time::Duration,
+) -> Result<bool, CliError> {
+    use crate::params::client::{PushConfig, Wanted, push};
+    let items = values
+        .iter()
+        .map(|(def, v)| Wanted::param(def, *v))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(CliError::other)?;
+    let config = PushConfig {
+        heartbeat_wait,
+        ..PushConfig::default()
+    };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::io("tokio runtime", e))?;
+    let report = rt
+        .block_on(push(connection, items, config))
+        .map_err(CliError::other)?;
+    println!(
+        "push: fxtrack is system {} on {connection}",
+        report.system_id
+    );
+    for r in &report.results {
+        println!("push: {}", r.line());
+    }
+    let failed = report.failed();
+    println!(
+        "push: {} of {} applied{}",
+        report.results.len() - failed,
+        report.results.len(),
+        if failed > 0 {
+            format!(", {failed} FAILED")
+        } else {
+            String::new()
+        }
+    );
+    Ok(failed == 0)
+}
+
+/// Checks a `--push` connection string and wait before any work.
+fn check_push(args: &TuneArgs) -> Result<(), CliError> {
+    if let Some(c) = &args.push {
+        crate::link::parse_endpoint(c, None)
+            .map_err(|e| CliError::Usage(format!("--push: {e}")))?;
+        if !(args.push_wait.is_finite() && args.push_wait > 0.0 && args.push_wait <= 3600.0) {
+            return Err(CliError::Usage(format!(
+                "--push-wait {}: must be in (0, 3600] s",
+                args.push_wait
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Runs `fxtrack tune`.
 pub fn run(args: &TuneArgs) -> Result<ExitCode, CliError> {
     let started = std::time::Instant::now();
+    check_push(args)?;
     let problem = Problem::from_args(args)?;
     eprintln!(
         "tune: {} parameters, {} scenarios x {} seeds = {} runs per evaluation, {} threads",
@@ -600,5 +670,11 @@ pub fn run(args: &TuneArgs) -> Result<ExitCode, CliError> {
         started.elapsed().as_secs_f64(),
         args.out.display()
     );
+    if let Some(connection) = &args.push {
+        let wait = std::time::Duration::from_secs_f64(args.push_wait);
+        if !push_values(connection, &tuned.values, wait)? {
+            return Ok(ExitCode::FAILURE);
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }

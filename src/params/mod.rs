@@ -12,9 +12,12 @@
 //!   with corrupt files set aside.
 //! - [`server`]: the parameter-protocol server: requests in, paced PARAM_VALUE and
 //!   STATUSTEXT out, time as an argument.
+//! - [`client`]: the parameter-protocol client that pushes values to a running fxtrack
+//!   (`fxtrack tune --push`): a sans-IO core and a thin `mavlink` connection loop.
 //! - [`cli`]: `fxtrack params list|get|set|reset|export` on the parameter file.
 
 pub mod cli;
+pub mod client;
 pub mod server;
 pub mod settings;
 pub mod store;
