@@ -12,6 +12,10 @@
 //! index, so `J` does not depend on the thread count. The optimiser works in coordinates
 //! scaled to [0, 1] per parameter (linear or log); a point outside the box is clamped onto
 //! it and pays a penalty of its distance, so the simplex comes back.
+//!
+//! With `--push CONNECTION` the tuned values are then set on a running fxtrack over MAVLink
+//! ([`crate::params::client`]): one line per parameter (applied, refused with fxtrack's
+//! reason, or unanswered) and exit status 1 unless every value was applied.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
