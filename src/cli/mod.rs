@@ -42,7 +42,8 @@ pub enum Command {
     /// (every core, JSON Lines, p50/p95/worst summary; `--shard K/N`, `sweep merge`).
     Sweep(sweep::SweepArgs),
     /// Choose gains (FXT_* parameters within bounds) minimising p95 true RMS plus an energy
-    /// term over scenarios x seeds of `sim` (argmin Nelder-Mead); write a config file.
+    /// term over scenarios x seeds of `sim` (argmin Nelder-Mead); write a config file and,
+    /// with `--push`, set them on a running fxtrack over MAVLink.
     Tune(tune::TuneArgs),
     /// Plot a flight or simulation log, or a MAVLink .tlog (PNG, SVG, summary.md, index.html).
     Report(ReportArgs),
