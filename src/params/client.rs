@@ -18,7 +18,8 @@
 //!    answers once it has heard us). The first HEARTBEAT from component
 //!    [`PushConfig::target_component`] (191, `MAV_COMP_ID_ONBOARD_COMPUTER`) gives fxtrack's
 //!    system id (the vehicle's, or the provisional 1 before fxtrack knows the vehicle),
-//!    unless [`PushConfig::target_system`] fixes it. No heartbeat within
+//!    unless [`PushConfig::target_system`] fixes it; a later heartbeat with another system
+//!    id (fxtrack learned the vehicle's) is followed. No heartbeat within
 //!    [`PushConfig::heartbeat_wait`]: [`PushError::NoHeartbeat`], nothing is sent.
 //! 2. One parameter at a time, in the order given: PARAM_SET with the table's type (REAL32
 //!    for reals; INT32 for integers, booleans and enums, encoded as [`PushConfig::encoding`]
@@ -422,12 +423,19 @@ impl PushClient {
         self.expire(now);
         match event {
             Event::Heartbeat { system, component } => {
-                if let Phase::Discover { .. } = self.phase {
-                    let wanted_system = self.config.target_system.is_none_or(|s| s == system);
-                    if component == self.config.target_component && wanted_system {
+                let wanted_system = self.config.target_system.is_none_or(|s| s == system);
+                if component != self.config.target_component || !wanted_system {
+                    return;
+                }
+                match self.phase {
+                    Phase::Discover { .. } => {
                         self.system = Some(system);
                         self.start(0);
                     }
+                    // fxtrack stamps the provisional id until it knows the vehicle, then the
+                    // vehicle's: follow it (the next attempt goes to the new id).
+                    Phase::Set { .. } => self.system = Some(system),
+                    Phase::Done => {}
                 }
             }
             Event::ParamValue {

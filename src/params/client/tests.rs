@@ -377,3 +377,21 @@ fn whole_word_matching_of_ids() {
     assert!(!names("FXT_OBS_K10 rejected", "FXT_OBS_K1"));
     assert!(!names("AFXT_OBS_K1 rejected", "FXT_OBS_K1"));
 }
+
+#[test]
+fn a_new_system_id_in_fxtracks_heartbeat_is_followed() {
+    let mut c = client(vec![real("FXT_OBS_K1", 12.0)]);
+    c.handle(
+        Event::Heartbeat {
+            system: 1,
+            component: COMP,
+        },
+        ms(0),
+    );
+    assert_eq!(sets(&sends(&mut c, ms(0)))[0].3, 1, "the provisional id");
+    // fxtrack learned the vehicle (system 7): the retry goes there, its echo counts.
+    heartbeat(&mut c, ms(500));
+    assert_eq!(sets(&sends(&mut c, ms(1000)))[0].3, SYS);
+    echo(&mut c, "FXT_OBS_K1", 12.0, WireType::Real32, ms(1100));
+    assert!(c.results()[0].applied());
+}
