@@ -274,22 +274,47 @@ impl Controller {
                 max: self.cfg.dt_max,
             });
         }
+        // The observer steps in place (its state is small apart from the Kalman observer's
+        // command ring, whose committed window a step never writes): a checkpoint of it is
+        // taken first and restored if the step fails, so an error leaves the controller as
+        // it was without copying the observer back and forth on every step.
+        let checkpoint = match &self.state.law {
+            Law::Adp { observer, .. } => Some(observer.checkpoint()),
+            Law::Pid(_) => None,
+        };
+        let result = self.step_checked(input, applied);
+        if result.is_err()
+            && let (Some(cp), Law::Adp { observer, .. }) = (checkpoint, &mut self.state.law)
+        {
+            observer.restore(cp);
+        }
+        result
+    }
+
+    /// The step after its input checks; on an error the caller restores the observer.
+    fn step_checked(
+        &mut self,
+        input: &StepInput,
+        applied: Option<Vec3>,
+    ) -> Result<StepOutput, StepError> {
+        let x = &input.state;
+        let r = &input.reference;
+        let dt = input.dt;
         let cfg = &self.cfg;
         let e = error(x, r);
         let f0_v = drift(&cfg.model, x);
         let up = up(&cfg.model);
 
-        // Every part computes its next state without touching the current one; the step
-        // commits them together at the end, so an error leaves the controller as it was.
-        // The critic's filter matrix (the large part) is never copied: the learner proposes
-        // a small update and advances M in place on commit.
+        // Every other part computes its next state without touching the current one; the
+        // step commits them together at the end, so an error leaves the controller as it
+        // was. The critic's filter matrix (the large part) is never copied: the learner
+        // proposes a small update and advances M in place on commit.
         let mut limiter = self.state.limiter.clone();
-        let (u_raw, mut out, mut next) = match &self.state.law {
+        let (u_raw, mut out, mut next) = match &mut self.state.law {
             Law::Adp { observer, learner } => {
-                let mut observer = observer.clone();
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
-                let (e, delta_hat, lambda1, lambda2, lead) = match &mut observer {
+                let (e, delta_hat, lambda1, lambda2, lead) = match observer {
                     Observer::Kalman(k) => {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
                         let lead = k.lead(r, &est, dt, &cfg.observer, &cfg.feedforward);
@@ -324,7 +349,7 @@ impl Controller {
                     learn.w,
                     learn.value,
                 );
-                (u_f + u_q, out, NextLaw::Adp { observer, pending })
+                (u_f + u_q, out, NextLaw::Adp { pending })
             }
             Law::Pid(pid) => {
                 let mut pid = pid.clone();
@@ -373,27 +398,6 @@ impl Controller {
             }
         }
 
-        // The observer propagates with the command actually applied (open loop: the one
-        // the vehicle was given).
-        let flown = applied.map_or(u, |a| a - f0_v);
-        if let NextLaw::Adp {
-            observer: Observer::Kalman(k),
-            ..
-        } = &mut next
-        {
-            k.set_input(&(f0_v + flown));
-        } else if let NextLaw::Adp { observer, .. } = &mut next {
-            let known = Vec6::new(
-                e[3],
-                e[4],
-                e[5],
-                f0_v[0] + flown[0] - r.a[0],
-                f0_v[1] + flown[1] - r.a[1],
-                f0_v[2] + flown[2] - r.a[2],
-            );
-            observer.set_known_dynamics(&known);
-        }
-
         // Running cost (eq. 17), left rectangle rule like the metrics.
         let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * out.e[i] * out.e[i]).sum();
         let rate_v: f64 = (0..3)
@@ -410,16 +414,24 @@ impl Controller {
             None
         };
 
-        // Commit.
+        // Commit. The observer propagates with the command actually applied (open loop:
+        // the one the vehicle was given).
+        let flown = applied.map_or(u, |a| a - f0_v);
         match (&mut self.state.law, next) {
-            (
-                Law::Adp { observer, learner },
-                NextLaw::Adp {
-                    observer: o,
-                    pending,
-                },
-            ) => {
-                *observer = o;
+            (Law::Adp { observer, learner }, NextLaw::Adp { pending }) => {
+                if let Observer::Kalman(k) = observer {
+                    k.set_input(&(f0_v + flown));
+                } else {
+                    let known = Vec6::new(
+                        e[3],
+                        e[4],
+                        e[5],
+                        f0_v[0] + flown[0] - r.a[0],
+                        f0_v[1] + flown[1] - r.a[1],
+                        f0_v[2] + flown[2] - r.a[2],
+                    );
+                    observer.set_known_dynamics(&known);
+                }
                 learner.commit(&pending);
             }
             (Law::Pid(p), NextLaw::Pid(n)) => *p = n,
@@ -441,14 +453,12 @@ impl Controller {
     }
 }
 
-/// The next state of the law, computed by a step and committed at its end.
+/// The next state of the law, computed by a step and committed at its end (the observer
+/// steps in place under a checkpoint instead).
 // A short-lived stack value; boxing the large variant would allocate every step.
 #[allow(clippy::large_enum_variant)]
 enum NextLaw {
-    Adp {
-        observer: Observer,
-        pending: PendingUpdate,
-    },
+    Adp { pending: PendingUpdate },
     Pid(Pid),
 }
 
@@ -480,5 +490,63 @@ fn partial_output(
         cost: 0.0,
         cost_e: 0.0,
         cost_v: 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::config::Scheme;
+    use crate::control::types::Reference;
+
+    fn input(p: Vec3, v: Vec3) -> StepInput {
+        StepInput {
+            state: StateEstimate { p, v },
+            reference: Reference::hold(Vec3::zeros()),
+            dt: 0.02,
+            engagement: Engagement::Engaged,
+        }
+    }
+
+    #[test]
+    fn a_step_that_fails_after_the_observer_stepped_leaves_everything_as_it_was() {
+        // A finite input so large that the law overflows: the error comes after the
+        // observer (stepped in place) has taken the measurement, and its checkpoint must
+        // undo that. More steps than the Kalman ring holds, so the ring has wrapped.
+        for scheme in Scheme::ALL {
+            let mut c =
+                Controller::new(ControllerConfig::flight().with_scheme(scheme)).expect("valid");
+            for k in 0..150 {
+                let t = k as f64 * 0.02;
+                c.step(&input(
+                    Vec3::new(t.sin(), t.cos(), -1.0),
+                    Vec3::new(t.cos(), -t.sin(), 0.1),
+                ))
+                .expect("valid");
+            }
+            let mut twin = c.clone();
+            let huge = Vec3::repeat(1.7e308);
+            let err = c.step(&input(huge, huge));
+            if scheme == Scheme::Pid {
+                continue;
+            }
+            let err = err.expect_err("overflows");
+            assert!(
+                !matches!(
+                    err,
+                    StepError::NonFiniteInput { .. } | StepError::InvalidDt { .. }
+                ),
+                "{scheme:?}: {err}"
+            );
+            for k in 0..100 {
+                let t = 3.0 + k as f64 * 0.02;
+                let good = input(Vec3::new(t.sin(), 0.5, -1.0), Vec3::new(t.cos(), 0.0, 0.0));
+                assert_eq!(
+                    c.step(&good).expect("valid"),
+                    twin.step(&good).expect("valid"),
+                    "{scheme:?} step {k}"
+                );
+            }
+        }
     }
 }

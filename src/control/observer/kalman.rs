@@ -81,6 +81,11 @@ use crate::control::types::{Engagement, Reference, Vec3};
 /// Capacity of the command history behind the delay predictor, in steps.
 pub const HISTORY: usize = 64;
 
+/// Slots of the ring that holds the history: one more than it keeps, so that a step writes
+/// its new entry outside the committed window and undoing the step is restoring the head
+/// and length (see [`KalmanCheckpoint`]).
+const RING: usize = HISTORY + 1;
+
 /// Initial standard deviation of the disturbance estimate, m/s^2.
 const SIGMA_D0: f64 = 2.0;
 /// Initial standard deviation of the disturbance rate, m/s^3.
@@ -137,18 +142,13 @@ impl Axis {
         [self.x[0], self.x[1], self.x[2], self.x[3]]
     }
 
-    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`.
+    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`, with the
+    /// step's factors (the same on every axis) computed once by the caller.
     // Index loops: the triangular bounds are the point, and they read as the algebra does.
     #[allow(clippy::needless_range_loop)]
-    fn predict(&mut self, b: f64, dt: f64, g: &ObserverGains) {
+    fn predict(&mut self, b: f64, dt: f64, factors: &StepFactors) {
         let vehicle = propagate(&self.vehicle(), b, dt);
-        // The velocity bias is a first-order Gauss-Markov process.
-        let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
-            let phi = (-dt / g.kf_vb_tau).exp();
-            (phi, g.kf_vb_sd * g.kf_vb_sd * (1.0 - phi * phi))
-        } else {
-            (0.0, 0.0)
-        };
+        let StepFactors { phi_b, q_b, ref q } = *factors;
         self.x = [
             vehicle[0],
             vehicle[1],
@@ -180,7 +180,6 @@ impl Axis {
             }
         }
         // (F P) F' + Q, symmetric: fill the upper triangle and mirror.
-        let q = process_noise(dt, g.kf_jerk_psd);
         for i in 0..N {
             for j in i..N {
                 let mut s = 0.0;
@@ -252,6 +251,32 @@ impl Axis {
     }
 }
 
+/// The factors of a time update over `dt` that do not depend on the axis: the velocity
+/// bias's decay `phi_b` and noise `q_b` (a first-order Gauss-Markov process), and the
+/// vehicle part's process noise `Q`.
+#[derive(Debug, Clone, Copy)]
+struct StepFactors {
+    phi_b: f64,
+    q_b: f64,
+    q: M4,
+}
+
+impl StepFactors {
+    fn new(dt: f64, g: &ObserverGains) -> Self {
+        let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
+            let phi = (-dt / g.kf_vb_tau).exp();
+            (phi, g.kf_vb_sd * g.kf_vb_sd * (1.0 - phi * phi))
+        } else {
+            (0.0, 0.0)
+        };
+        Self {
+            phi_b,
+            q_b,
+            q: process_noise(dt, g.kf_jerk_psd),
+        }
+    }
+}
+
 /// The exact discrete process noise of white noise of intensity `q` driving `s' = w`:
 /// `Q = q int_0^dt phi(t) phi(t)' dt` with `phi = [t^3/6, t^2/2, t, 1]`.
 #[allow(clippy::needless_range_loop)]
@@ -261,19 +286,24 @@ fn process_noise(dt: f64, q: f64) -> M4 {
     let pow = [3, 2, 1, 0];
     let mut out = [[0.0; 4]; 4];
     for i in 0..4 {
-        for j in 0..4 {
+        for j in i..4 {
+            // Symmetric: the factorials are small integers, so their product is exact in
+            // either order.
             let n = pow[i] + pow[j] + 1;
-            out[i][j] = q * dt.powi(n) / (n as f64 * fact[i] * fact[j]);
+            let v = q * dt.powi(n) / (n as f64 * fact[i] * fact[j]);
+            out[i][j] = v;
+            out[j][i] = v;
         }
     }
     out
 }
 
-/// A fixed ring of the recent known inputs `b` and the steps they were held for.
+/// A fixed ring of the recent known inputs `b` and the steps they were held for: the
+/// newest `len` (at most [`HISTORY`]) of its [`RING`] slots, ending at `head`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct History {
-    b: [Vec3; HISTORY],
-    dt: [f64; HISTORY],
+    b: [Vec3; RING],
+    dt: [f64; RING],
     /// Index of the newest entry.
     head: usize,
     len: usize,
@@ -282,15 +312,22 @@ struct History {
 impl History {
     fn new() -> Self {
         Self {
-            b: [Vec3::zeros(); HISTORY],
-            dt: [0.0; HISTORY],
+            b: [Vec3::zeros(); RING],
+            dt: [0.0; RING],
             head: 0,
             len: 0,
         }
     }
 
+    /// Forgets every entry (the slots are not cleared: nothing reads past `len`).
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// Adds the newest entry, in the slot after `head`: outside the committed window, which
+    /// is at most `HISTORY = RING - 1` long.
     fn push(&mut self, b: Vec3, dt: f64) {
-        self.head = (self.head + 1) % HISTORY;
+        self.head = (self.head + 1) % RING;
         self.b[self.head] = b;
         self.dt[self.head] = dt;
         self.len = (self.len + 1).min(HISTORY);
@@ -298,7 +335,7 @@ impl History {
 
     /// The `n`-th newest entry (0 = newest).
     fn get(&self, n: usize) -> (Vec3, f64) {
-        let i = (self.head + HISTORY - n % HISTORY) % HISTORY;
+        let i = (self.head + RING - n % RING) % RING;
         (self.b[i], self.dt[i])
     }
 
@@ -334,6 +371,20 @@ pub struct KalmanObserver {
     d_out: Vec3,
 }
 
+/// The Kalman observer's state before a step, without its command ring: a step writes its new
+/// entry outside the ring's committed window, so restoring the head and length undoes it.
+#[derive(Debug, Clone, Copy)]
+pub struct KalmanCheckpoint {
+    started: bool,
+    axes: [Axis; 3],
+    input: Vec3,
+    applied: Vec3,
+    head: usize,
+    len: usize,
+    last_ref_a: Option<Vec3>,
+    d_out: Vec3,
+}
+
 /// What the Kalman observer reports for the current time (delay undone).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KalmanEstimate {
@@ -364,6 +415,33 @@ impl KalmanObserver {
         }
     }
 
+    /// The state to return to if the coming step fails (everything but the ring's slots).
+    pub fn checkpoint(&self) -> KalmanCheckpoint {
+        KalmanCheckpoint {
+            started: self.started,
+            axes: self.axes,
+            input: self.input,
+            applied: self.applied,
+            head: self.history.head,
+            len: self.history.len,
+            last_ref_a: self.last_ref_a,
+            d_out: self.d_out,
+        }
+    }
+
+    /// Undoes the steps since `c` was taken ([`KalmanObserver::checkpoint`]; at most one step
+    /// back: the ring slots written since must lie outside the committed window).
+    pub fn restore(&mut self, c: &KalmanCheckpoint) {
+        self.started = c.started;
+        self.axes = c.axes;
+        self.input = c.input;
+        self.applied = c.applied;
+        self.history.head = c.head;
+        self.history.len = c.len;
+        self.last_ref_a = c.last_ref_a;
+        self.d_out = c.d_out;
+    }
+
     /// Takes the measured position `p` and velocity `v` of this step, `dt` after the previous
     /// one, and returns the estimate for now. Frozen: re-anchors on the measurement.
     pub fn update(
@@ -380,7 +458,7 @@ impl KalmanObserver {
                 let d = self.axes[i].x[2];
                 self.axes[i] = Axis::anchored(p[i], v[i], d, g);
             }
-            self.history = History::new();
+            self.history.clear();
             // Whatever flew until now, the next command starts from itself.
             self.applied = self.input;
             return self.estimate(g);
@@ -401,9 +479,10 @@ impl KalmanObserver {
             mean
         };
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
+        let factors = StepFactors::new(dt, g);
         for i in 0..3 {
             let axis = &mut self.axes[i];
-            axis.predict(b[i], dt, g);
+            axis.predict(b[i], dt, &factors);
             axis.correct(p[i], v[i], rp, rv);
         }
         let est = self.filtered(g);
@@ -415,7 +494,10 @@ impl KalmanObserver {
         } else {
             self.d_out = est.d;
         }
-        self.estimate(g)
+        KalmanEstimate {
+            d: self.d_out,
+            ..est
+        }
     }
 
     /// The lead that makes a lagging vehicle fly the acceleration asked of it now:

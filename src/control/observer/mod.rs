@@ -13,7 +13,7 @@ mod kalman;
 
 pub use afxdo::Afxdo;
 pub use eso::Eso;
-pub use kalman::{HISTORY as KALMAN_HISTORY, KalmanEstimate, KalmanObserver};
+pub use kalman::{HISTORY as KALMAN_HISTORY, KalmanCheckpoint, KalmanEstimate, KalmanObserver};
 
 use super::config::{ObserverGains, ObserverKind};
 use super::types::{Engagement, Vec6};
@@ -44,9 +44,9 @@ pub trait DisturbanceObserver {
     fn set_known_dynamics(&mut self, g: &Vec6);
 }
 
-/// The observer selected by the configuration (static dispatch: no allocation, cheap clone).
-// Inline on purpose (the Kalman variant holds its command ring): boxing it would make the
-// controller's per-step transactional copy allocate.
+/// The observer selected by the configuration (static dispatch: no allocation).
+// Inline on purpose (the Kalman variant holds its command ring): the controller steps it in
+// place under an [`ObserverCheckpoint`], so it is never copied per step.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Observer {
@@ -62,7 +62,45 @@ pub enum Observer {
     Kalman(KalmanObserver),
 }
 
+/// An observer's state before a step, to undo the step with [`Observer::restore`]: the
+/// whole state of the small observers, and the Kalman observer's without its command ring
+/// (a step writes only ring slots outside the committed window).
+// Inline on purpose: a boxed variant would allocate on every step.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum ObserverCheckpoint {
+    /// Of [`Observer::None`].
+    None,
+    /// Of [`Observer::Afxdo`].
+    Afxdo(Afxdo),
+    /// Of [`Observer::Eso`].
+    Eso(Eso),
+    /// Of [`Observer::Kalman`].
+    Kalman(KalmanCheckpoint),
+}
+
 impl Observer {
+    /// The state to return to if the coming step fails.
+    pub fn checkpoint(&self) -> ObserverCheckpoint {
+        match self {
+            Observer::None => ObserverCheckpoint::None,
+            Observer::Afxdo(o) => ObserverCheckpoint::Afxdo(o.clone()),
+            Observer::Eso(o) => ObserverCheckpoint::Eso(o.clone()),
+            Observer::Kalman(o) => ObserverCheckpoint::Kalman(o.checkpoint()),
+        }
+    }
+
+    /// Returns to a checkpoint taken on this observer (one of another kind, impossible by
+    /// construction, is ignored).
+    pub fn restore(&mut self, checkpoint: ObserverCheckpoint) {
+        match (self, checkpoint) {
+            (Observer::Afxdo(o), ObserverCheckpoint::Afxdo(c)) => *o = c,
+            (Observer::Eso(o), ObserverCheckpoint::Eso(c)) => *o = c,
+            (Observer::Kalman(o), ObserverCheckpoint::Kalman(c)) => o.restore(&c),
+            _ => {}
+        }
+    }
+
     /// A fresh observer of the configured kind.
     pub fn new(gains: &ObserverGains) -> Self {
         match gains.kind {
