@@ -72,8 +72,10 @@
 //! disturbance estimate, as the AFXDO does. The covariance restarts from its initial value, so
 //! the first engaged steps converge at the filter's own pace.
 //!
-//! Cost: three independent 5-state filters (about 8,000 instructions per controller step with
-//! the per-axis critic, callgrind), no allocation, deterministic.
+//! Cost: three independent 5-state filters (about 6,900 instructions per controller step with
+//! the per-axis critic, callgrind), no allocation, deterministic. The controller steps the
+//! observer in place under a [`KalmanCheckpoint`] (its state without the command ring), so
+//! the ring is never copied per step.
 
 use crate::control::config::{Feedforward, FeedforwardGains, ObserverGains};
 use crate::control::types::{Engagement, Reference, Vec3};
