@@ -93,6 +93,9 @@ const SIGMA_D0: f64 = 2.0;
 /// Initial standard deviation of the disturbance rate, m/s^3.
 const SIGMA_S0: f64 = 2.0;
 
+/// The step the factors cache starts computed for (the 50 Hz estimate rate).
+const FACTORS_DT0: f64 = 0.02;
+
 /// State size per axis: `[p, v, d, s, b]`.
 const N: usize = 5;
 
@@ -150,7 +153,9 @@ impl Axis {
     #[allow(clippy::needless_range_loop)]
     fn predict(&mut self, b: f64, dt: f64, factors: &StepFactors) {
         let vehicle = propagate(&self.vehicle(), b, dt);
-        let StepFactors { phi_b, q_b, ref q } = *factors;
+        let StepFactors {
+            phi_b, q_b, ref q, ..
+        } = *factors;
         self.x = [
             vehicle[0],
             vehicle[1],
@@ -254,16 +259,25 @@ impl Axis {
 }
 
 /// The factors of a time update over `dt` that do not depend on the axis: the velocity
-/// bias's decay `phi_b` and noise `q_b` (a first-order Gauss-Markov process), and the
-/// vehicle part's process noise `Q`.
+/// bias's decay `phi_b` and noise `q_b` (a first-order Gauss-Markov process), the vehicle
+/// part's process noise `Q` and the actuation lag's decay `exp(-dt / tau_a)`. They depend
+/// only on `dt` and four gains, so the observer keeps the last set and recomputes it only
+/// when one of them changes (at a fixed estimate rate: once).
 #[derive(Debug, Clone, Copy)]
 struct StepFactors {
+    /// `dt`, `kf_jerk_psd`, `kf_vb_sd`, `kf_vb_tau`, `kf_act_lag` they were computed for.
+    key: [f64; 5],
     phi_b: f64,
     q_b: f64,
     q: M4,
+    lag_decay: f64,
 }
 
 impl StepFactors {
+    fn key(dt: f64, g: &ObserverGains) -> [f64; 5] {
+        [dt, g.kf_jerk_psd, g.kf_vb_sd, g.kf_vb_tau, g.kf_act_lag]
+    }
+
     fn new(dt: f64, g: &ObserverGains) -> Self {
         let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
             let phi = (-dt / g.kf_vb_tau).exp();
@@ -272,10 +286,25 @@ impl StepFactors {
             (0.0, 0.0)
         };
         Self {
+            key: Self::key(dt, g),
             phi_b,
             q_b,
             q: process_noise(dt, g.kf_jerk_psd),
+            lag_decay: if g.kf_act_lag > 0.0 {
+                (-dt / g.kf_act_lag).exp()
+            } else {
+                0.0
+            },
         }
+    }
+
+    /// Whether these are the factors for `dt` and `g` (bit for bit: a cached value is the
+    /// value a recomputation would give).
+    fn fits(&self, dt: f64, g: &ObserverGains) -> bool {
+        self.key
+            .iter()
+            .zip(Self::key(dt, g))
+            .all(|(a, b)| a.to_bits() == b.to_bits())
     }
 }
 
@@ -371,6 +400,9 @@ pub struct KalmanObserver {
     last_ref_a: Option<Vec3>,
     /// The disturbance estimate handed to the law: the filter's, slew-limited.
     d_out: Vec3,
+    /// The time update's factors for the last `dt` and gains (a cache: not part of the
+    /// state a checkpoint restores, since it only ever holds what they compute to).
+    factors: StepFactors,
 }
 
 /// The Kalman observer's state before a step, without its command ring: a step writes its new
@@ -414,6 +446,7 @@ impl KalmanObserver {
             history: History::new(),
             last_ref_a: None,
             d_out: Vec3::repeat(g.dhat0),
+            factors: StepFactors::new(FACTORS_DT0, g),
         }
     }
 
@@ -467,7 +500,17 @@ impl KalmanObserver {
         }
         // What the vehicle flew over the step just ended: the command through the actuation
         // lag (its mean over the step), recorded for the delay predictor.
-        let (mean, end) = lag_step(&self.applied, &self.input, dt, g.kf_act_lag);
+        if !self.factors.fits(dt, g) {
+            self.factors = StepFactors::new(dt, g);
+        }
+        let factors = &self.factors;
+        let (mean, end) = lag_step(
+            &self.applied,
+            &self.input,
+            dt,
+            g.kf_act_lag,
+            factors.lag_decay,
+        );
         self.applied = end;
         self.history.push(mean, dt);
         let delay = g.kf_delay;
@@ -481,10 +524,9 @@ impl KalmanObserver {
             mean
         };
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
-        let factors = StepFactors::new(dt, g);
         for i in 0..3 {
             let axis = &mut self.axes[i];
-            axis.predict(b[i], dt, &factors);
+            axis.predict(b[i], dt, factors);
             axis.correct(p[i], v[i], rp, rv);
         }
         let est = self.filtered(g);
@@ -611,11 +653,11 @@ impl KalmanObserver {
 
 /// A first-order actuation lag `a' = (u - a) / tau` over `dt` from `a0` under the command
 /// `u`: the mean of `a` over the step and its value at the end (exact). `tau = 0`: `u`.
-fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64) -> (Vec3, Vec3) {
+/// `decay` is `exp(-dt / tau)`, computed by the caller.
+fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64, decay: f64) -> (Vec3, Vec3) {
     if tau <= 0.0 {
         return (*u, *u);
     }
-    let decay = (-dt / tau).exp();
     let end = u + (a0 - u) * decay;
     let mean = u + (a0 - u) * (tau / dt * (1.0 - decay));
     (mean, end)
