@@ -72,8 +72,10 @@
 //! disturbance estimate, as the AFXDO does. The covariance restarts from its initial value, so
 //! the first engaged steps converge at the filter's own pace.
 //!
-//! Cost: three independent 5-state filters (about 8,000 instructions per controller step with
-//! the per-axis critic, callgrind), no allocation, deterministic.
+//! Cost: three independent 5-state filters (about 6,900 instructions per controller step with
+//! the per-axis critic, callgrind), no allocation, deterministic. The controller steps the
+//! observer in place under a [`KalmanCheckpoint`] (its state without the command ring), so
+//! the ring is never copied per step.
 
 use crate::control::config::{Feedforward, FeedforwardGains, ObserverGains};
 use crate::control::types::{Engagement, Reference, Vec3};
@@ -81,10 +83,18 @@ use crate::control::types::{Engagement, Reference, Vec3};
 /// Capacity of the command history behind the delay predictor, in steps.
 pub const HISTORY: usize = 64;
 
+/// Slots of the ring that holds the history: one more than it keeps, so that a step writes
+/// its new entry outside the committed window and undoing the step is restoring the head
+/// and length (see [`KalmanCheckpoint`]).
+const RING: usize = HISTORY + 1;
+
 /// Initial standard deviation of the disturbance estimate, m/s^2.
 const SIGMA_D0: f64 = 2.0;
 /// Initial standard deviation of the disturbance rate, m/s^3.
 const SIGMA_S0: f64 = 2.0;
+
+/// The step the factors cache starts computed for (the 50 Hz estimate rate).
+const FACTORS_DT0: f64 = 0.02;
 
 /// State size per axis: `[p, v, d, s, b]`.
 const N: usize = 5;
@@ -137,18 +147,15 @@ impl Axis {
         [self.x[0], self.x[1], self.x[2], self.x[3]]
     }
 
-    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`.
+    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`, with the
+    /// step's factors (the same on every axis) computed once by the caller.
     // Index loops: the triangular bounds are the point, and they read as the algebra does.
     #[allow(clippy::needless_range_loop)]
-    fn predict(&mut self, b: f64, dt: f64, g: &ObserverGains) {
+    fn predict(&mut self, b: f64, dt: f64, factors: &StepFactors) {
         let vehicle = propagate(&self.vehicle(), b, dt);
-        // The velocity bias is a first-order Gauss-Markov process.
-        let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
-            let phi = (-dt / g.kf_vb_tau).exp();
-            (phi, g.kf_vb_sd * g.kf_vb_sd * (1.0 - phi * phi))
-        } else {
-            (0.0, 0.0)
-        };
+        let StepFactors {
+            phi_b, q_b, ref q, ..
+        } = *factors;
         self.x = [
             vehicle[0],
             vehicle[1],
@@ -180,7 +187,6 @@ impl Axis {
             }
         }
         // (F P) F' + Q, symmetric: fill the upper triangle and mirror.
-        let q = process_noise(dt, g.kf_jerk_psd);
         for i in 0..N {
             for j in i..N {
                 let mut s = 0.0;
@@ -252,6 +258,56 @@ impl Axis {
     }
 }
 
+/// The factors of a time update over `dt` that do not depend on the axis: the velocity
+/// bias's decay `phi_b` and noise `q_b` (a first-order Gauss-Markov process), the vehicle
+/// part's process noise `Q` and the actuation lag's decay `exp(-dt / tau_a)`. They depend
+/// only on `dt` and four gains, so the observer keeps the last set and recomputes it only
+/// when one of them changes (at a fixed estimate rate: once).
+#[derive(Debug, Clone, Copy)]
+struct StepFactors {
+    /// `dt`, `kf_jerk_psd`, `kf_vb_sd`, `kf_vb_tau`, `kf_act_lag` they were computed for.
+    key: [f64; 5],
+    phi_b: f64,
+    q_b: f64,
+    q: M4,
+    lag_decay: f64,
+}
+
+impl StepFactors {
+    fn key(dt: f64, g: &ObserverGains) -> [f64; 5] {
+        [dt, g.kf_jerk_psd, g.kf_vb_sd, g.kf_vb_tau, g.kf_act_lag]
+    }
+
+    fn new(dt: f64, g: &ObserverGains) -> Self {
+        let (phi_b, q_b) = if g.kf_vb_sd > 0.0 {
+            let phi = (-dt / g.kf_vb_tau).exp();
+            (phi, g.kf_vb_sd * g.kf_vb_sd * (1.0 - phi * phi))
+        } else {
+            (0.0, 0.0)
+        };
+        Self {
+            key: Self::key(dt, g),
+            phi_b,
+            q_b,
+            q: process_noise(dt, g.kf_jerk_psd),
+            lag_decay: if g.kf_act_lag > 0.0 {
+                (-dt / g.kf_act_lag).exp()
+            } else {
+                0.0
+            },
+        }
+    }
+
+    /// Whether these are the factors for `dt` and `g` (bit for bit: a cached value is the
+    /// value a recomputation would give).
+    fn fits(&self, dt: f64, g: &ObserverGains) -> bool {
+        self.key
+            .iter()
+            .zip(Self::key(dt, g))
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
+
 /// The exact discrete process noise of white noise of intensity `q` driving `s' = w`:
 /// `Q = q int_0^dt phi(t) phi(t)' dt` with `phi = [t^3/6, t^2/2, t, 1]`.
 #[allow(clippy::needless_range_loop)]
@@ -261,19 +317,24 @@ fn process_noise(dt: f64, q: f64) -> M4 {
     let pow = [3, 2, 1, 0];
     let mut out = [[0.0; 4]; 4];
     for i in 0..4 {
-        for j in 0..4 {
+        for j in i..4 {
+            // Symmetric: the factorials are small integers, so their product is exact in
+            // either order.
             let n = pow[i] + pow[j] + 1;
-            out[i][j] = q * dt.powi(n) / (n as f64 * fact[i] * fact[j]);
+            let v = q * dt.powi(n) / (n as f64 * fact[i] * fact[j]);
+            out[i][j] = v;
+            out[j][i] = v;
         }
     }
     out
 }
 
-/// A fixed ring of the recent known inputs `b` and the steps they were held for.
+/// A fixed ring of the recent known inputs `b` and the steps they were held for: the
+/// newest `len` (at most [`HISTORY`]) of its [`RING`] slots, ending at `head`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct History {
-    b: [Vec3; HISTORY],
-    dt: [f64; HISTORY],
+    b: [Vec3; RING],
+    dt: [f64; RING],
     /// Index of the newest entry.
     head: usize,
     len: usize,
@@ -282,15 +343,22 @@ struct History {
 impl History {
     fn new() -> Self {
         Self {
-            b: [Vec3::zeros(); HISTORY],
-            dt: [0.0; HISTORY],
+            b: [Vec3::zeros(); RING],
+            dt: [0.0; RING],
             head: 0,
             len: 0,
         }
     }
 
+    /// Forgets every entry (the slots are not cleared: nothing reads past `len`).
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// Adds the newest entry, in the slot after `head`: outside the committed window, which
+    /// is at most `HISTORY = RING - 1` long.
     fn push(&mut self, b: Vec3, dt: f64) {
-        self.head = (self.head + 1) % HISTORY;
+        self.head = (self.head + 1) % RING;
         self.b[self.head] = b;
         self.dt[self.head] = dt;
         self.len = (self.len + 1).min(HISTORY);
@@ -298,7 +366,7 @@ impl History {
 
     /// The `n`-th newest entry (0 = newest).
     fn get(&self, n: usize) -> (Vec3, f64) {
-        let i = (self.head + HISTORY - n % HISTORY) % HISTORY;
+        let i = (self.head + RING - n % RING) % RING;
         (self.b[i], self.dt[i])
     }
 
@@ -332,6 +400,23 @@ pub struct KalmanObserver {
     last_ref_a: Option<Vec3>,
     /// The disturbance estimate handed to the law: the filter's, slew-limited.
     d_out: Vec3,
+    /// The time update's factors for the last `dt` and gains (a cache: not part of the
+    /// state a checkpoint restores, since it only ever holds what they compute to).
+    factors: StepFactors,
+}
+
+/// The Kalman observer's state before a step, without its command ring: a step writes its new
+/// entry outside the ring's committed window, so restoring the head and length undoes it.
+#[derive(Debug, Clone, Copy)]
+pub struct KalmanCheckpoint {
+    started: bool,
+    axes: [Axis; 3],
+    input: Vec3,
+    applied: Vec3,
+    head: usize,
+    len: usize,
+    last_ref_a: Option<Vec3>,
+    d_out: Vec3,
 }
 
 /// What the Kalman observer reports for the current time (delay undone).
@@ -361,7 +446,35 @@ impl KalmanObserver {
             history: History::new(),
             last_ref_a: None,
             d_out: Vec3::repeat(g.dhat0),
+            factors: StepFactors::new(FACTORS_DT0, g),
         }
+    }
+
+    /// The state to return to if the coming step fails (everything but the ring's slots).
+    pub fn checkpoint(&self) -> KalmanCheckpoint {
+        KalmanCheckpoint {
+            started: self.started,
+            axes: self.axes,
+            input: self.input,
+            applied: self.applied,
+            head: self.history.head,
+            len: self.history.len,
+            last_ref_a: self.last_ref_a,
+            d_out: self.d_out,
+        }
+    }
+
+    /// Undoes the steps since `c` was taken ([`KalmanObserver::checkpoint`]; at most one step
+    /// back: the ring slots written since must lie outside the committed window).
+    pub fn restore(&mut self, c: &KalmanCheckpoint) {
+        self.started = c.started;
+        self.axes = c.axes;
+        self.input = c.input;
+        self.applied = c.applied;
+        self.history.head = c.head;
+        self.history.len = c.len;
+        self.last_ref_a = c.last_ref_a;
+        self.d_out = c.d_out;
     }
 
     /// Takes the measured position `p` and velocity `v` of this step, `dt` after the previous
@@ -380,14 +493,24 @@ impl KalmanObserver {
                 let d = self.axes[i].x[2];
                 self.axes[i] = Axis::anchored(p[i], v[i], d, g);
             }
-            self.history = History::new();
+            self.history.clear();
             // Whatever flew until now, the next command starts from itself.
             self.applied = self.input;
             return self.estimate(g);
         }
         // What the vehicle flew over the step just ended: the command through the actuation
         // lag (its mean over the step), recorded for the delay predictor.
-        let (mean, end) = lag_step(&self.applied, &self.input, dt, g.kf_act_lag);
+        if !self.factors.fits(dt, g) {
+            self.factors = StepFactors::new(dt, g);
+        }
+        let factors = &self.factors;
+        let (mean, end) = lag_step(
+            &self.applied,
+            &self.input,
+            dt,
+            g.kf_act_lag,
+            factors.lag_decay,
+        );
         self.applied = end;
         self.history.push(mean, dt);
         let delay = g.kf_delay;
@@ -403,7 +526,7 @@ impl KalmanObserver {
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
         for i in 0..3 {
             let axis = &mut self.axes[i];
-            axis.predict(b[i], dt, g);
+            axis.predict(b[i], dt, factors);
             axis.correct(p[i], v[i], rp, rv);
         }
         let est = self.filtered(g);
@@ -415,7 +538,10 @@ impl KalmanObserver {
         } else {
             self.d_out = est.d;
         }
-        self.estimate(g)
+        KalmanEstimate {
+            d: self.d_out,
+            ..est
+        }
     }
 
     /// The lead that makes a lagging vehicle fly the acceleration asked of it now:
@@ -527,11 +653,11 @@ impl KalmanObserver {
 
 /// A first-order actuation lag `a' = (u - a) / tau` over `dt` from `a0` under the command
 /// `u`: the mean of `a` over the step and its value at the end (exact). `tau = 0`: `u`.
-fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64) -> (Vec3, Vec3) {
+/// `decay` is `exp(-dt / tau)`, computed by the caller.
+fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64, decay: f64) -> (Vec3, Vec3) {
     if tau <= 0.0 {
         return (*u, *u);
     }
-    let decay = (-dt / tau).exp();
     let end = u + (a0 - u) * decay;
     let mean = u + (a0 - u) * (tau / dt * (1.0 - decay));
     (mean, end)
