@@ -16,7 +16,7 @@ use crate::link::signing::SigningConfig;
 use crate::link::{Endpoint, Incoming, Link, LinkConfig, LinkError, LinkStats};
 use crate::params::Settings;
 use crate::params::store::ParamStore;
-use crate::pilot::{Pilot, PilotConfig, PilotCounts, PilotEvent};
+use crate::pilot::{Arrival, Pilot, PilotConfig, PilotCounts, PilotEvent};
 use crate::vehicle::Phase;
 
 /// How to run a flight session.
@@ -489,21 +489,23 @@ impl Service {
     }
 
     fn handle(&mut self, now: Duration, inc: &Incoming, vehicle_link: bool) {
-        // Before the vehicle is identified every peer may introduce it; afterwards only the
-        // locked address speaks for the vehicle.
-        let trusted = vehicle_link && (self.vehicle.peer().is_none() || inc.from_locked_peer);
-        // A `udpin` ground-station link has no peer until someone speaks: answer the ground
-        // station that spoke last (as PX4 does on its UDP links), or PARAM_VALUEs and
-        // telemetry would never leave. The lock only decides where replies go, never what is
-        // accepted (requests on this link are served from anyone who passes its signing
-        // policy), so following the last speaker widens nothing.
-        if !vehicle_link
-            && !inc.from_locked_peer
+        // Who the frame speaks for, and where ground-station replies go, is the pilot's
+        // policy ([`crate::pilot::policy`]); the shell only reports the socket facts.
+        let arrival = Arrival {
+            link: if vehicle_link {
+                LinkId::Vehicle
+            } else {
+                LinkId::Gcs
+            },
+            vehicle_peer_locked: self.vehicle.peer().is_some(),
+            from_locked_peer: inc.from_locked_peer,
+        };
+        let admission = self.pilot.handle_arrival(now, &inc.received, arrival);
+        if admission.answer_sender
             && let (Some(g), Some(src)) = (&self.gcs, inc.source)
         {
             g.lock_peer(src);
         }
-        self.pilot.handle_received(now, &inc.received, trusted);
         while let Some(ev) = self.pilot.poll_event() {
             if let PilotEvent::LockVehicle {
                 system_id,

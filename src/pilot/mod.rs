@@ -1,0 +1,566 @@
+//! The sans-IO flight session (quinn-proto style): ties the vehicle state machine, the
+//! supervisor, the controller and the trajectory together. `handle_*` take inbound events
+//! with the time, `poll_*` hand out what to send, when to be woken, log records and events.
+//! No socket, no clock: the tokio service moves bytes and ticks.
+//!
+//! The control loop is driven by estimate arrivals: each accepted estimate produces at
+//! most one setpoint, stamped with the estimate's vehicle time. Only the newest setpoint
+//! is ever waiting to be sent (a stale one is replaced, never queued), and setpoints stop
+//! the moment the phase no longer streams (release, failsafe, end).
+//!
+//! # Layout
+//!
+//! The session ([`Pilot`]) sequences its parts, each a plain value with its own tests:
+//!
+//! - [`clock`]: the flight clock (caller time plus a lead paced by accepted vehicle stamps).
+//! - [`plan`]: the flight plan (hold, takeoff climb, blended trajectory, milestones).
+//! - [`telemetry`]: heartbeat and telemetry timers on their grid, STATUSTEXT ids.
+//! - [`outbox`]: the newest-setpoint slot and the bounded queue.
+//! - [`params`]: which parameter requests reach the parameter server.
+//! - [`policy`]: who a received frame speaks for (vehicle peer lock, first contact, the
+//!   identified vehicle's ids) and which ground station is answered.
+//!
+//! Events are settled ([`Pilot`]'s `after_event`: a supervisor trip becomes the failsafe,
+//! vehicle events are acted on, commands queued) once per inbound event, at the flight time
+//! the event happened; an accepted estimate settles once more before its control step only
+//! when it changed the phase (the first valid estimate ends WaitEstimate), since that starts
+//! the stale monitoring a controller error in the same step relies on.
+
+pub mod clock;
+pub mod outbox;
+pub mod params;
+pub mod plan;
+pub mod policy;
+pub mod telemetry;
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use crate::control::types::{Engagement, StateEstimate, StepInput};
+use crate::control::{Controller, ControllerError};
+use crate::flightlog::record::LogRecord;
+use crate::link::messages::{
+    AccelSetpoint, AutopilotKind, Estimate, Inbound, LinkId, Outbound, ParamRequest, Received,
+    Severity, Target, Transmit,
+};
+use crate::params::Settings;
+use crate::supervisor::{Supervisor, SupervisorCounts, Verdict};
+use crate::trajectory::Trajectory;
+use crate::vehicle::{Autopilot, Phase, VehicleEvent, VehicleMachine};
+
+use clock::FlightClock;
+use outbox::Outbox;
+use params::{ParamRouting, Refusal};
+pub(crate) use plan::blended;
+use plan::{FlightPlan, Milestone};
+use policy::Source;
+pub use policy::{Admission, Arrival};
+use telemetry::Telemetry;
+
+/// Everything a flight session needs.
+#[derive(Debug, Clone)]
+pub struct PilotConfig {
+    /// Controller and flight settings (the parameter values at start).
+    pub settings: Settings,
+    /// The trajectory, relative to where tracking starts.
+    pub trajectory: Trajectory,
+    /// How long to track, s (`None`: the trajectory's own length; forever if it has none).
+    pub duration: Option<f64>,
+    /// fxtrack's own component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// fxtrack's system id; 0 = use the vehicle's once it is identified.
+    pub system_id: u8,
+    /// State-changing messages (PARAM_SET, COMMAND_LONG) must carry a valid MAVLink 2
+    /// signature; unsigned ones are dropped and counted.
+    pub require_signed: bool,
+}
+
+/// What the service must act on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PilotEvent {
+    /// The vehicle was identified from the frame just handled: lock the vehicle link onto
+    /// its source address.
+    LockVehicle {
+        /// Autopilot family.
+        autopilot: Autopilot,
+        /// Vehicle system id.
+        system_id: u8,
+        /// Vehicle autopilot component id.
+        component_id: u8,
+    },
+    /// The phase changed.
+    Phase {
+        /// Previous phase.
+        from: Phase,
+        /// New phase.
+        to: Phase,
+        /// Why.
+        reason: String,
+    },
+    /// The vehicle's mode changed.
+    Mode(String),
+    /// The vehicle went silent.
+    VehicleLost,
+    /// The vehicle is back (possibly restarted); not re-engaged.
+    VehicleRediscovered,
+    /// A parameter was changed over MAVLink and applied: persist it.
+    ParamChanged {
+        /// Table index.
+        index: usize,
+        /// New value in the parameter's unit.
+        value: f64,
+        /// Parameter id.
+        id: &'static str,
+    },
+}
+
+/// Counters of a session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct PilotCounts {
+    /// Setpoints handed to the service.
+    pub setpoints: u64,
+    /// Setpoints replaced before the service took them (never sent).
+    pub setpoints_superseded: u64,
+    /// Estimates from other systems or peers, ignored.
+    pub foreign_estimates: u64,
+    /// Controller errors.
+    pub controller_errors: u64,
+    /// Messages dropped because the outbound queue was full.
+    pub queue_overflow: u64,
+    /// Parameter changes applied.
+    pub param_changes: u64,
+    /// State-changing messages dropped for lacking a valid signature.
+    pub unsigned_dropped: u64,
+    /// Parameter requests ignored: from an untrusted peer on the vehicle link.
+    pub untrusted_param_requests: u64,
+    /// Supervisor counters.
+    pub supervisor: SupervisorCounts,
+}
+
+/// The flight session.
+#[derive(Debug)]
+pub struct Pilot {
+    /// The current settings (the parameter server holds the same, validated).
+    settings: Settings,
+    vehicle: VehicleMachine,
+    supervisor: Supervisor,
+    controller: Controller,
+    params: ParamRouting,
+    plan: FlightPlan,
+    clock: FlightClock,
+    telemetry: Telemetry,
+    outbox: Outbox,
+    records: VecDeque<LogRecord>,
+    events: VecDeque<PilotEvent>,
+    /// fxtrack's system id; 0 until adopted from the vehicle.
+    system_id: u8,
+    /// Vehicle time of the first accepted estimate, us (log time 0).
+    t0_us: Option<u64>,
+    counts: PilotCounts,
+}
+
+/// The system id fxtrack's frames carry before the vehicle is identified when the
+/// configuration leaves it to the vehicle (`system_id = 0`): 1, the default of PX4's
+/// `MAV_SYS_ID`, ArduPilot's `SYSID_THISMAV` and MAVROS's `system_id`, so on a vehicle with
+/// default ids the heartbeats already name the right system. The parameter server answers to
+/// it too: a ground station that heard fxtrack's first heartbeat addresses that system.
+pub const PROVISIONAL_SYSTEM_ID: u8 = 1;
+
+impl Pilot {
+    /// A session waiting for its vehicle.
+    pub fn new(cfg: PilotConfig) -> Result<Self, ControllerError> {
+        let controller = Controller::new(cfg.settings.controller)?;
+        let flight = cfg.settings.flight;
+        let answer_as = match cfg.system_id {
+            0 => PROVISIONAL_SYSTEM_ID,
+            id => id,
+        };
+        Ok(Self {
+            settings: cfg.settings,
+            vehicle: VehicleMachine::new(flight),
+            supervisor: Supervisor::new(flight),
+            controller,
+            params: ParamRouting::new(
+                cfg.settings,
+                answer_as,
+                cfg.component_id,
+                cfg.require_signed,
+            ),
+            plan: FlightPlan::new(cfg.trajectory, cfg.duration),
+            clock: FlightClock::default(),
+            telemetry: Telemetry::default(),
+            outbox: Outbox::default(),
+            records: VecDeque::new(),
+            events: VecDeque::new(),
+            system_id: cfg.system_id,
+            t0_us: None,
+            counts: PilotCounts::default(),
+        })
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> Phase {
+        self.vehicle.phase()
+    }
+
+    /// Whether the session is over (done, released, failsafe or gave up).
+    pub fn is_finished(&self) -> bool {
+        self.vehicle.phase().is_final()
+    }
+
+    /// The identified autopilot.
+    pub fn autopilot(&self) -> Option<Autopilot> {
+        self.vehicle.autopilot()
+    }
+
+    /// Counters so far.
+    pub fn counts(&self) -> PilotCounts {
+        let out = self.outbox.counts();
+        PilotCounts {
+            setpoints: out.setpoints,
+            setpoints_superseded: out.superseded,
+            queue_overflow: out.overflow,
+            supervisor: self.supervisor.counts(),
+            ..self.counts
+        }
+    }
+
+    /// The controller (for diagnostics).
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// fxtrack's system id (0 until known).
+    pub fn system_id(&self) -> u8 {
+        self.system_id
+    }
+
+    /// The vehicle's mode name.
+    pub fn vehicle_mode(&self) -> Option<String> {
+        self.vehicle.mode_name()
+    }
+
+    fn status(&mut self, severity: Severity, text: &str) {
+        self.telemetry.status(severity, text, &mut self.outbox);
+    }
+
+    /// A frame received at `now`, with what the shell knows about its arrival: decides who
+    /// it speaks for ([`Arrival::admit`]) and handles it. The shell acts on the returned
+    /// [`Admission::answer_sender`].
+    pub fn handle_arrival(&mut self, now: Duration, rx: &Received, arrival: Arrival) -> Admission {
+        let admission = arrival.admit();
+        self.handle_received(now, rx, admission.vehicle_peer);
+        admission
+    }
+
+    /// A frame received at `now`. `from_vehicle_peer` is false for datagrams from an address
+    /// other than the locked vehicle's ([`Admission::vehicle_peer`]): those never change the
+    /// vehicle state.
+    pub fn handle_received(&mut self, now: Duration, rx: &Received, from_vehicle_peer: bool) {
+        let identified = self.vehicle.autopilot().is_some();
+        let vehicle = identified.then(|| self.vehicle.vehicle_ids());
+        let source = Source::classify(rx.link, from_vehicle_peer, &rx.header, vehicle);
+        let local = now;
+        let now = self.clock.now(now);
+        match &rx.message {
+            Inbound::Heartbeat(hb) if rx.link == LinkId::Vehicle && source.via_vehicle_peer() => {
+                self.vehicle
+                    .handle_heartbeat(now, rx.header.system_id, rx.header.component_id, hb);
+            }
+            Inbound::Estimate(est) => {
+                // Only the identified vehicle's own estimates fly it, and pace the clock.
+                if source == Source::Vehicle && identified {
+                    if self.on_estimate(local, est) {
+                        // Settled at the estimate's own flight time.
+                        return;
+                    }
+                } else {
+                    self.counts.foreign_estimates += 1;
+                }
+            }
+            Inbound::CommandAck(ack) if source == Source::Vehicle => {
+                self.vehicle.handle_ack(now, ack)
+            }
+            Inbound::Param(req) => self.on_param(rx, source, req),
+            _ => {}
+        }
+        self.after_event(now);
+    }
+
+    /// Whether fxtrack's engaged controller flies the vehicle in `phase` (tracking, or a PX4
+    /// takeoff, which climbs in OFFBOARD on fxtrack's setpoints).
+    fn engaged(&self, phase: Phase) -> bool {
+        phase.in_control() || self.climbing_in_offboard(phase)
+    }
+
+    /// A parameter request (routing in [`params`]).
+    fn on_param(&mut self, rx: &Received, source: Source, req: &ParamRequest) {
+        // Structural changes (which rebuild the learner or the law) must wait while
+        // fxtrack's controller flies the vehicle, a PX4 takeoff included.
+        let in_control = self.engaged(self.vehicle.phase());
+        let change = match self
+            .params
+            .route(rx.link, source, &rx.header, req, in_control)
+        {
+            Ok(Some(change)) => change,
+            Ok(None) => return,
+            Err(Refusal::Untrusted) => {
+                self.counts.untrusted_param_requests += 1;
+                return;
+            }
+            Err(Refusal::Unsigned) => {
+                self.counts.unsigned_dropped += 1;
+                return;
+            }
+        };
+        let engagement = if in_control {
+            Engagement::Engaged
+        } else {
+            Engagement::Frozen
+        };
+        match self
+            .controller
+            .update_config(change.settings.controller, engagement)
+        {
+            Ok(_) => {
+                self.settings = change.settings;
+                self.vehicle.set_settings(change.settings.flight);
+                self.supervisor.set_settings(change.settings.flight);
+                self.counts.param_changes += 1;
+                self.events.push_back(PilotEvent::ParamChanged {
+                    index: change.index,
+                    value: change.value,
+                    id: change.id(),
+                });
+            }
+            Err(e) => {
+                // The server accepted a value the controller cannot use (rare: a Riccati
+                // warm start that does not converge): restore and announce the old value.
+                self.params.restore(self.settings, change.index);
+                self.status(Severity::Warning, &format!("{} rejected: {e}", change.id()));
+            }
+        }
+    }
+
+    /// Advances timers to `now`.
+    pub fn handle_timeout(&mut self, now: Duration) {
+        self.timers(self.clock.now(now));
+    }
+
+    fn timers(&mut self, now: Duration) {
+        self.vehicle.handle_timeout(now);
+        self.supervisor.handle_timeout(now);
+        self.after_event(now);
+        let phase = self.vehicle.phase();
+        let rate = self.settings.flight.telemetry_rate;
+        self.telemetry.tick(now, phase, rate, &mut self.outbox);
+    }
+
+    /// Ctrl-C: stop streaming now and command Hold if fxtrack was in control.
+    pub fn shutdown(&mut self, now: Duration) {
+        let now = self.clock.now(now);
+        self.vehicle.shutdown(now);
+        // Settled before the timers run: the stop ends stale-estimate monitoring first.
+        self.after_event(now);
+        self.timers(now);
+    }
+
+    /// Whether a shutdown's Hold command is still being retried.
+    pub fn commands_pending(&self) -> bool {
+        self.vehicle.has_pending_command()
+    }
+
+    /// Settles what the last event caused: a supervisor trip becomes the vehicle's failsafe,
+    /// the vehicle's events are acted on and its commands queued. Idempotent: with nothing
+    /// pending it does nothing.
+    fn after_event(&mut self, now: Duration) {
+        if let Some(trip) = self.supervisor.poll_trip() {
+            self.vehicle.failsafe(now, &trip.to_string());
+        }
+        while let Some(ev) = self.vehicle.poll_event() {
+            match ev {
+                VehicleEvent::Identified {
+                    autopilot,
+                    system_id,
+                    component_id,
+                } => {
+                    let adopt = (self.system_id == 0).then_some(system_id);
+                    if let Some(id) = adopt {
+                        self.system_id = id;
+                    }
+                    let kind = match autopilot {
+                        Autopilot::Px4 => AutopilotKind::Px4,
+                        Autopilot::ArduPilot => AutopilotKind::ArduPilot,
+                    };
+                    self.params.vehicle_identified(adopt, kind);
+                    self.events.push_back(PilotEvent::LockVehicle {
+                        autopilot,
+                        system_id,
+                        component_id,
+                    });
+                }
+                VehicleEvent::PhaseChanged { from, to, reason } => {
+                    let severity = match to {
+                        Phase::Failsafe | Phase::Released => Severity::Warning,
+                        Phase::GaveUp => Severity::Error,
+                        _ => Severity::Info,
+                    };
+                    self.status(severity, &format!("fxtrack: {reason}"));
+                    if !to.streams() {
+                        // Never send a setpoint computed before the stream stopped.
+                        self.outbox.drop_setpoint();
+                    }
+                    self.supervisor
+                        .set_monitoring(now, to.streams() || self.climbing_in_offboard(to));
+                    self.events
+                        .push_back(PilotEvent::Phase { from, to, reason });
+                }
+                VehicleEvent::ModeChanged { name } => self.events.push_back(PilotEvent::Mode(name)),
+                VehicleEvent::Lost => self.events.push_back(PilotEvent::VehicleLost),
+                VehicleEvent::Rediscovered => {
+                    self.supervisor.reset_reference();
+                    self.events.push_back(PilotEvent::VehicleRediscovered);
+                }
+            }
+        }
+        while let Some(c) = self.vehicle.poll_command() {
+            self.outbox.push(Transmit {
+                link: Some(LinkId::Vehicle),
+                message: Outbound::Command(c),
+            });
+        }
+    }
+
+    /// PX4 climbs to the takeoff altitude in OFFBOARD with fxtrack's setpoints.
+    fn climbing_in_offboard(&self, phase: Phase) -> bool {
+        phase == Phase::Takeoff && self.vehicle.autopilot() == Some(Autopilot::Px4)
+    }
+
+    /// The identified vehicle's estimate, received at caller time `local`. Returns whether
+    /// it was accepted, in which case everything it caused is settled already (at its own
+    /// flight time); a rejected estimate leaves that to the caller.
+    fn on_estimate(&mut self, local: Duration, est: &Estimate) -> bool {
+        // The clock as this stamp would pace it; kept only if the supervisor accepts the
+        // estimate, so a glitched stamp cannot leap the flight clock.
+        let stamped = self.clock.propose(local, est.time_us);
+        let now = stamped.now();
+        let dt = match self.supervisor.check(now, est) {
+            Verdict::Accept { dt } => dt,
+            Verdict::Reject(_) => return false,
+        };
+        self.clock.commit(stamped);
+        let before = self.vehicle.phase();
+        self.vehicle.handle_estimates(now, true);
+        // Every other cause of vehicle events or trips was settled where it happened, so
+        // only a phase change here (the first valid estimate ends WaitEstimate) needs
+        // settling before the step: it starts stale monitoring, which a controller error
+        // below relies on.
+        if self.vehicle.phase() != before {
+            self.after_event(now);
+        }
+        self.step(now, est, dt);
+        self.after_event(now);
+        true
+    }
+
+    /// One control step on an accepted estimate at flight time `now`, with its setpoint,
+    /// log record and the milestone it reaches; events are left to the caller to settle.
+    fn step(&mut self, now: Duration, est: &Estimate, dt: f64) {
+        let t0 = *self.t0_us.get_or_insert(est.time_us);
+        let phase = self.vehicle.phase();
+        let x = StateEstimate { p: est.p, v: est.v };
+        let px4 = self.vehicle.autopilot() == Some(Autopilot::Px4);
+        let reference = self
+            .plan
+            .reference(phase, px4, &x, est.time_us, &self.settings.flight);
+        let engaged = self.engaged(phase);
+        let streams = phase.streams() || self.climbing_in_offboard(phase);
+        let input = StepInput {
+            state: x,
+            reference,
+            dt,
+            engagement: if engaged {
+                Engagement::Engaged
+            } else {
+                Engagement::Frozen
+            },
+        };
+        let out = match self.controller.step(&input) {
+            Ok(out) => out,
+            Err(e) => {
+                self.counts.controller_errors += 1;
+                if streams {
+                    self.supervisor.controller_error(&e.to_string());
+                }
+                return;
+            }
+        };
+        self.telemetry.record(out, est.time_us);
+        self.plan.tracked(reference);
+        if streams {
+            let (vs, vc) = self.vehicle.vehicle_ids();
+            self.outbox.offer_setpoint(Transmit {
+                link: Some(LinkId::Vehicle),
+                message: Outbound::Setpoint(AccelSetpoint {
+                    target: Target {
+                        system: vs,
+                        component: vc,
+                    },
+                    time_boot_ms: (est.time_us / 1000) as u32,
+                    accel: out.u,
+                    yaw: None,
+                }),
+            });
+        }
+        self.records.push_back(LogRecord {
+            t: (est.time_us.saturating_sub(t0)) as f64 * 1e-6,
+            reference,
+            state: x,
+            output: out,
+            vehicle_time: Some(est.time_us as f64 * 1e-6),
+            delta_true: None,
+            p_true: None,
+            phase: phase.name().to_string(),
+            supervisor: self.supervisor.health_name().to_string(),
+        });
+        match self.plan.milestone(self.vehicle.phase(), &x, est.time_us) {
+            Some(Milestone::TrajectoryDone) => self.vehicle.trajectory_done(now),
+            Some(Milestone::TakeoffComplete) => self.vehicle.takeoff_complete(now),
+            None => {}
+        }
+    }
+
+    /// The next message to send at `now`: the newest setpoint first, then commands, texts
+    /// and telemetry, then the (paced) parameter values.
+    pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
+        let now = self.clock.now(now);
+        self.outbox.pop().or_else(|| self.params.poll_transmit(now))
+    }
+
+    /// When `handle_timeout` is next due, in the caller's clock.
+    pub fn poll_timeout(&self) -> Option<Duration> {
+        let rate = self.settings.flight.telemetry_rate;
+        let mut t = self.telemetry.deadline(rate);
+        for d in [
+            self.vehicle.poll_timeout(),
+            self.supervisor.poll_timeout(),
+            self.params.poll_timeout(),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            t = t.min(d);
+        }
+        Some(self.clock.local_deadline(t))
+    }
+
+    /// The next log record.
+    pub fn poll_record(&mut self) -> Option<LogRecord> {
+        self.records.pop_front()
+    }
+
+    /// The next event for the service.
+    pub fn poll_event(&mut self) -> Option<PilotEvent> {
+        self.events.pop_front()
+    }
+}

@@ -1,0 +1,307 @@
+//! The flight plan of a session: which reference the controller tracks in each phase, and
+//! when the plan's milestones (takeoff altitude reached, end of trajectory) are due.
+//!
+//! - Before tracking: hold where the vehicle was first seen.
+//! - Takeoff: the climb to `takeoff_altitude` above the start point. PX4 climbs in OFFBOARD
+//!   with fxtrack's setpoints, so the target is blended in ([`blended`]) over
+//!   `max(alt / 0.8 m/s, 2 s)`; ArduPilot climbs on its own and the target is held.
+//! - Tracking: the trajectory relative to where tracking started, blended in from rest over
+//!   `blend_time` with a quintic smoothstep.
+//! - Ending and the final phases: hold the last reference tracked.
+//!
+//! What happens at the end (Hold or Land, `end_action`) is the vehicle machine's: the plan
+//! only reports [`Milestone::TrajectoryDone`]. Pure data and arithmetic: no clock, no IO.
+
+use crate::control::config::VerticalAxis;
+use crate::control::types::{Reference, StateEstimate, Vec3};
+use crate::flight_settings::FlightSettings;
+use crate::trajectory::Trajectory;
+use crate::vehicle::Phase;
+
+/// Distance and speed within which the takeoff target counts as reached, m and m/s.
+const TAKEOFF_REACHED: f64 = 0.3;
+/// PX4's climb rate of the blended takeoff target, m/s (the climb takes at least 2 s).
+const CLIMB_RATE: f64 = 0.8;
+
+/// Tracking state: where and when the trajectory started.
+#[derive(Debug, Clone, Copy)]
+struct Track {
+    origin: Vec3,
+    start_us: u64,
+}
+
+/// The takeoff target of a landed start.
+#[derive(Debug, Clone, Copy)]
+struct Climb {
+    from: Vec3,
+    to: Vec3,
+    start_us: u64,
+}
+
+/// A point of the plan the vehicle machine must hear about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Milestone {
+    /// The takeoff target is reached (position and speed).
+    TakeoffComplete,
+    /// The trajectory's duration has been flown.
+    TrajectoryDone,
+}
+
+/// The plan: the trajectory, how long to fly it, and the anchors fixed as phases begin.
+#[derive(Debug, Clone)]
+pub struct FlightPlan {
+    trajectory: Trajectory,
+    /// Configured duration; `None`: the trajectory's own.
+    duration: Option<f64>,
+    hold: Option<Vec3>,
+    track: Option<Track>,
+    climb: Option<Climb>,
+    last_reference: Option<Reference>,
+}
+
+impl FlightPlan {
+    /// A plan for `trajectory`, flown for `duration` s (`None`: its own length; forever if
+    /// it has none).
+    pub fn new(trajectory: Trajectory, duration: Option<f64>) -> Self {
+        Self {
+            trajectory,
+            duration,
+            hold: None,
+            track: None,
+            climb: None,
+            last_reference: None,
+        }
+    }
+
+    /// The reference in `phase` for the estimate `x` at vehicle time `time_us`; the first
+    /// call in a phase fixes its anchor (hold point, climb, trajectory origin). `px4`: the
+    /// vehicle is a PX4 (which climbs on fxtrack's setpoints).
+    pub fn reference(
+        &mut self,
+        phase: Phase,
+        px4: bool,
+        x: &StateEstimate,
+        time_us: u64,
+        flight: &FlightSettings,
+    ) -> Reference {
+        match phase {
+            Phase::Tracking => {
+                let track = *self.track.get_or_insert(Track {
+                    origin: x.p,
+                    start_us: time_us,
+                });
+                let tau = seconds_since(track.start_us, time_us);
+                let r = self.trajectory.sample_in(tau, VerticalAxis::ZDown);
+                blended(track.origin, r, tau, flight.blend_time)
+            }
+            Phase::Takeoff => {
+                let alt = flight.takeoff_altitude;
+                let climb = *self.climb.get_or_insert(Climb {
+                    from: x.p,
+                    to: x.p - Vec3::new(0.0, 0.0, alt),
+                    start_us: time_us,
+                });
+                if px4 {
+                    let tau = seconds_since(climb.start_us, time_us);
+                    let climb_time = (alt / CLIMB_RATE).max(2.0);
+                    blended(
+                        climb.from,
+                        Reference::hold(climb.to - climb.from),
+                        tau,
+                        climb_time,
+                    )
+                } else {
+                    Reference::hold(climb.to)
+                }
+            }
+            Phase::Ending | Phase::Done | Phase::Released | Phase::Failsafe | Phase::GaveUp => {
+                let p = self.last_reference.map_or(x.p, |r| r.p);
+                Reference::hold(p)
+            }
+            _ => Reference::hold(*self.hold.get_or_insert(x.p)),
+        }
+    }
+
+    /// The controller tracked `r`: the final phases hold it.
+    pub fn tracked(&mut self, r: Reference) {
+        self.last_reference = Some(r);
+    }
+
+    /// The milestone due in `phase` after the estimate `x` at vehicle time `time_us`.
+    pub fn milestone(&self, phase: Phase, x: &StateEstimate, time_us: u64) -> Option<Milestone> {
+        match phase {
+            Phase::Tracking => {
+                let d = self.duration.or(self.trajectory.duration())?;
+                let track = self.track?;
+                (seconds_since(track.start_us, time_us) >= d).then_some(Milestone::TrajectoryDone)
+            }
+            Phase::Takeoff => {
+                let c = self.climb?;
+                ((x.p - c.to).norm() < TAKEOFF_REACHED && x.v.norm() < TAKEOFF_REACHED)
+                    .then_some(Milestone::TakeoffComplete)
+            }
+            _ => None,
+        }
+    }
+}
+
+fn seconds_since(start_us: u64, time_us: u64) -> f64 {
+    time_us.saturating_sub(start_us) as f64 * 1e-6
+}
+
+/// Quintic smoothstep `b(s)` on `[0, 1]` and its first two derivatives in `s`.
+fn smoothstep(s: f64) -> (f64, f64, f64) {
+    if s <= 0.0 {
+        return (0.0, 0.0, 0.0);
+    }
+    if s >= 1.0 {
+        return (1.0, 0.0, 0.0);
+    }
+    let (s2, s3) = (s * s, s * s * s);
+    (
+        10.0 * s3 - 15.0 * s3 * s + 6.0 * s3 * s2,
+        30.0 * s2 - 60.0 * s3 + 30.0 * s2 * s2,
+        60.0 * s - 180.0 * s2 + 120.0 * s3,
+    )
+}
+
+/// `origin + b(tau / T) r(tau)` with its derivatives: starts at `origin`, at rest, and
+/// joins the trajectory smoothly after `T` seconds.
+pub fn blended(origin: Vec3, r: Reference, tau: f64, blend: f64) -> Reference {
+    if blend <= 0.0 {
+        return Reference {
+            p: origin + r.p,
+            v: r.v,
+            a: r.a,
+        };
+    }
+    let (b, db, ddb) = smoothstep(tau / blend);
+    let (db, ddb) = (db / blend, ddb / (blend * blend));
+    Reference {
+        p: origin + r.p * b,
+        v: r.p * db + r.v * b,
+        a: r.p * ddb + r.v * (2.0 * db) + r.a * b,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(p: Vec3) -> StateEstimate {
+        StateEstimate {
+            p,
+            v: Vec3::zeros(),
+        }
+    }
+
+    fn hover() -> Trajectory {
+        Trajectory::Hover { altitude: 0.0 }
+    }
+
+    #[test]
+    fn smoothstep_is_flat_at_both_ends_and_its_derivatives_match() {
+        assert_eq!(smoothstep(0.0), (0.0, 0.0, 0.0));
+        assert_eq!(smoothstep(1.0), (1.0, 0.0, 0.0));
+        assert_eq!(smoothstep(0.5).0, 0.5);
+        let h = 1e-6;
+        for s in [0.1, 0.3, 0.7, 0.9] {
+            let (b, db, ddb) = smoothstep(s);
+            let (bp, dbp, _) = smoothstep(s + h);
+            let (bm, dbm, _) = smoothstep(s - h);
+            assert!((db - (bp - bm) / (2.0 * h)).abs() < 1e-6, "b' at {s}");
+            assert!((ddb - (dbp - dbm) / (2.0 * h)).abs() < 1e-5, "b'' at {s}");
+            assert!((0.0..=1.0).contains(&b));
+        }
+    }
+
+    #[test]
+    fn blending_starts_at_rest_and_joins_the_trajectory() {
+        let origin = Vec3::new(1.0, 2.0, -3.0);
+        let r = Reference {
+            p: Vec3::new(4.0, 0.0, 0.0),
+            v: Vec3::new(0.0, 1.0, 0.0),
+            a: Vec3::new(0.0, 0.0, 0.5),
+        };
+        let start = blended(origin, r, 0.0, 2.0);
+        assert_eq!(start.p, origin);
+        assert_eq!(start.v, Vec3::zeros());
+        assert_eq!(start.a, Vec3::zeros());
+        let joined = blended(origin, r, 2.0, 2.0);
+        assert_eq!(joined.p, origin + r.p);
+        assert_eq!(joined.v, r.v);
+        assert_eq!(joined.a, r.a);
+        assert_eq!(blended(origin, r, 0.0, 0.0).p, origin + r.p, "no blend");
+    }
+
+    #[test]
+    fn holds_where_first_seen_then_tracks_from_where_tracking_starts() {
+        let f = FlightSettings::default();
+        let mut plan = FlightPlan::new(hover(), Some(3.0));
+        let first = Vec3::new(1.0, 1.0, -2.0);
+        let r = plan.reference(Phase::Prestream, true, &at(first), 0, &f);
+        assert_eq!(r, Reference::hold(first));
+        // The hold point stays where the vehicle was first seen.
+        let r = plan.reference(Phase::RequestMode, true, &at(Vec3::zeros()), 10, &f);
+        assert_eq!(r.p, first);
+        let origin = Vec3::new(0.5, 0.0, -2.0);
+        let r = plan.reference(Phase::Tracking, true, &at(origin), 1_000_000, &f);
+        assert_eq!(r.p, origin, "blend starts at the vehicle");
+        assert_eq!(
+            plan.milestone(Phase::Tracking, &at(origin), 3_999_999),
+            None
+        );
+        assert_eq!(
+            plan.milestone(Phase::Tracking, &at(origin), 4_000_000),
+            Some(Milestone::TrajectoryDone)
+        );
+        // Ending holds the last reference tracked, not the vehicle's position.
+        let last = plan.reference(Phase::Tracking, true, &at(origin), 2_000_000, &f);
+        plan.tracked(last);
+        let r = plan.reference(Phase::Ending, true, &at(Vec3::zeros()), 2_100_000, &f);
+        assert_eq!(r, Reference::hold(last.p));
+    }
+
+    #[test]
+    fn takeoff_climbs_blended_on_px4_and_holds_the_target_on_ardupilot() {
+        let f = FlightSettings::default();
+        let ground = Vec3::new(0.0, 0.0, 0.0);
+        let top = Vec3::new(0.0, 0.0, -f.takeoff_altitude);
+        let mut px4 = FlightPlan::new(hover(), None);
+        assert_eq!(
+            px4.reference(Phase::Takeoff, true, &at(ground), 0, &f).p,
+            ground
+        );
+        let climb_us = ((f.takeoff_altitude / CLIMB_RATE).max(2.0) * 1e6) as u64;
+        let r = px4.reference(Phase::Takeoff, true, &at(ground), climb_us, &f);
+        assert!((r.p - top).norm() < 1e-12, "{r:?}");
+        let mut ardupilot = FlightPlan::new(hover(), None);
+        let r = ardupilot.reference(Phase::Takeoff, false, &at(ground), 0, &f);
+        assert_eq!(r, Reference::hold(top));
+        assert_eq!(ardupilot.milestone(Phase::Takeoff, &at(ground), 0), None);
+        let near = StateEstimate {
+            p: top + Vec3::new(0.0, 0.0, 0.2),
+            v: Vec3::new(0.0, 0.0, 0.2),
+        };
+        assert_eq!(
+            ardupilot.milestone(Phase::Takeoff, &near, 1),
+            Some(Milestone::TakeoffComplete)
+        );
+        let moving = StateEstimate {
+            v: Vec3::new(0.0, 0.0, 0.5),
+            ..near
+        };
+        assert_eq!(ardupilot.milestone(Phase::Takeoff, &moving, 1), None);
+    }
+
+    #[test]
+    fn an_endless_trajectory_never_ends() {
+        let f = FlightSettings::default();
+        let mut plan = FlightPlan::new(hover(), None);
+        plan.reference(Phase::Tracking, true, &at(Vec3::zeros()), 0, &f);
+        assert_eq!(
+            plan.milestone(Phase::Tracking, &at(Vec3::zeros()), u64::MAX),
+            None
+        );
+    }
+}
