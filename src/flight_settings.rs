@@ -1,6 +1,10 @@
 //! Flight behaviour settings ([`FlightSettings`], [`EndAction`]): plain data on the ground
 //! floor of the module graph, imported by the parameter table, the vehicle machine, the
 //! supervisor and the pilot, and importing nothing of fxtrack's own.
+//!
+//! There is deliberately no `Default`: the defaults (and ranges) of every field are declared
+//! once, in the parameter table (`crate::params::table`), and the flight preset
+//! (`crate::params::Settings::flight`) is built from it.
 
 /// What to do when the trajectory ends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,28 +52,4 @@ pub struct FlightSettings {
     pub dt_min: f64,
     /// Largest `dt` handed to the controller, s (longer gaps are clamped down).
     pub dt_max: f64,
-}
-
-impl Default for FlightSettings {
-    fn default() -> Self {
-        Self {
-            stale_timeout: 0.2,
-            invalid_limit: 5,
-            max_position: 10_000.0,
-            max_speed: 50.0,
-            max_jump: 5.0,
-            prestream: 1.2,
-            retry_initial: 0.5,
-            retry_max: 4.0,
-            retry_attempts: 8,
-            arm: false,
-            takeoff_altitude: 2.5,
-            blend_time: 2.0,
-            end_action: EndAction::Hold,
-            estimate_rate: 50.0,
-            telemetry_rate: 10.0,
-            dt_min: 0.001,
-            dt_max: 0.1,
-        }
-    }
 }

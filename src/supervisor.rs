@@ -307,7 +307,7 @@ mod tests {
 
     #[test]
     fn dt_from_vehicle_stamps_clamped() {
-        let mut s = Supervisor::new(FlightSettings::default());
+        let mut s = Supervisor::new(crate::params::Settings::flight().flight);
         assert_eq!(
             s.check(ms(0), &est(1000, 0.0, 0.0)),
             Verdict::Accept { dt: 0.02 }
@@ -337,7 +337,7 @@ mod tests {
 
     #[test]
     fn each_bad_estimate_is_rejected_and_counted() {
-        let mut s = Supervisor::new(FlightSettings::default());
+        let mut s = Supervisor::new(crate::params::Settings::flight().flight);
         s.check(ms(0), &est(0, 0.0, 1.0));
         let mut nan = est(20, f64::NAN, 1.0);
         assert_eq!(s.check(ms(20), &nan), Verdict::Reject(Rejection::NonFinite));
@@ -365,7 +365,7 @@ mod tests {
 
     #[test]
     fn invalid_run_trips_only_while_monitoring() {
-        let mut s = Supervisor::new(FlightSettings::default());
+        let mut s = Supervisor::new(crate::params::Settings::flight().flight);
         s.check(ms(0), &est(0, 0.0, 0.0));
         for k in 1..10 {
             s.check(ms(k * 20), &est(k * 20, f64::NAN, 0.0));
@@ -381,7 +381,7 @@ mod tests {
 
     #[test]
     fn far_future_stamp_is_rejected_while_in_control() {
-        let mut s = Supervisor::new(FlightSettings::default());
+        let mut s = Supervisor::new(crate::params::Settings::flight().flight);
         s.check(ms(0), &est(1000, 0.0, 0.0));
         // Before control a long gap just re-anchors.
         assert!(matches!(
@@ -402,7 +402,7 @@ mod tests {
 
     #[test]
     fn stale_estimates_trip_after_the_timeout() {
-        let mut s = Supervisor::new(FlightSettings::default());
+        let mut s = Supervisor::new(crate::params::Settings::flight().flight);
         s.set_monitoring(ms(0), true);
         s.check(ms(100), &est(100, 0.0, 0.0));
         assert_eq!(s.poll_timeout(), Some(ms(300) + Duration::from_micros(1)));

@@ -760,7 +760,7 @@ mod tests {
 
     /// A PX4 vehicle in Hold, estimates valid, up to the first OFFBOARD request.
     fn px4_to_request() -> VehicleMachine {
-        let mut m = VehicleMachine::new(FlightSettings::default());
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
         m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
         assert_eq!(m.phase(), Phase::WaitEstimate);
         m.handle_estimates(ms(100), true);
@@ -848,7 +848,7 @@ mod tests {
     fn ardupilot_guided_arm_takeoff_track_end() {
         let settings = FlightSettings {
             arm: true,
-            ..FlightSettings::default()
+            ..crate::params::Settings::flight().flight
         };
         let mut m = VehicleMachine::new(settings);
         m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, false));
@@ -881,7 +881,7 @@ mod tests {
 
     #[test]
     fn requests_the_estimate_rate_until_acknowledged() {
-        let mut m = VehicleMachine::new(FlightSettings::default());
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
         m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
         m.handle_timeout(ms(0));
         let sent: Vec<_> = std::iter::from_fn(|| m.poll_command()).collect();
@@ -927,7 +927,7 @@ mod tests {
 
     #[test]
     fn other_systems_and_non_autopilots_are_ignored() {
-        let mut m = VehicleMachine::new(FlightSettings::default());
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
         let gcs = Heartbeat {
             autopilot: AutopilotKind::Invalid,
             mav_type: 6,

@@ -11,6 +11,17 @@
 //! with [`super::store::ParamStore::record`] (the server stays free of IO, so a slow disk
 //! never delays a reply).
 //!
+//! # One owner, propose / validate / commit
+//!
+//! The server is the one owner of the current [`Settings`]; everyone else (controller,
+//! vehicle machine, supervisor, the session) is handed a snapshot of them when they change.
+//! A PARAM_SET is a *proposal*: the candidate settings (the current ones with the new value)
+//! are checked against the table (type, range, structural while in control) and as a whole
+//! ([`Settings::validate`]), then handed to the caller's validator
+//! ([`ParamServer::handle_request_with`]; the session lets the controller adopt the candidate
+//! configuration there, which it does transactionally or not at all), and only *committed*
+//! when all of them accept it. Nothing is ever committed and rolled back.
+//!
 //! # Behaviour
 //!
 //! - Requests are handled when addressed to our component or to component 0 (all) of our
@@ -118,6 +129,25 @@ impl Default for Pacing {
             burst: 4,
         }
     }
+}
+
+/// What became of a PARAM_SET that passed the server's checks, see
+/// [`ParamServer::handle_request_with`].
+// Returned once per PARAM_SET and taken apart at once: boxing the settings would make
+// handling a request allocate (see the module docs), for nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetOutcome<E> {
+    /// Validated and committed.
+    Committed(Change),
+    /// The caller's validator refused the candidate: nothing changed, and the unchanged value
+    /// is announced on every link (clients detect the failure by the mismatch).
+    Vetoed {
+        /// Table index of the parameter.
+        index: usize,
+        /// The validator's reason.
+        error: E,
+    },
 }
 
 /// An accepted PARAM_SET that changed a value.
@@ -267,13 +297,32 @@ impl ParamServer {
 
     /// Handles one request that arrived on `link`. `in_control` is true while fxtrack is
     /// flying the vehicle (structural parameters are then refused). Returns the change when a
-    /// PARAM_SET was accepted and changed a value.
+    /// PARAM_SET was accepted and changed a value. No validation beyond the server's own:
+    /// see [`ParamServer::handle_request_with`].
     pub fn handle_request(
         &mut self,
         link: LinkId,
         request: &ParamRequest,
         in_control: bool,
     ) -> Option<Change> {
+        let no_veto = |_: &Settings| Ok::<(), std::convert::Infallible>(());
+        match self.handle_request_with(link, request, in_control, no_veto)? {
+            SetOutcome::Committed(change) => Some(change),
+            SetOutcome::Vetoed { error, .. } => match error {},
+        }
+    }
+
+    /// [`ParamServer::handle_request`] with a validator: a PARAM_SET's candidate settings
+    /// that pass the server's checks go to `validate` and are committed only if it accepts
+    /// them. Returns `None` for everything but a PARAM_SET that passed the server's checks
+    /// and changes a value (the server answered the others itself).
+    pub fn handle_request_with<E>(
+        &mut self,
+        link: LinkId,
+        request: &ParamRequest,
+        in_control: bool,
+        validate: impl FnOnce(&Settings) -> Result<(), E>,
+    ) -> Option<SetOutcome<E>> {
         let target = request.target();
         if !target.includes(self.system_id, self.component_id) {
             return None;
@@ -318,12 +367,31 @@ impl ParamServer {
                 None
             }
             ParamRequest::Set { id, value, ty, .. } => {
-                self.handle_set(link, &id, value, ty, in_control, named_us)
+                let proposal = self.propose(link, &id, value, ty, in_control, named_us)?;
+                Some(match validate(&proposal.settings) {
+                    Ok(()) => SetOutcome::Committed(self.commit(proposal)),
+                    Err(error) => {
+                        self.announce(proposal.index);
+                        SetOutcome::Vetoed {
+                            index: proposal.index,
+                            error,
+                        }
+                    }
+                })
             }
         }
     }
 
-    fn handle_set(
+    /// Makes a validated proposal the current settings and announces the new value.
+    fn commit(&mut self, proposal: Change) -> Change {
+        self.settings = proposal.settings;
+        self.announce.insert(proposal.index);
+        proposal
+    }
+
+    /// The candidate settings of a PARAM_SET, checked by the table and as a whole; `None`
+    /// when refused (answered here) or when the value is the current one (echoed).
+    fn propose(
         &mut self,
         link: LinkId,
         id: &ParamId,
@@ -370,8 +438,6 @@ impl ParamServer {
             self.reject(link, index, &reason);
             return None;
         }
-        self.settings = next;
-        self.announce.insert(index);
         Some(Change {
             index,
             value,
@@ -1343,5 +1409,59 @@ mod tests {
         bad.controller.observer.k1 = f64::NAN;
         assert!(s.replace_settings(bad).is_err());
         assert_eq!(s.settings().controller.observer.k1, 11.0);
+    }
+
+    #[test]
+    fn a_set_is_committed_only_after_the_validator_accepts_the_whole_candidate() {
+        let mut s = server();
+        let mut seen = None;
+        let out = s.handle_request_with(
+            LinkId::Gcs,
+            &set(12.5, ParamType::Real32, "FXT_OBS_K1"),
+            false,
+            |candidate: &Settings| {
+                seen = Some(*candidate);
+                Err("warm start does not converge")
+            },
+        );
+        let k1 = index("FXT_OBS_K1");
+        assert_eq!(
+            out,
+            Some(SetOutcome::Vetoed {
+                index: k1,
+                error: "warm start does not converge"
+            })
+        );
+        let candidate = seen.expect("validator called");
+        assert_eq!(candidate.controller.observer.k1, 12.5);
+        assert_eq!(
+            candidate
+                .differences(&Settings::flight())
+                .collect::<Vec<_>>(),
+            [k1]
+        );
+        assert_eq!(s.settings(), &Settings::flight(), "never committed");
+        let v = values(&drain(&mut s, Duration::ZERO));
+        assert_eq!(v.len(), 1);
+        assert_eq!(v[0].0, None, "the unchanged value announced on all links");
+        assert_eq!(v[0].1.value, 10.0);
+
+        // A set the server refuses never reaches the validator.
+        let out = s.handle_request_with(
+            LinkId::Gcs,
+            &set(5000.0, ParamType::Real32, "FXT_OBS_K1"),
+            false,
+            |_: &Settings| -> Result<(), ()> { panic!("validator called for a refused set") },
+        );
+        assert_eq!(out, None);
+
+        let out = s.handle_request_with(
+            LinkId::Gcs,
+            &set(12.5, ParamType::Real32, "FXT_OBS_K1"),
+            false,
+            |_: &Settings| Ok::<(), ()>(()),
+        );
+        assert!(matches!(out, Some(SetOutcome::Committed(c)) if c.index == k1));
+        assert_eq!(s.settings().controller.observer.k1, 12.5);
     }
 }

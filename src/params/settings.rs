@@ -6,6 +6,32 @@ use crate::flight_settings::FlightSettings;
 
 use super::table::{PARAMS, ParamDef, ValueError};
 
+/// Flight settings before the table's defaults are written: every value one no default
+/// has (NaN, zero counts, the non-default variants), so [`Settings::flight`] shows any field
+/// the table fails to cover.
+fn unset_flight() -> FlightSettings {
+    let nan = f64::NAN;
+    FlightSettings {
+        stale_timeout: nan,
+        invalid_limit: 0,
+        max_position: nan,
+        max_speed: nan,
+        max_jump: nan,
+        prestream: nan,
+        retry_initial: nan,
+        retry_max: nan,
+        retry_attempts: 0,
+        arm: true,
+        takeoff_altitude: nan,
+        blend_time: nan,
+        end_action: crate::flight_settings::EndAction::Land,
+        estimate_rate: nan,
+        telemetry_rate: nan,
+        dt_min: nan,
+        dt_max: nan,
+    }
+}
+
 /// Everything a parameter can change: the controller's configuration and the flight
 /// session's settings. Frame and model fields (`controller.model`, `controller.dt_max`) are
 /// not parameters; they come from the preset.
@@ -122,24 +148,25 @@ impl SettingsError {
 }
 
 impl Settings {
-    /// The flight preset, built from the parameter table's defaults (the single source of
-    /// them; a test checks they equal [`ControllerConfig::flight`] and
-    /// [`FlightSettings::default`]). The frame and model come from
-    /// [`ControllerConfig::flight`].
+    /// The flight preset, built from the parameter table's defaults (the single declaration
+    /// of them). The frame and model fields, which are not parameters, come from
+    /// [`ControllerConfig::flight`]; every flight setting is a parameter, so the table writes
+    /// all of them over [`unset_flight`] (a field the table missed stays NaN and fails
+    /// [`Settings::validate`], see the tests).
     pub fn flight() -> Self {
         Self::with_table_defaults(Settings {
             controller: ControllerConfig::flight(),
-            flight: FlightSettings::default(),
+            flight: unset_flight(),
         })
     }
 
     /// The paper preset: [`ControllerConfig::paper`] (z-up, gravity in the drift, literal
     /// feedforward, gaussian basis, exact sign, no bounds, no output limits) with the default
-    /// flight settings.
+    /// flight settings (the table's).
     pub fn paper() -> Self {
         Settings {
             controller: ControllerConfig::paper(),
-            flight: FlightSettings::default(),
+            flight: Settings::flight().flight,
         }
     }
 
@@ -235,7 +262,6 @@ mod tests {
         ObserverGains, ObserverKind, PidGains,
     };
     use crate::control::types::{Vec3, Vec6};
-    use crate::flight_settings::EndAction;
     use crate::params::table;
 
     use super::*;
@@ -314,25 +340,7 @@ mod tests {
                 model: flight.model,
                 dt_max: flight.dt_max,
             },
-            flight: FlightSettings {
-                stale_timeout: nan,
-                invalid_limit: 0,
-                max_position: nan,
-                max_speed: nan,
-                max_jump: nan,
-                prestream: nan,
-                retry_initial: nan,
-                retry_max: nan,
-                retry_attempts: 0,
-                arm: true,
-                takeoff_altitude: nan,
-                blend_time: nan,
-                end_action: EndAction::Land,
-                estimate_rate: nan,
-                telemetry_rate: nan,
-                dt_min: nan,
-                dt_max: nan,
-            },
+            flight: unset_flight(),
         }
     }
 
@@ -341,7 +349,7 @@ mod tests {
         let built = Settings::with_table_defaults(poisoned());
         let expected = Settings {
             controller: ControllerConfig::flight(),
-            flight: FlightSettings::default(),
+            flight: Settings::flight().flight,
         };
         // PartialEq on f64 fails on any NaN left over, so this also proves every field is
         // covered by some parameter.

@@ -43,7 +43,8 @@ use crate::link::messages::{
     AccelSetpoint, AutopilotKind, Estimate, Inbound, LinkId, Outbound, ParamRequest, Received,
     Severity, Target, Transmit,
 };
-use crate::params::Settings;
+use crate::params::server::SetOutcome;
+use crate::params::{PARAMS, Settings};
 use crate::supervisor::{Supervisor, SupervisorCounts, Verdict};
 use crate::trajectory::Trajectory;
 use crate::vehicle::{Autopilot, Phase, VehicleEvent, VehicleMachine};
@@ -140,8 +141,6 @@ pub struct PilotCounts {
 /// The flight session.
 #[derive(Debug)]
 pub struct Pilot {
-    /// The current settings (the parameter server holds the same, validated).
-    settings: Settings,
     vehicle: VehicleMachine,
     supervisor: Supervisor,
     controller: Controller,
@@ -176,7 +175,6 @@ impl Pilot {
             id => id,
         };
         Ok(Self {
-            settings: cfg.settings,
             vehicle: VehicleMachine::new(flight),
             supervisor: Supervisor::new(flight),
             controller,
@@ -293,37 +291,31 @@ impl Pilot {
         phase.in_control() || self.climbing_in_offboard(phase)
     }
 
-    /// A parameter request (routing in [`params`]).
+    /// A parameter request (routing in [`params`]): a PARAM_SET's candidate settings are
+    /// validated by the controller adopting them before the server commits them, then the
+    /// vehicle machine and the supervisor get the new flight settings.
     fn on_param(&mut self, rx: &Received, source: Source, req: &ParamRequest) {
         // Structural changes (which rebuild the learner or the law) must wait while
         // fxtrack's controller flies the vehicle, a PX4 takeoff included.
         let in_control = self.engaged(self.vehicle.phase());
-        let change = match self
-            .params
-            .route(rx.link, source, &rx.header, req, in_control)
-        {
-            Ok(Some(change)) => change,
-            Ok(None) => return,
-            Err(Refusal::Untrusted) => {
-                self.counts.untrusted_param_requests += 1;
-                return;
-            }
-            Err(Refusal::Unsigned) => {
-                self.counts.unsigned_dropped += 1;
-                return;
-            }
-        };
         let engagement = if in_control {
             Engagement::Engaged
         } else {
             Engagement::Frozen
         };
+        let controller = &mut self.controller;
+        // The controller adopts the candidate configuration or refuses it whole (rare, once
+        // the server's checks passed: a Riccati warm start that does not converge).
+        let adopt = |candidate: &Settings| {
+            controller
+                .update_config(candidate.controller, engagement)
+                .map(|_| ())
+        };
         match self
-            .controller
-            .update_config(change.settings.controller, engagement)
+            .params
+            .route(rx.link, source, &rx.header, req, in_control, adopt)
         {
-            Ok(_) => {
-                self.settings = change.settings;
+            Ok(Some(SetOutcome::Committed(change))) => {
                 self.vehicle.set_settings(change.settings.flight);
                 self.supervisor.set_settings(change.settings.flight);
                 self.counts.param_changes += 1;
@@ -333,12 +325,13 @@ impl Pilot {
                     id: change.id(),
                 });
             }
-            Err(e) => {
-                // The server accepted a value the controller cannot use (rare: a Riccati
-                // warm start that does not converge): restore and announce the old value.
-                self.params.restore(self.settings, change.index);
-                self.status(Severity::Warning, &format!("{} rejected: {e}", change.id()));
+            Ok(Some(SetOutcome::Vetoed { index, error })) => {
+                let id = PARAMS.get(index).map_or("", |d| d.id);
+                self.status(Severity::Warning, &format!("{id} rejected: {error}"));
             }
+            Ok(None) => {}
+            Err(Refusal::Untrusted) => self.counts.untrusted_param_requests += 1,
+            Err(Refusal::Unsigned) => self.counts.unsigned_dropped += 1,
         }
     }
 
@@ -352,7 +345,7 @@ impl Pilot {
         self.supervisor.handle_timeout(now);
         self.after_event(now);
         let phase = self.vehicle.phase();
-        let rate = self.settings.flight.telemetry_rate;
+        let rate = self.params.settings().flight.telemetry_rate;
         self.telemetry.tick(now, phase, rate, &mut self.outbox);
     }
 
@@ -470,9 +463,9 @@ impl Pilot {
         let phase = self.vehicle.phase();
         let x = StateEstimate { p: est.p, v: est.v };
         let px4 = self.vehicle.autopilot() == Some(Autopilot::Px4);
-        let reference = self
-            .plan
-            .reference(phase, px4, &x, est.time_us, &self.settings.flight);
+        let reference =
+            self.plan
+                .reference(phase, px4, &x, est.time_us, &self.params.settings().flight);
         let engaged = self.engaged(phase);
         let streams = phase.streams() || self.climbing_in_offboard(phase);
         let input = StepInput {
@@ -539,7 +532,7 @@ impl Pilot {
 
     /// When `handle_timeout` is next due, in the caller's clock.
     pub fn poll_timeout(&self) -> Option<Duration> {
-        let rate = self.settings.flight.telemetry_rate;
+        let rate = self.params.settings().flight.telemetry_rate;
         let mut t = self.telemetry.deadline(rate);
         for d in [
             self.vehicle.poll_timeout(),

@@ -7,12 +7,17 @@
 //! - With `require_signed`, a PARAM_SET must carry a valid MAVLink 2 signature.
 //! - On fxtrack's own ground-station link everyone who passed the link's signing policy is
 //!   served.
+//!
+//! The server is the one owner of the current settings ([`ParamRouting::settings`]); a
+//! PARAM_SET is proposed, validated by the caller (the session: the controller adopts the
+//! candidate configuration or refuses it) and only then committed, see
+//! [`crate::params::server`].
 
 use std::time::Duration;
 
 use crate::link::messages::{AutopilotKind, Header, LinkId, ParamRequest, Transmit};
 use crate::params::Settings;
-use crate::params::server::{Change, IntEncoding, ParamServer};
+use crate::params::server::{IntEncoding, ParamServer, SetOutcome};
 
 use super::policy::Source;
 
@@ -41,23 +46,32 @@ impl ParamRouting {
         }
     }
 
+    /// The current settings (the server owns them).
+    pub fn settings(&self) -> &Settings {
+        self.server.settings()
+    }
+
     /// A request from `source` with `header` on `link`; `in_control`: structural parameters
-    /// are refused. `Ok(Some(change))` for an accepted PARAM_SET that changed a value.
-    pub fn route(
+    /// are refused. A PARAM_SET that passes the server's checks goes to `validate` before it
+    /// is committed; `Ok(Some(outcome))` says what became of it.
+    pub fn route<E>(
         &mut self,
         link: LinkId,
         source: Source,
         header: &Header,
         req: &ParamRequest,
         in_control: bool,
-    ) -> Result<Option<Change>, Refusal> {
+        validate: impl FnOnce(&Settings) -> Result<(), E>,
+    ) -> Result<Option<SetOutcome<E>>, Refusal> {
         if source == Source::Stranger {
             return Err(Refusal::Untrusted);
         }
         if matches!(req, ParamRequest::Set { .. }) && self.require_signed && !header.signed {
             return Err(Refusal::Unsigned);
         }
-        Ok(self.server.handle_request(link, req, in_control))
+        Ok(self
+            .server
+            .handle_request_with(link, req, in_control, validate))
     }
 
     /// The vehicle was identified: answer as `system_id` (if fxtrack adopts the vehicle's)
@@ -69,14 +83,6 @@ impl ParamRouting {
         if let Some(enc) = IntEncoding::for_autopilot(kind) {
             self.server.set_encoding(enc);
         }
-    }
-
-    /// Puts `settings` back after a change the controller refused, and announces the
-    /// restored value of parameter `index`.
-    pub fn restore(&mut self, settings: Settings, index: usize) {
-        // `settings` were the server's own, validated, before the change.
-        let _ = self.server.replace_settings(settings);
-        self.server.announce(index);
     }
 
     /// The next paced parameter message at flight time `now`.
@@ -94,6 +100,10 @@ impl ParamRouting {
 mod tests {
     use super::*;
     use crate::link::messages::{ParamId, ParamType, Target};
+
+    fn accept(_: &Settings) -> Result<(), String> {
+        Ok(())
+    }
 
     fn header(signed: bool) -> Header {
         Header {
@@ -122,7 +132,14 @@ mod tests {
         let mut r = ParamRouting::new(Settings::flight(), 1, 191, true);
         let v = LinkId::Vehicle;
         assert_eq!(
-            r.route(v, Source::Stranger, &header(true), &set(20.0), false),
+            r.route(
+                v,
+                Source::Stranger,
+                &header(true),
+                &set(20.0),
+                false,
+                accept
+            ),
             Err(Refusal::Untrusted)
         );
         assert_eq!(
@@ -131,7 +148,8 @@ mod tests {
                 Source::GroundStation,
                 &header(false),
                 &set(20.0),
-                false
+                false,
+                accept
             ),
             Err(Refusal::Unsigned)
         );
@@ -142,30 +160,73 @@ mod tests {
             },
         };
         assert_eq!(
-            r.route(v, Source::VehiclePeer, &header(false), &list, false),
+            r.route(v, Source::VehiclePeer, &header(false), &list, false, accept),
             Ok(None),
             "reads need no signature"
         );
-        let change = r
-            .route(v, Source::VehiclePeer, &header(true), &set(20.0), false)
+        let Some(SetOutcome::Committed(change)) = r
+            .route(
+                v,
+                Source::VehiclePeer,
+                &header(true),
+                &set(20.0),
+                false,
+                accept,
+            )
             .expect("served")
-            .expect("changed");
+        else {
+            panic!("not committed");
+        };
         assert_eq!(change.id(), "FXT_OBS_K1");
         assert_eq!(change.settings.controller.observer.k1, 20.0);
+        assert_eq!(r.settings().controller.observer.k1, 20.0, "committed");
+    }
+
+    #[test]
+    fn a_vetoed_candidate_is_never_committed() {
+        let mut r = ParamRouting::new(Settings::flight(), 1, 191, false);
+        let mut seen = None;
+        let outcome = r.route(
+            LinkId::Gcs,
+            Source::GroundStation,
+            &header(false),
+            &set(20.0),
+            false,
+            |candidate: &Settings| {
+                seen = Some(candidate.controller.observer.k1);
+                Err("no")
+            },
+        );
+        assert_eq!(seen, Some(20.0), "the validator sees the whole candidate");
+        assert!(matches!(
+            outcome,
+            Ok(Some(SetOutcome::Vetoed { error: "no", .. }))
+        ));
+        assert_eq!(r.settings(), &Settings::flight(), "nothing changed");
+        // The unchanged value goes out on every link.
+        let Some(Transmit {
+            link: None,
+            message: crate::link::messages::Outbound::ParamValue(v),
+        }) = r.poll_transmit(Duration::ZERO)
+        else {
+            panic!("no announcement");
+        };
+        assert_eq!((v.id.as_str(), v.value), (Some("FXT_OBS_K1"), 10.0));
     }
 
     #[test]
     fn without_required_signatures_the_ground_station_link_serves_anyone() {
         let mut r = ParamRouting::new(Settings::flight(), 1, 191, false);
-        let change = r
+        let outcome = r
             .route(
                 LinkId::Gcs,
                 Source::GroundStation,
                 &header(false),
                 &set(20.0),
                 false,
+                accept,
             )
             .expect("served");
-        assert!(change.is_some());
+        assert!(matches!(outcome, Some(SetOutcome::Committed(_))));
     }
 }

@@ -236,7 +236,7 @@ mod tests {
 
     #[test]
     fn holds_where_first_seen_then_tracks_from_where_tracking_starts() {
-        let f = FlightSettings::default();
+        let f = crate::params::Settings::flight().flight;
         let mut plan = FlightPlan::new(hover(), Some(3.0));
         let first = Vec3::new(1.0, 1.0, -2.0);
         let r = plan.reference(Phase::Prestream, true, &at(first), 0, &f);
@@ -264,7 +264,7 @@ mod tests {
 
     #[test]
     fn takeoff_climbs_blended_on_px4_and_holds_the_target_on_ardupilot() {
-        let f = FlightSettings::default();
+        let f = crate::params::Settings::flight().flight;
         let ground = Vec3::new(0.0, 0.0, 0.0);
         let top = Vec3::new(0.0, 0.0, -f.takeoff_altitude);
         let mut px4 = FlightPlan::new(hover(), None);
@@ -296,7 +296,7 @@ mod tests {
 
     #[test]
     fn an_endless_trajectory_never_ends() {
-        let f = FlightSettings::default();
+        let f = crate::params::Settings::flight().flight;
         let mut plan = FlightPlan::new(hover(), None);
         plan.reference(Phase::Tracking, true, &at(Vec3::zeros()), 0, &f);
         assert_eq!(
