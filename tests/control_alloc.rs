@@ -10,7 +10,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use fxtrack::control::Controller;
-use fxtrack::control::config::{BasisKind, ControllerConfig, Scheme};
+use fxtrack::control::config::{BasisKind, Scheme};
 use fxtrack::control::types::{Engagement, Reference, StateEstimate, StepInput, Vec3};
 
 struct Counting;
@@ -60,7 +60,9 @@ fn control_step_allocates_nothing() {
         BasisKind::QuadraticAxis,
     ] {
         for scheme in Scheme::ALL {
-            let mut cfg = ControllerConfig::flight().with_scheme(scheme);
+            let mut cfg = fxtrack::params::Settings::flight()
+                .controller
+                .with_scheme(scheme);
             cfg.critic.basis = basis;
             let mut c = Controller::new(cfg).expect("valid");
             let inputs: Vec<StepInput> = (0..2000)

@@ -64,7 +64,7 @@ proptest! {
 
     #[test]
     fn finite_inputs_give_finite_outputs(s in scheme(), steps in steps_strategy(), paper in any::<bool>()) {
-        let base = if paper { ControllerConfig::paper() } else { ControllerConfig::flight() };
+        let base = if paper { ControllerConfig::paper() } else { fxtrack::params::Settings::flight().controller };
         let mut c = Controller::new(base.with_scheme(s)).expect("valid");
         for (out, _) in drive(&mut c, &steps) {
             prop_assert!(out.u.iter().chain(out.delta_hat.iter()).chain(out.v_q.iter()).all(|x| x.is_finite()));
@@ -75,7 +75,7 @@ proptest! {
 
     #[test]
     fn limits_are_never_exceeded(s in scheme(), steps in steps_strategy()) {
-        let cfg = ControllerConfig::flight().with_scheme(s);
+        let cfg = fxtrack::params::Settings::flight().controller.with_scheme(s);
         let l = cfg.limits;
         let g = cfg.model.gravity;
         let mut c = Controller::new(cfg).expect("valid");
@@ -97,7 +97,7 @@ proptest! {
 
     #[test]
     fn invalid_input_is_refused_and_changes_nothing(s in scheme(), steps in steps_strategy(), which in 0usize..6, bad in prop::sample::select(vec![f64::NAN, f64::INFINITY, f64::NEG_INFINITY])) {
-        let mut c = Controller::new(ControllerConfig::flight().with_scheme(s)).expect("valid");
+        let mut c = Controller::new(fxtrack::params::Settings::flight().controller.with_scheme(s)).expect("valid");
         drive(&mut c, &steps);
         let twin = c.clone();
         let (p, v, rp, rv, dt) = steps[0];
@@ -122,7 +122,7 @@ proptest! {
 
 #[test]
 fn invalid_dt_is_refused() {
-    let mut c = Controller::new(ControllerConfig::flight()).expect("valid");
+    let mut c = Controller::new(fxtrack::params::Settings::flight().controller).expect("valid");
     let r = Reference::hold(Vec3::zeros());
     for dt in [0.0, -0.01, 0.6, f64::NAN] {
         assert!(
@@ -164,7 +164,9 @@ fn gain_change_is_bumpless() {
     // With the learner off, the output after a K_v change differs from the unchanged twin
     // by exactly what the new gain implies: -dK_v e_v. Observer state survives. (Limits
     // off: they would clip the difference.)
-    let mut cfg = ControllerConfig::flight().with_scheme(Scheme::AfxdoNolearn);
+    let mut cfg = fxtrack::params::Settings::flight()
+        .controller
+        .with_scheme(Scheme::AfxdoNolearn);
     cfg.limits.enabled = false;
     let mut a = Controller::new(cfg).expect("valid");
     let ramp = |k: usize| {
@@ -203,7 +205,7 @@ fn gain_change_is_bumpless() {
     // With the learner on, the critic state survives too. A new k1 changes e^ and so the
     // next Delta^ step, which is bounded by one step's slew dt (k2 + lambda_max); the new
     // learning rate changes the weights by a small amount.
-    let mut cfg = ControllerConfig::flight();
+    let mut cfg = fxtrack::params::Settings::flight().controller;
     cfg.limits.enabled = false;
     let mut a = Controller::new(cfg).expect("valid");
     for k in 0..100 {
@@ -228,7 +230,7 @@ fn gain_change_is_bumpless() {
 
 #[test]
 fn structural_change_refused_while_engaged() {
-    let cfg = ControllerConfig::flight();
+    let cfg = fxtrack::params::Settings::flight().controller;
     let mut c = Controller::new(cfg).expect("valid");
     for s in [Scheme::Pid, Scheme::EsoAdp, Scheme::Adp2] {
         let err = c
@@ -259,7 +261,7 @@ fn structural_change_refused_while_engaged() {
 
 #[test]
 fn frozen_does_not_adapt() {
-    let cfg = ControllerConfig::flight();
+    let cfg = fxtrack::params::Settings::flight().controller;
     let mut c = Controller::new(cfg).expect("valid");
     let x = |k: usize| {
         input(
@@ -292,7 +294,9 @@ fn open_loop_steps_estimate_the_disturbance_of_a_flight_flown_by_another_control
     let d = Vec3::new(0.8, -0.5, 0.3);
     let dt = 0.02;
     for scheme in [Scheme::KfAdp, Scheme::AfxdoAdp, Scheme::EsoAdp] {
-        let mut cfg = ControllerConfig::flight().with_scheme(scheme);
+        let mut cfg = fxtrack::params::Settings::flight()
+            .controller
+            .with_scheme(scheme);
         // The flown vehicle has no lag: the recorded command is what it flew.
         cfg.observer.kf_act_lag = 0.0;
         let mut open = Controller::new(cfg).expect("valid");
@@ -325,7 +329,7 @@ fn open_loop_steps_estimate_the_disturbance_of_a_flight_flown_by_another_control
 
 #[test]
 fn open_loop_refuses_a_non_finite_applied_command() {
-    let mut c = Controller::new(ControllerConfig::flight()).expect("valid");
+    let mut c = Controller::new(fxtrack::params::Settings::flight().controller).expect("valid");
     let inp = input(
         Vec3::zeros(),
         Vec3::zeros(),

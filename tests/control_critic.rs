@@ -45,7 +45,7 @@ fn riccati_by_integration(kp: f64, kv: f64) -> M6 {
 }
 
 fn config() -> ControllerConfig {
-    let mut cfg = ControllerConfig::flight();
+    let mut cfg = fxtrack::params::Settings::flight().controller;
     cfg.feedforward.structure = Feedforward::Pd;
     cfg.critic.basis = BasisKind::Quadratic;
     cfg.critic.learner = LearnerKind::Vlr;
@@ -270,7 +270,7 @@ fn closed_loop(cfg: ControllerConfig, p0: Vec3, d: Vec3) -> Vec<Vec3> {
 #[test]
 fn per_axis_and_21_term_closed_loops_agree_where_they_should() {
     let flight = |basis| {
-        let mut cfg = ControllerConfig::flight();
+        let mut cfg = fxtrack::params::Settings::flight().controller;
         cfg.critic.basis = basis;
         cfg.critic.warm_start = true;
         cfg

@@ -147,7 +147,7 @@ fn bounded_gains_keep_the_discrete_estimate_accurate() {
 fn flight_rate_tracking_with_flight_defaults() {
     // At 50 Hz with the flight hardening (k2 = 5, eps = 0.003, bounded gains) the estimate
     // still settles and stays within 10 % of the disturbance amplitude.
-    let mut gains = ControllerConfig::flight().observer;
+    let mut gains = fxtrack::params::Settings::flight().controller.observer;
     gains.kind = ObserverKind::Afxdo;
     let mut obs = Observer::new(&gains);
     let dt = 0.02;

@@ -106,7 +106,9 @@ fn one_hour_at_flight_settings_stays_bounded_and_the_printed_law_does_not() {
     let window = 600.0;
     // The AFXDO at flight settings (its gains bounded) against the printed law; the flight
     // default's Kalman observer has no adaptive gains to grow.
-    let bounded_cfg = ControllerConfig::flight().with_scheme(Scheme::AfxdoAdp);
+    let bounded_cfg = fxtrack::params::Settings::flight()
+        .controller
+        .with_scheme(Scheme::AfxdoAdp);
     let mut printed_cfg = bounded_cfg;
     printed_cfg.observer.lambda_max = None;
     // Both hours at once: two cores.
@@ -182,7 +184,7 @@ fn one_hour_at_flight_settings_stays_bounded_and_the_printed_law_does_not() {
 fn one_hour_of_the_flight_default_stays_bounded() {
     // The Kalman observer and the per-axis critic for an hour: no state drifts once the
     // first ten minutes are over, and tracking stays as good.
-    let cfg = ControllerConfig::flight();
+    let cfg = fxtrack::params::Settings::flight().controller;
     let (windows, failed) = long_run(cfg, 3600.0, 600.0);
     assert_eq!(failed, None, "the flight default refused a step");
     assert_eq!(windows.len(), 6);

@@ -2,9 +2,20 @@
 //!
 //! The law never sees parameter ids or TOML keys: [`crate::params`] maps those onto this
 //! struct and [`ControllerConfig::validate`] checks the result before a controller uses it.
-//! Two presets exist: [`ControllerConfig::paper`] (every value of the paper's Case 1, z-up,
-//! gravity in the known drift, no production hardening) and [`ControllerConfig::flight`]
-//! (MAVLink local NED, the autopilot compensates gravity, hardening on).
+//! The core declares one preset, [`ControllerConfig::paper`] (every value of the paper's
+//! Case 1, z-up, gravity in the known drift, no production hardening), and the flight frame
+//! [`PlantModel::flight`]. The flight defaults (MAVLink local NED, the autopilot compensates
+//! gravity, hardening on) are the parameter table's, declared once there
+//! (`crate::params::table`, with why they are what they are) and built by
+//! `crate::params::Settings::flight`: the core must not depend on the parameters, so it
+//! cannot own them, and keeping a second copy here only invited drift.
+//!
+//! Ranges: [`ControllerConfig::validate`] stays the core's own statement of its invariants
+//! (finite values, signs, `beta` in (0, 1), descent below gravity, ...), checked by the
+//! controller on every configuration whoever built it. The table's ranges are the single
+//! declaration of what the rest of fxtrack accepts (configuration files, the parameter
+//! protocol, `fxtrack params`): at least as tight, so a value the table accepts the core only
+//! refuses in combination with others.
 
 use super::types::{Vec3, Vec6};
 
@@ -298,6 +309,20 @@ pub struct PlantModel {
     pub known_drag: Vec3,
 }
 
+impl PlantModel {
+    /// The flight frame: local NED, gravity compensated by the autopilot (none in the known
+    /// drift), drag unknown. Not a parameter; the flight preset's gains are the parameter
+    /// table's defaults (`crate::params`, which this core does not depend on).
+    pub fn flight() -> Self {
+        PlantModel {
+            vertical: VerticalAxis::ZDown,
+            gravity_in_drift: 0.0,
+            gravity: 9.80665,
+            known_drag: Vec3::zeros(),
+        }
+    }
+}
+
 /// Everything the controller needs, validated by [`ControllerConfig::validate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerConfig {
@@ -395,61 +420,6 @@ impl ControllerConfig {
                 known_drag: Vec3::zeros(),
             },
             dt_max: 0.5,
-        }
-    }
-
-    /// Flight defaults: local NED, gravity compensated by the autopilot, `pd` feedforward,
-    /// per-axis quadratic critic warm-started at the Riccati solution, boundary layer, bounded gains
-    /// and output limits on.
-    pub fn flight() -> Self {
-        let paper = Self::paper();
-        Self {
-            feedforward: FeedforwardGains {
-                structure: Feedforward::Pd,
-                ..paper.feedforward
-            },
-            // Tuned for 30-250 Hz estimate rates (see the README's tuning notes): at 50 Hz
-            // the exact-sign law chatters by (k2 + lambda2) dt per step, so k2 is halved
-            // (still above the paper disturbance's rate of change, 3.5 m/s^3), a thin
-            // boundary layer removes most of the remaining chatter, and the gains are
-            // bounded tightly: in discrete time lambda1 h~ opens a dead zone of width about
-            // lambda1 r in which Delta^ stops correcting, so their printed growth (mu > 0)
-            // widens the estimation error over time (flight sim, 6-20 s: 0.11 m/s^2 max
-            // error with the bound at 0.1, 0.02 at 0.01, at 1 kHz).
-            // The observer that flies by default is the Kalman one (see
-            // `observer::KalmanObserver` for why); the AFXDO gains above stay tuned for
-            // `--scheme afxdo-adp`.
-            observer: ObserverGains {
-                kind: ObserverKind::Kalman,
-                k2: 5.0,
-                eps: 0.003,
-                lambda_max: Some(0.01),
-                ..paper.observer
-            },
-            // The per-axis quadratic critic: the decoupled error system's value function with
-            // nine weights instead of 21 (the same closed loop warm-started: `fxtrack sim
-            // --preset flight`, J 51.740 either way), at a fraction of the step cost.
-            critic: CriticGains {
-                basis: BasisKind::QuadraticAxis,
-                y0: 5.0,
-                warm_start: true,
-                w_max: 1e3,
-                ..paper.critic
-            },
-            // PX4 low-passes the derivative of its velocity error at MPC_VELD_LP = 5 Hz; the
-            // baseline does the same in flight so that it is compared fairly under noise.
-            pid: PidGains {
-                d_cutoff_hz: 5.0,
-                ..paper.pid
-            },
-            limits: Limits::flight(),
-            model: PlantModel {
-                vertical: VerticalAxis::ZDown,
-                gravity_in_drift: 0.0,
-                gravity: 9.80665,
-                known_drag: Vec3::zeros(),
-            },
-            ..paper
         }
     }
 
@@ -730,7 +700,8 @@ mod tests {
     #[test]
     fn presets_are_valid() {
         ControllerConfig::paper().validate().expect("paper preset");
-        ControllerConfig::flight()
+        crate::params::Settings::flight()
+            .controller
             .validate()
             .expect("flight preset");
     }
@@ -739,7 +710,7 @@ mod tests {
     fn scheme_round_trips() {
         for s in Scheme::ALL {
             assert_eq!(Scheme::from_name(s.name()), Some(s));
-            let cfg = ControllerConfig::flight().with_scheme(s);
+            let cfg = crate::params::Settings::flight().controller.with_scheme(s);
             let back = cfg.scheme().expect("named");
             // AfxdoAdp and Adpvlr are the same combination.
             assert_eq!(back.parts(), s.parts());
@@ -752,10 +723,10 @@ mod tests {
         cfg.observer.beta = 1.5;
         let err = cfg.validate().expect_err("beta out of range");
         assert_eq!(err.field, "observer.beta");
-        let mut cfg = ControllerConfig::flight();
+        let mut cfg = crate::params::Settings::flight().controller;
         cfg.limits.a_down_max = 20.0;
         assert_eq!(cfg.validate().expect_err("down").field, "limits.a_down_max");
-        let mut cfg = ControllerConfig::flight();
+        let mut cfg = crate::params::Settings::flight().controller;
         cfg.critic.y0 = f64::NAN;
         assert_eq!(cfg.validate().expect_err("nan").field, "critic.y0");
     }

@@ -1,7 +1,7 @@
 //! The validated settings snapshot the parameters describe: controller gains plus flight
 //! behaviour, built from the table's defaults or a preset, and checked as a whole.
 
-use crate::control::config::{ConfigError, ControllerConfig};
+use crate::control::config::{ConfigError, ControllerConfig, PlantModel};
 use crate::flight_settings::FlightSettings;
 
 use super::table::{PARAMS, ParamDef, ValueError};
@@ -149,13 +149,17 @@ impl SettingsError {
 
 impl Settings {
     /// The flight preset, built from the parameter table's defaults (the single declaration
-    /// of them). The frame and model fields, which are not parameters, come from
-    /// [`ControllerConfig::flight`]; every flight setting is a parameter, so the table writes
-    /// all of them over [`unset_flight`] (a field the table missed stays NaN and fails
-    /// [`Settings::validate`], see the tests).
+    /// of them). The fields that are not parameters are the flight frame
+    /// ([`PlantModel::flight`]) and the paper preset's largest step; the table writes every
+    /// other field over [`ControllerConfig::paper`] and [`unset_flight`] (a flight setting the
+    /// table missed stays NaN and fails [`Settings::validate`]; the tests prove every field
+    /// is covered).
     pub fn flight() -> Self {
         Self::with_table_defaults(Settings {
-            controller: ControllerConfig::flight(),
+            controller: ControllerConfig {
+                model: PlantModel::flight(),
+                ..ControllerConfig::paper()
+            },
             flight: unset_flight(),
         })
     }
@@ -272,7 +276,6 @@ mod tests {
     /// until someone decides whether it is a parameter.
     fn poisoned() -> Settings {
         let nan = f64::NAN;
-        let flight = ControllerConfig::flight();
         Settings {
             controller: ControllerConfig {
                 law: LawKind::Pid,
@@ -337,24 +340,23 @@ mod tests {
                     tilt_max: nan,
                     jerk_max: nan,
                 },
-                model: flight.model,
-                dt_max: flight.dt_max,
+                model: PlantModel::flight(),
+                dt_max: ControllerConfig::paper().dt_max,
             },
             flight: unset_flight(),
         }
     }
 
     #[test]
-    fn table_defaults_are_the_flight_presets_exactly() {
+    fn the_table_covers_every_field_of_the_flight_preset() {
+        // The table is the only declaration of the defaults: written over values no default
+        // has, it must give the flight preset exactly. PartialEq on f64 fails on any NaN left
+        // over, so this proves every field is covered by some parameter. (That the values
+        // themselves stay put is config/default.toml's test.)
         let built = Settings::with_table_defaults(poisoned());
-        let expected = Settings {
-            controller: ControllerConfig::flight(),
-            flight: Settings::flight().flight,
-        };
-        // PartialEq on f64 fails on any NaN left over, so this also proves every field is
-        // covered by some parameter.
-        assert_eq!(built, expected);
-        assert_eq!(Settings::flight(), expected);
+        assert_eq!(built, Settings::flight());
+        assert_eq!(Settings::flight().controller.model, PlantModel::flight());
+        Settings::flight().validate().expect("no NaN left over");
     }
 
     #[test]

@@ -16,6 +16,28 @@
 //! - `FXT_LIM_TILT` is in degrees (the unit PX4's `MPC_TILTMAX_AIR` uses); the controller
 //!   holds radians. Reads round to 1e-9 degree so that a value set in degrees reads back as
 //!   set.
+//!
+//! # Why the flight defaults are what they are
+//!
+//! The defaults here are the only declaration of the flight preset (the control core keeps
+//! only the paper's preset and its own invariants, see [`crate::control::config`]).
+//!
+//! - Observer: the Kalman disturbance observer flies by default (see
+//!   `control::observer::KalmanObserver` for why); the AFXDO gains stay tuned for
+//!   `--scheme afxdo-adp`. Tuned for 30-250 Hz estimate rates (see the README's tuning
+//!   notes): at 50 Hz the exact-sign law chatters by (k2 + lambda2) dt per step, so `k2` is
+//!   halved to 5 (still above the paper disturbance's rate of change, 3.5 m/s^3), a thin
+//!   boundary layer (`eps` 0.003) removes most of the remaining chatter, and the gains are
+//!   bounded tightly (`lambda_max` 0.01): in discrete time lambda1 h~ opens a dead zone of
+//!   width about lambda1 r in which Delta^ stops correcting, so their printed growth
+//!   (mu > 0) widens the estimation error over time (flight sim, 6-20 s: 0.11 m/s^2 max
+//!   error with the bound at 0.1, 0.02 at 0.01, at 1 kHz).
+//! - Critic: the per-axis quadratic basis, the decoupled error system's value function with
+//!   nine weights instead of 21 (the same closed loop warm-started: `fxtrack sim --preset
+//!   flight`, J 51.740 either way), at a fraction of the step cost; warm-started at the
+//!   Riccati solution.
+//! - Feedforward `pd`; the PID baseline low-passes its velocity-error derivative at 5 Hz, as
+//!   PX4 does (`MPC_VELD_LP`), so that it is compared fairly under noise.
 
 use std::fmt;
 

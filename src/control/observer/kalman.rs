@@ -540,12 +540,12 @@ fn lag_step(a0: &Vec3, u: &Vec3, dt: f64, tau: f64) -> (Vec3, Vec3) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::config::{ControllerConfig, ObserverKind};
+    use crate::control::config::ObserverKind;
 
     /// The flight defaults, without the actuation-lag model: the test plant below applies
     /// its command at once.
     fn gains() -> ObserverGains {
-        let mut g = ControllerConfig::flight().observer;
+        let mut g = crate::params::Settings::flight().controller.observer;
         assert_eq!(g.kind, ObserverKind::Kalman);
         g.kf_act_lag = 0.0;
         g
