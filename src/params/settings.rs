@@ -1,10 +1,36 @@
 //! The validated settings snapshot the parameters describe: controller gains plus flight
 //! behaviour, built from the table's defaults or a preset, and checked as a whole.
 
-use crate::control::config::{ConfigError, ControllerConfig};
+use crate::control::config::{ConfigError, ControllerConfig, PlantModel};
 use crate::flight_settings::FlightSettings;
 
 use super::table::{PARAMS, ParamDef, ValueError};
+
+/// Flight settings before the table's defaults are written: every value one no default
+/// has (NaN, zero counts, the non-default variants), so [`Settings::flight`] shows any field
+/// the table fails to cover.
+fn unset_flight() -> FlightSettings {
+    let nan = f64::NAN;
+    FlightSettings {
+        stale_timeout: nan,
+        invalid_limit: 0,
+        max_position: nan,
+        max_speed: nan,
+        max_jump: nan,
+        prestream: nan,
+        retry_initial: nan,
+        retry_max: nan,
+        retry_attempts: 0,
+        arm: true,
+        takeoff_altitude: nan,
+        blend_time: nan,
+        end_action: crate::flight_settings::EndAction::Land,
+        estimate_rate: nan,
+        telemetry_rate: nan,
+        dt_min: nan,
+        dt_max: nan,
+    }
+}
 
 /// Everything a parameter can change: the controller's configuration and the flight
 /// session's settings. Frame and model fields (`controller.model`, `controller.dt_max`) are
@@ -122,24 +148,29 @@ impl SettingsError {
 }
 
 impl Settings {
-    /// The flight preset, built from the parameter table's defaults (the single source of
-    /// them; a test checks they equal [`ControllerConfig::flight`] and
-    /// [`FlightSettings::default`]). The frame and model come from
-    /// [`ControllerConfig::flight`].
+    /// The flight preset, built from the parameter table's defaults (the single declaration
+    /// of them). The fields that are not parameters are the flight frame
+    /// ([`PlantModel::flight`]) and the paper preset's largest step; the table writes every
+    /// other field over [`ControllerConfig::paper`] and [`unset_flight`] (a flight setting the
+    /// table missed stays NaN and fails [`Settings::validate`]; the tests prove every field
+    /// is covered).
     pub fn flight() -> Self {
         Self::with_table_defaults(Settings {
-            controller: ControllerConfig::flight(),
-            flight: FlightSettings::default(),
+            controller: ControllerConfig {
+                model: PlantModel::flight(),
+                ..ControllerConfig::paper()
+            },
+            flight: unset_flight(),
         })
     }
 
     /// The paper preset: [`ControllerConfig::paper`] (z-up, gravity in the drift, literal
     /// feedforward, gaussian basis, exact sign, no bounds, no output limits) with the default
-    /// flight settings.
+    /// flight settings (the table's).
     pub fn paper() -> Self {
         Settings {
             controller: ControllerConfig::paper(),
-            flight: FlightSettings::default(),
+            flight: Settings::flight().flight,
         }
     }
 
@@ -235,7 +266,6 @@ mod tests {
         ObserverGains, ObserverKind, PidGains,
     };
     use crate::control::types::{Vec3, Vec6};
-    use crate::flight_settings::EndAction;
     use crate::params::table;
 
     use super::*;
@@ -246,7 +276,6 @@ mod tests {
     /// until someone decides whether it is a parameter.
     fn poisoned() -> Settings {
         let nan = f64::NAN;
-        let flight = ControllerConfig::flight();
         Settings {
             controller: ControllerConfig {
                 law: LawKind::Pid,
@@ -311,42 +340,23 @@ mod tests {
                     tilt_max: nan,
                     jerk_max: nan,
                 },
-                model: flight.model,
-                dt_max: flight.dt_max,
+                model: PlantModel::flight(),
+                dt_max: ControllerConfig::paper().dt_max,
             },
-            flight: FlightSettings {
-                stale_timeout: nan,
-                invalid_limit: 0,
-                max_position: nan,
-                max_speed: nan,
-                max_jump: nan,
-                prestream: nan,
-                retry_initial: nan,
-                retry_max: nan,
-                retry_attempts: 0,
-                arm: true,
-                takeoff_altitude: nan,
-                blend_time: nan,
-                end_action: EndAction::Land,
-                estimate_rate: nan,
-                telemetry_rate: nan,
-                dt_min: nan,
-                dt_max: nan,
-            },
+            flight: unset_flight(),
         }
     }
 
     #[test]
-    fn table_defaults_are_the_flight_presets_exactly() {
+    fn the_table_covers_every_field_of_the_flight_preset() {
+        // The table is the only declaration of the defaults: written over values no default
+        // has, it must give the flight preset exactly. PartialEq on f64 fails on any NaN left
+        // over, so this proves every field is covered by some parameter. (That the values
+        // themselves stay put is config/default.toml's test.)
         let built = Settings::with_table_defaults(poisoned());
-        let expected = Settings {
-            controller: ControllerConfig::flight(),
-            flight: FlightSettings::default(),
-        };
-        // PartialEq on f64 fails on any NaN left over, so this also proves every field is
-        // covered by some parameter.
-        assert_eq!(built, expected);
-        assert_eq!(Settings::flight(), expected);
+        assert_eq!(built, Settings::flight());
+        assert_eq!(Settings::flight().controller.model, PlantModel::flight());
+        Settings::flight().validate().expect("no NaN left over");
     }
 
     #[test]
