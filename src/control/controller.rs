@@ -514,8 +514,12 @@ mod tests {
         // observer (stepped in place) has taken the measurement, and its checkpoint must
         // undo that. More steps than the Kalman ring holds, so the ring has wrapped.
         for scheme in Scheme::ALL {
-            let mut c =
-                Controller::new(ControllerConfig::flight().with_scheme(scheme)).expect("valid");
+            let mut c = Controller::new(
+                crate::params::Settings::flight()
+                    .controller
+                    .with_scheme(scheme),
+            )
+            .expect("valid");
             for k in 0..150 {
                 let t = k as f64 * 0.02;
                 c.step(&input(
