@@ -18,6 +18,7 @@ use crate::link::signing::SigningConfig;
 use crate::params::Settings;
 use crate::params::store::ParamStore;
 use crate::pilot::PilotConfig;
+use crate::report::LabelledLog;
 use crate::service::{FlightReport, Service, ServiceConfig};
 use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
@@ -453,6 +454,27 @@ struct DemoFlight {
     records: Vec<LogRecord>,
     settings: Settings,
     log: PathBuf,
+    /// The sidecar written next to `log`: the report's Runs table shows its source, scheme,
+    /// frame and start time.
+    sidecar: Sidecar,
+}
+
+/// A demo flight as the report draws it: its tracked part (from tracking start, in its own
+/// time) with the flight's sidecar, so the Runs table names the run.
+fn demo_report_log(label: &str, records: &[LogRecord], sidecar: &Sidecar) -> LabelledLog {
+    let t0 = records
+        .iter()
+        .find(|r| r.phase == "tracking")
+        .map_or(0.0, |r| r.t);
+    let tracked: Vec<LogRecord> = records
+        .iter()
+        .filter(|r| r.phase == "tracking" || r.phase == "ending")
+        .map(|r| LogRecord {
+            t: r.t - t0,
+            ..r.clone()
+        })
+        .collect();
+    (label.to_owned(), Some(sidecar.clone()), tracked)
 }
 
 /// The `.tlog` of a demo flight: `--tlog FILE` for the first, `FILE-<label>.tlog` after.
@@ -576,6 +598,7 @@ async fn demo_flight(
         records,
         settings,
         log,
+        sidecar,
     })
 }
 
@@ -620,21 +643,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
             metrics.as_ref(),
         );
         println!("   log: {}", f.log.display());
-        let t0 = f
-            .records
-            .iter()
-            .find(|r| r.phase == "tracking")
-            .map_or(0.0, |r| r.t);
-        let tracked: Vec<LogRecord> = f
-            .records
-            .iter()
-            .filter(|r| r.phase == "tracking" || r.phase == "ending")
-            .map(|r| LogRecord {
-                t: r.t - t0,
-                ..r.clone()
-            })
-            .collect();
-        logs.push((label.clone(), None, tracked));
+        logs.push(demo_report_log(label, &f.records, &f.sidecar));
     }
     let opts = crate::report::ReportOptions {
         title: "fxtrack demo flight (SITL, paper trajectory and disturbance)".into(),
@@ -659,4 +668,43 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flightlog::testutil::{TempDir, synthetic_log};
+
+    #[test]
+    fn demo_report_runs_table_shows_the_sidecars_fields() {
+        let dir = TempDir::new("demo-runs");
+        let records = synthetic_log(400, 0.01, 2.0, 1);
+        let mut side = Sidecar::new(Source::Demo, Frame::Ned, "fido-adp", json!({}));
+        side.start_time = "2026-01-02T03:04:05.678Z".into();
+        // The sidecar as the demo writes it and a reader gets it back.
+        let log = dir.path().join("flight.csv");
+        let path = side.write_next_to(&log).expect("sidecar written");
+        let side = Sidecar::read(&path).expect("sidecar read back");
+        let entry = demo_report_log("fido-adp", &records, &side);
+        // Only the tracked part, rebased to tracking start.
+        assert!(entry.2.iter().all(|r| r.phase != "hold"));
+        assert_eq!(entry.2.first().map(|r| r.t), Some(0.0));
+        let out = dir.path().join("report");
+        crate::report::render_report(&[entry], &out, &crate::report::ReportOptions::default())
+            .expect("renders");
+        let md = std::fs::read_to_string(out.join("summary.md")).expect("summary.md");
+        let row = format!(
+            "| fido-adp | demo | fido-adp | ned | 2026-01-02T03:04:05.678Z | {} |",
+            env!("CARGO_PKG_VERSION")
+        );
+        assert!(md.contains(&row), "{md}");
+        let html = std::fs::read_to_string(out.join("index.html")).expect("index.html");
+        for cell in [
+            "<td>demo</td>",
+            "<td>ned</td>",
+            "<td>2026-01-02T03:04:05.678Z</td>",
+        ] {
+            assert!(html.contains(cell), "{cell} not in the html");
+        }
+    }
 }

@@ -22,6 +22,17 @@ pub enum Source {
     Demo,
 }
 
+impl Source {
+    /// The name stored in the sidecar (`sim`, `fly`, `demo`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Sim => "sim",
+            Source::Fly => "fly",
+            Source::Demo => "demo",
+        }
+    }
+}
+
 /// The frame of the log's `x, y, z` columns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

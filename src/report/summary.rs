@@ -124,7 +124,7 @@ fn run_rows(logs: &[(String, Option<&Sidecar>)]) -> Vec<[String; 6]> {
         .map(|(label, side)| match side {
             Some(s) => [
                 label.clone(),
-                format!("{:?}", s.source).to_lowercase(),
+                s.source.name().to_owned(),
                 s.scheme.clone(),
                 s.frame.name().to_owned(),
                 s.start_time.clone(),
