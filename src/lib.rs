@@ -25,6 +25,8 @@
 //! - [`pilot`]: the sans-IO flight session that ties vehicle, supervisor, controller and
 //!   trajectory together: `handle_*` for inbound events, `poll_*` for outbound ones.
 //! - [`service`]: the thin tokio shell that moves bytes and ticks the pilot.
+//! - [`session`]: the shell's bookkeeping (wait hints, latency, link summaries, the flight
+//!   report) and the writer thread that saves the flight log and parameter changes.
 //! - [`flightlog`]: the flight log (CSV with one schema for simulation and flight, plus a
 //!   JSON sidecar).
 //! - [`report`]: PNG/SVG figures and markdown/HTML summaries of a log.
@@ -43,6 +45,7 @@
 //! cli                                       the commands behind the binary
 //! report                                    figures and summaries of logs
 //! service   sim                             tokio shell; offline closed loop
+//! session                                   the shell's books and writer thread
 //! pilot                                     the sans-IO flight session
 //! params::cli > config > params             (parameter table, settings, server, store)
 //! vehicle   supervisor   trajectory
@@ -65,6 +68,7 @@ pub mod params;
 pub mod pilot;
 pub mod report;
 pub mod service;
+pub mod session;
 pub mod sim;
 pub mod sitl;
 pub mod supervisor;

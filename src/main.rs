@@ -27,7 +27,7 @@ fn main() -> ExitCode {
         Err(e) => {
             // The error and each of its causes, once.
             eprintln!("fxtrack: error: {}", fxtrack::Chain(&e));
-            ExitCode::from(2)
+            ExitCode::from(e.exit_code())
         }
     }
 }

@@ -1,5 +1,6 @@
 //! The binary's error texts for bad input: each names what failed and each cause once (no
-//! repeated `os error`, no `:0:` locations, no empty names), and exits with code 2.
+//! repeated `os error`, no `:0:` locations, no empty names), and exits with code 2; a link
+//! that fails exits with code 3 (README, exit codes), never as bad arguments.
 
 mod common;
 
@@ -172,6 +173,40 @@ fn bad_durations_are_refused_before_flying() {
         &dir,
         &["fly", "--config", "c.toml"],
         &["c.toml:2", "negative", "trajectory.duration"],
+        &[],
+    );
+}
+
+#[test]
+fn a_link_that_cannot_be_opened_exits_with_the_link_code() {
+    let dir = scratch("link");
+    let device = "/dev/fxtrack-no-such-serial-device";
+    let (code, err) = run(
+        &dir,
+        &[
+            "fly",
+            "--connection",
+            &format!("serial:{device}:57600"),
+            "--log-dir",
+            "logs",
+        ],
+    );
+    assert_eq!(code, Some(3), "exit code {code:?}, stderr {err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("fxtrack: error:"))
+        .unwrap_or_else(|| panic!("no error line in: {err}"));
+    assert!(line.contains("cannot open"), "{line}");
+    assert_eq!(count(line, device), 1, "{line}");
+    assert!(
+        line.contains("No such file or directory"),
+        "the cause is named: {line}"
+    );
+    // The same command with a malformed connection string is a bad argument: 2.
+    check(
+        &dir,
+        &["fly", "--connection", "bogus:nowhere", "--log-dir", "logs"],
+        &["bogus:nowhere"],
         &[],
     );
 }

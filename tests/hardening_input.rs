@@ -963,7 +963,7 @@ mod hostile {
             !o.report
                 .phases
                 .iter()
-                .any(|(_, p, _)| p == "released" || p == "failsafe"),
+                .any(|(_, p, _)| p.name() == "released" || p.name() == "failsafe"),
             "{:?}",
             o.report.phases
         );

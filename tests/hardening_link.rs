@@ -134,7 +134,12 @@ fn half_second_blackout_fails_safe_to_hold_and_never_resumes() {
     .stub(&["--blackout", "6:6.5"]);
     f.speed = 1.0;
     let o = fly(f);
-    assert_eq!(o.report.phase, "failsafe", "{:?}", o.report.phases);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Failsafe,
+        "{:?}",
+        o.report.phases
+    );
     let hold: Vec<_> = mode_commands(&o)
         .into_iter()
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
@@ -183,7 +188,12 @@ fn vehicle_restart_is_rediscovered_and_not_re_engaged() {
     let (o, logs) =
         common::capture_logs(|| fly_with(f, |cfg| cfg.linger = Duration::from_secs(15)));
     println!("phases: {:?}", o.report.phases);
-    assert_eq!(o.report.phase, "failsafe", "{:?}", o.report.phases);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Failsafe,
+        "{:?}",
+        o.report.phases
+    );
     let down = first_event(&o, "restart", |e| e["phase"] == "down").expect("rebooted");
     let up = first_event(&o, "restart", |e| e["phase"] == "up").expect("came back");
     assert!(

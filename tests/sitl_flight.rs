@@ -138,7 +138,7 @@ fn ardupilot_guided_takeoff_and_track() {
     ]);
     f.settings.flight.arm = true;
     let o = fly(f);
-    let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.as_str()).collect();
+    let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.name()).collect();
     println!("ArduPilot phases: {phases:?}");
     for want in [
         "request_mode",
@@ -199,7 +199,12 @@ fn takeover_stops_setpoints_and_never_requests_offboard_again() {
     )
     .stub(&["--takeover-at", "8"]);
     let o = fly(f);
-    assert_eq!(o.report.phase, "released", "{:?}", o.report.phases);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Released,
+        "{:?}",
+        o.report.phases
+    );
     let cmds = mode_commands(&o);
     assert!(
         cmds.iter().all(|c| c.0 < 8.0),
@@ -236,7 +241,12 @@ fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
     // is 0.2 s of the vehicle's.
     f.speed = 1.0;
     let o = fly(f);
-    assert_eq!(o.report.phase, "failsafe", "{:?}", o.report.phases);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Failsafe,
+        "{:?}",
+        o.report.phases
+    );
     let hold: Vec<_> = mode_commands(&o)
         .into_iter()
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
@@ -344,10 +354,13 @@ fn shutdown_stops_the_stream_and_commands_hold() {
         "stopped right after the 100th tracking record, not after {tracked}"
     );
     let (_, last, why) = o.report.phases.last().expect("phases").clone();
-    assert_eq!(last, "done", "{:?}", o.report.phases);
+    assert_eq!(last, fxtrack::vehicle::Phase::Done, "{:?}", o.report.phases);
     assert!(why.contains("operator"), "{why}");
     assert!(
-        o.report.phases.iter().any(|(_, p, _)| p == "tracking"),
+        o.report
+            .phases
+            .iter()
+            .any(|(_, p, _)| *p == fxtrack::vehicle::Phase::Tracking),
         "was tracking when stopped"
     );
     let hold: Vec<_> = mode_commands(&o)

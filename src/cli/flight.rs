@@ -23,6 +23,7 @@ use crate::service::{FlightReport, Service, ServiceConfig};
 use crate::sim::metrics::{MetricOptions, Metrics, MetricsAccumulator};
 use crate::sitl::{Stub, ensure_python, project_root};
 use crate::trajectory::{FlightDuration, Trajectory};
+use crate::vehicle::Phase;
 
 /// Options shared by `fly` and `demo`.
 #[derive(Debug, Clone, clap::Args)]
@@ -123,7 +124,7 @@ fn settings(
         ));
     }
     let base = file.settings;
-    let loaded = ParamStore::load(&file.params_file, &base).map_err(CliError::other)?;
+    let loaded = ParamStore::load(&file.params_file, &base)?;
     let warning = loaded.warning.map(|w| w.to_string());
     let mut settings = loaded.settings;
     apply_overrides(&mut settings, &common.set)?;
@@ -132,7 +133,7 @@ fn settings(
             .ok_or_else(|| CliError::Usage(format!("unknown scheme {name:?}")))?;
         settings.controller = settings.controller.with_scheme(scheme);
     }
-    settings.validate().map_err(CliError::other)?;
+    settings.validate()?;
     Ok((file, base, settings, warning))
 }
 
@@ -194,17 +195,9 @@ pub fn tracking_metrics(
 
 fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) {
     println!("== {label}");
-    println!(
-        "   phases: {}",
-        report
-            .phases
-            .iter()
-            .map(|(t, p, _)| format!("{p}@{t:.2}s"))
-            .collect::<Vec<_>>()
-            .join(" -> ")
-    );
+    println!("   phases: {}", report.phase_line());
     if let Some((_, p, why)) = report.phases.last() {
-        println!("   final: {p} ({why})");
+        println!("   final: {} ({why})", p.name());
     }
     if let Some(m) = metrics {
         let settle = |s: &[Option<f64>; 3]| {
@@ -252,6 +245,16 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
             .map_or_else(|| "?".to_string(), |n| n.to_string())
     );
     print_senders(&report.vehicle_link.senders);
+    if report.log_records_lost > 0 {
+        println!(
+            "   flight log: {} log records lost ({})",
+            report.log_records_lost,
+            report.log_errors.join("; ")
+        );
+    }
+    for e in &report.persist_errors {
+        println!("   parameter not saved: {e}");
+    }
 }
 
 /// One line per sender heard on the vehicle link. Only the vehicle's gaps are losses: an
@@ -349,21 +352,19 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         None => Trajectory::from_config(&file.trajectory)?,
     };
     let vehicle = args.connection.clone().unwrap_or(file.link.vehicle.clone());
-    let vehicle = parse_endpoint(&vehicle, args.baud).map_err(CliError::other)?;
+    let vehicle = parse_endpoint(&vehicle, args.baud)?;
     let gcs = match args.gcs.clone().or(file.link.gcs.clone()) {
-        Some(g) => Some(parse_endpoint(&g, args.baud).map_err(CliError::other)?),
+        Some(g) => Some(parse_endpoint(&g, args.baud)?),
         None => None,
     };
     let key = args.signing_key.clone().or(file.link.signing_key.clone());
     let signing = match &key {
-        Some(path) => Some(SigningConfig::from_key_file(path, 0).map_err(CliError::other)?),
+        Some(path) => Some(SigningConfig::from_key_file(path, 0)?),
         None => None,
     };
     let log_dir = args.common.log_dir.clone().unwrap_or(file.log.dir.clone());
     let log_path = log_dir.join(format!("flight-{}.csv", unix_stamp()));
-    let store = ParamStore::load(&file.params_file, &base)
-        .map_err(CliError::other)?
-        .store;
+    let store = ParamStore::load(&file.params_file, &base)?.store;
     let cfg = ServiceConfig {
         vehicle,
         gcs,
@@ -387,13 +388,15 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     if let Some(dir) = log_path.parent() {
         CliError::create_dir(dir)?;
     }
-    let mut writer = LogWriter::create(&log_path)?;
+    let writer = LogWriter::create(&log_path)?;
     let tlog = args.tlog.as_deref().map(start_tlog).transpose()?;
     let mut metrics = TrackingMetrics::new(&settings, None);
-    let mut write_error = None;
     let rt = runtime()?;
     let report = rt.block_on(async {
-        let service = Service::open(cfg).await.map_err(CliError::other)?;
+        let mut service = Service::open(cfg).await?;
+        // The log is written on the service's writer thread; a full disk does not end the
+        // flight: the lost records are counted and reported at the end.
+        service.log_to(Box::new(writer));
         if let Some((sink, _)) = &tlog {
             service.record_tlog(sink);
         }
@@ -404,19 +407,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         let shutdown = async {
             let _ = tokio::signal::ctrl_c().await;
         };
-        service
-            .run(shutdown, |r| {
-                metrics.push(&r);
-                // A full disk must not end the flight: keep flying, report it at the end.
-                if write_error.is_none()
-                    && let Err(e) = writer.write(&r)
-                {
-                    tracing::error!("flight log: {}", crate::Chain(&e));
-                    write_error = Some(e);
-                }
-            })
-            .await
-            .map_err(CliError::other)
+        service.run(shutdown, |r| metrics.push(&r)).await
     })?;
     let mut sidecar = Sidecar::new(
         Source::Fly,
@@ -433,17 +424,27 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     if let Some(w) = warning {
         sidecar.notes.push(format!("parameter file: {w}"));
     }
-    if let Some(e) = write_error {
-        return Err(e.into());
+    if report.log_records_lost > 0 {
+        sidecar.notes.push(format!(
+            "{} log records lost: {}",
+            report.log_records_lost,
+            report.log_errors.join("; ")
+        ));
     }
-    writer.finish()?;
     sidecar.write_next_to(&log_path)?;
     let metrics = metrics.finish();
     print_summary("fxtrack fly", &report, metrics.as_ref());
     println!("   log: {}", log_path.display());
-    Ok(match report.phase.as_str() {
-        "done" => ExitCode::SUCCESS,
-        "released" => ExitCode::from(4),
+    if report.log_records_lost > 0 {
+        return Err(CliError::LogIncomplete {
+            path: log_path.display().to_string(),
+            lost: report.log_records_lost,
+            causes: report.log_errors.join("; "),
+        });
+    }
+    Ok(match report.phase {
+        Phase::Done => ExitCode::SUCCESS,
+        Phase::Released => ExitCode::from(4),
         _ => ExitCode::from(1),
     })
 }
@@ -500,7 +501,7 @@ async fn demo_flight(
     // The stub runs in sitl/: hand it absolute paths.
     let dir = std::path::absolute(&dir).map_err(|e| CliError::io(&dir, e))?;
     let cfg = ServiceConfig {
-        vehicle: parse_endpoint("udpin:127.0.0.1:0", None).map_err(CliError::other)?,
+        vehicle: parse_endpoint("udpin:127.0.0.1:0", None)?,
         gcs: None,
         component_id: 191,
         signing: None,
@@ -516,7 +517,7 @@ async fn demo_flight(
         linger: Duration::from_secs(2),
         params_store: None,
     };
-    let service = Service::open(cfg).await.map_err(CliError::other)?;
+    let service = Service::open(cfg).await?;
     let tlog = args
         .tlog
         .as_deref()
@@ -528,7 +529,7 @@ async fn demo_flight(
     let port = service
         .vehicle_addr()
         .map(|a| a.port())
-        .ok_or_else(|| CliError::Usage("no local port".into()))?;
+        .ok_or_else(|| CliError::Internal("a UDP link without a local port".into()))?;
     let truth = dir.join("truth.csv");
     let mut stub_args: Vec<String> = [
         "--autopilot",
@@ -565,22 +566,16 @@ async fn demo_flight(
         stub_args.extend(["--start".into(), "landed:0,0".into()]);
     }
     stub_args.extend(args.stub_args.iter().cloned());
-    let stub = Stub::spawn(&project_root(), python, &stub_args)
-        .await
-        .map_err(CliError::other)?;
+    let stub = Stub::spawn(&project_root(), python, &stub_args).await?;
     let mut records = Vec::new();
     let report = service
         .run(tokio::time::sleep(Duration::from_secs(120)), |r| {
             records.push(r)
         })
-        .await
-        .map_err(CliError::other)?;
-    let exit = stub.wait().await.map_err(CliError::other)?;
+        .await?;
+    let exit = stub.wait().await?;
     if exit.code != Some(0) {
-        return Err(CliError::Usage(format!(
-            "the SITL stub exited with {:?}",
-            exit.code
-        )));
+        return Err(CliError::StubFailed { code: exit.code });
     }
     let rows = read_truth(&truth)?;
     merge_truth(&mut records, &rows);
@@ -608,7 +603,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
     }
-    let python = ensure_python(&project_root()).map_err(CliError::other)?;
+    let python = ensure_python(&project_root())?;
     let rt = runtime()?;
     println!(
         "fxtrack demo: PX4-flavour SITL stub ({}), lockstep, paper disturbance, paper trajectory for 20 s",
@@ -660,7 +655,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     if !ok {
         eprintln!(
             "fxtrack demo: the flight did not complete (final phase {})",
-            flights[0].1.report.phase
+            flights[0].1.report.phase.name()
         );
     }
     Ok(if ok {

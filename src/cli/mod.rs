@@ -122,18 +122,93 @@ pub enum CliError {
         /// The path.
         path: String,
     },
-    /// The service, the stub, an endpoint, a key or the parameter file failed (the error
-    /// keeps its causes for the chain the binary prints).
+    /// The parameter file could not be read or is unusable.
     #[error(transparent)]
-    Failed(Box<dyn std::error::Error + Send + Sync + 'static>),
+    ParamStore(#[from] crate::params::store::StoreError),
+    /// The settings (configuration, parameter file and overrides together) are invalid.
+    #[error(transparent)]
+    Settings(#[from] crate::params::settings::SettingsError),
+    /// A connection string is invalid.
+    #[error(transparent)]
+    Endpoint(#[from] crate::link::EndpointError),
+    /// The signing key file is unusable.
+    #[error(transparent)]
+    Signing(#[from] crate::link::signing::SigningError),
+    /// The flight session failed (a link, the pilot's configuration, the log writer).
+    #[error(transparent)]
+    Service(#[from] crate::service::ServiceError),
+    /// A link failed outside a session.
+    #[error(transparent)]
+    Link(#[from] crate::link::LinkError),
+    /// The SITL stub or its Python environment failed.
+    #[error(transparent)]
+    Sitl(#[from] crate::sitl::SitlError),
+    /// The SITL stub exited with a failure.
+    #[error("the SITL stub exited with {code:?}")]
+    StubFailed {
+        /// Its exit code (`None`: killed by a signal).
+        code: Option<i32>,
+    },
+    /// The flight ran, but records of its log were lost (a full disk, a writer that fell
+    /// behind).
+    #[error("{path}: {lost} log records lost ({causes})")]
+    LogIncomplete {
+        /// The log.
+        path: String,
+        /// Records lost.
+        lost: u64,
+        /// Why.
+        causes: String,
+    },
+    /// Something that cannot fail did (a bug).
+    #[error("internal error: {0}")]
+    Internal(String),
     /// An argument combination is invalid.
     #[error("{0}")]
     Usage(String),
 }
 
+/// Exit code of bad arguments, configuration or input files.
+pub const EXIT_USAGE: u8 = 2;
+/// Exit code of a link failure: the connection could not be opened, or it failed (IO
+/// error, peer closed) during the flight.
+pub const EXIT_LINK: u8 = 3;
+/// Exit code of a flight whose log is incomplete (records lost).
+pub const EXIT_LOG_INCOMPLETE: u8 = 5;
+/// Exit code of a failed SITL stub (the demo).
+pub const EXIT_SITL: u8 = 6;
+/// Exit code of an internal error (a bug).
+pub const EXIT_INTERNAL: u8 = 70;
+
 impl CliError {
-    pub(crate) fn other(e: impl std::error::Error + Send + Sync + 'static) -> Self {
-        CliError::Failed(Box::new(e))
+    /// The process exit code for this error (README, "exit code"): link failures are not
+    /// reported as bad arguments.
+    pub fn exit_code(&self) -> u8 {
+        use crate::service::ServiceError;
+        match self {
+            CliError::Service(ServiceError::Link(_)) | CliError::Link(_) => EXIT_LINK,
+            CliError::Service(ServiceError::Writer(_)) | CliError::LogIncomplete { .. } => {
+                EXIT_LOG_INCOMPLETE
+            }
+            CliError::Sitl(_) | CliError::StubFailed { .. } => EXIT_SITL,
+            CliError::Internal(_) => EXIT_INTERNAL,
+            CliError::Service(ServiceError::Pilot(_))
+            | CliError::Config(_)
+            | CliError::Override(_)
+            | CliError::Sim(_)
+            | CliError::Trajectory(_)
+            | CliError::Log(_)
+            | CliError::Report(_)
+            | CliError::Params(_)
+            | CliError::Controller(_)
+            | CliError::Io { .. }
+            | CliError::NotADirectory { .. }
+            | CliError::ParamStore(_)
+            | CliError::Settings(_)
+            | CliError::Endpoint(_)
+            | CliError::Signing(_)
+            | CliError::Usage(_) => EXIT_USAGE,
+        }
     }
 
     /// Creates `dir` and its parents, naming the file in the way if that is what fails.

@@ -127,7 +127,7 @@ fn blank_output(first: &Step) -> Result<crate::control::types::StepOutput, CliEr
             dt: 0.02,
             engagement: Engagement::Frozen,
         })
-        .map_err(|e| CliError::Usage(format!("blank output: {e}")))?;
+        .map_err(|e| CliError::Internal(format!("blank output: {e}")))?;
     out.e.fill(0.0);
     out.delta_hat.fill(0.0);
     out.lambda1.fill(0.0);

@@ -508,8 +508,8 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
             "parameters": settings_json(&settings),
             "schemes": schemes,
         });
-        let text =
-            serde_json::to_string_pretty(&doc).map_err(|e| CliError::Usage(e.to_string()))?;
+        let text = serde_json::to_string_pretty(&doc)
+            .map_err(|e| CliError::Internal(format!("JSON: {e}")))?;
         std::fs::write(path, text + "\n").map_err(|e| CliError::io(path, e))?;
     }
     if let Some(dir) = &args.out {

@@ -620,7 +620,7 @@ impl Reporter {
 }
 
 fn line_text(line: &RunLine) -> Result<String, CliError> {
-    serde_json::to_string(line).map_err(|e| CliError::Usage(format!("JSON: {e}")))
+    serde_json::to_string(line).map_err(|e| CliError::Internal(format!("JSON: {e}")))
 }
 
 /// Runs `fxtrack sweep`.

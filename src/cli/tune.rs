@@ -341,7 +341,7 @@ impl Problem {
         });
         results
             .into_inner()
-            .map_err(|_| CliError::Usage("a simulation worker panicked".into()))
+            .map_err(|_| CliError::Internal("a simulation worker panicked".into()))
     }
 
     /// Evaluates `settings`.
@@ -455,7 +455,7 @@ pub fn optimise(problem: Problem, iterations: u64) -> Result<Tuned, CliError> {
         v[i] += if x0[i] > 0.5 { -0.25 } else { 0.25 };
         simplex.push(v);
     }
-    let failed = |e: argmin::core::Error| CliError::Usage(format!("optimiser: {e}"));
+    let failed = |e: argmin::core::Error| CliError::Internal(format!("optimiser: {e}"));
     let solver = NelderMead::new(simplex)
         .with_sd_tolerance(1e-6)
         .map_err(failed)?;
