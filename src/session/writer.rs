@@ -392,9 +392,12 @@ mod tests {
         assert!(text.contains("FXT_RETRY_N = 9"), "{text}");
 
         // A store that cannot be written: the error is reported, never silent.
-        std::fs::write(dir.path().join("file"), b"x").expect("write");
-        let bad = dir.path().join("file").join("params.toml");
-        let loaded = ParamStore::load(&bad, &base).expect("a missing file loads empty");
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).expect("mkdir");
+        let loaded = ParamStore::load(sub.join("params.toml"), &base).expect("loads empty");
+        // The directory is replaced by a file after loading: the save cannot succeed.
+        std::fs::remove_dir(&sub).expect("rmdir");
+        std::fs::write(&sub, b"x").expect("write");
         let mut w = SessionWriter::spawn(None, Some((loaded.store, base)), 4).expect("spawns");
         w.param_changed("FXT_RETRY_N", index, 9.0);
         let t = w.finish();
