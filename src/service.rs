@@ -344,7 +344,7 @@ impl Service {
                 }
                 // Saved on the writer thread: an fsync never stalls the control loop.
                 PilotEvent::ParamChanged { index, value, id } => {
-                    books.writer.param_changed(&id, index, value);
+                    books.writer.param_changed(id, index, value);
                 }
                 _ => {}
             }

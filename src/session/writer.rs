@@ -51,10 +51,12 @@ pub const QUEUE_RECORDS: usize = 1024;
 /// crowds out a parameter change.
 const PARAM_RESERVE: usize = 64;
 
+// Records travel by value: boxing them would allocate once per control step in the loop.
+#[allow(clippy::large_enum_variant)]
 enum Job {
     Record(LogRecord),
     Param {
-        id: String,
+        id: &'static str,
         index: usize,
         value: f64,
     },
@@ -154,15 +156,11 @@ impl SessionWriter {
 
     /// Queues the save of an accepted change without waiting; a full queue is a persist
     /// error (the change still applies).
-    pub fn param_changed(&mut self, id: &str, index: usize, value: f64) {
+    pub fn param_changed(&mut self, id: &'static str, index: usize, value: f64) {
         if !self.persists {
             return;
         }
-        let job = Job::Param {
-            id: id.to_owned(),
-            index,
-            value,
-        };
+        let job = Job::Param { id, index, value };
         if !self.send(job) {
             tracing::error!("{id} = {value} applied but not saved: the writer queue is full");
             self.persist_dropped
