@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use fxtrack::control::config::Limits;
 use fxtrack::control::types::Vec3;
-use fxtrack::flightlog::{LogRecord, TruthRow, merge_truth, read_truth};
+use fxtrack::flightlog::{LogRecord, LogWriter, TruthRow, merge_truth, read_log, read_truth};
 use fxtrack::link::parse_endpoint;
 use fxtrack::link::signing::SigningConfig;
 use fxtrack::params::Settings;
@@ -295,7 +295,10 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
             params_store,
         };
         tweak(&mut cfg);
-        let service = Service::open(cfg).await.expect("service");
+        let mut service = Service::open(cfg).await.expect("service");
+        // The CSV log as `fxtrack fly` writes it, on the service's writer thread.
+        let log_path = dir.join("fxtrack.csv");
+        service.log_to(Box::new(LogWriter::create(&log_path).expect("log file")));
         let port = service.vehicle_addr().expect("bound").port();
         let truth_path = dir.join("truth.csv");
         let events_path = dir.join("events.jsonl");
@@ -359,6 +362,15 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
             })
             .await
             .expect("service runs");
+        // The writer was drained before `run` returned: every record is in the log.
+        assert_eq!(
+            (report.log_records_lost, report.log_records_written),
+            (0, records.len() as u64),
+            "{:?}",
+            report.log_errors
+        );
+        let (_, logged) = read_log(&log_path).expect("log reads back");
+        assert_eq!(logged.len(), records.len());
         let stub = tokio::time::timeout(Duration::from_secs(120), stub.wait())
             .await
             .expect("stub ends")
