@@ -292,3 +292,50 @@ fn params(args: &ParamsArgs) -> Result<ExitCode, CliError> {
     crate::params::cli::run(&args.command, &file, &mut out)?;
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::LinkError;
+    use crate::service::ServiceError;
+
+    #[test]
+    fn a_link_failure_mid_flight_is_not_a_usage_error() {
+        let io = || std::io::Error::new(std::io::ErrorKind::ConnectionReset, "reset");
+        let mid_flight = CliError::from(ServiceError::Link(LinkError::Io(io())));
+        assert_eq!(mid_flight.exit_code(), EXIT_LINK);
+        assert_eq!(
+            CliError::from(ServiceError::Link(LinkError::Closed)).exit_code(),
+            EXIT_LINK
+        );
+        assert_eq!(CliError::from(LinkError::Io(io())).exit_code(), EXIT_LINK);
+        assert_eq!(CliError::Usage("bad".into()).exit_code(), EXIT_USAGE);
+        assert_eq!(CliError::io("out", io()).exit_code(), EXIT_USAGE);
+        let lost = CliError::LogIncomplete {
+            path: "f.csv".into(),
+            lost: 3,
+            causes: "disk full".into(),
+        };
+        assert_eq!(lost.exit_code(), EXIT_LOG_INCOMPLETE);
+        assert_eq!(lost.to_string(), "f.csv: 3 log records lost (disk full)");
+        assert_eq!(
+            CliError::StubFailed { code: Some(1) }.exit_code(),
+            EXIT_SITL
+        );
+        assert_eq!(CliError::Internal("x".into()).exit_code(), EXIT_INTERNAL);
+        // The codes are distinct from each other and from the flight outcomes 0, 1 and 4.
+        let mut codes = vec![
+            0,
+            1,
+            4,
+            EXIT_USAGE,
+            EXIT_LINK,
+            EXIT_LOG_INCOMPLETE,
+            EXIT_SITL,
+            EXIT_INTERNAL,
+        ];
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), 8);
+    }
+}
