@@ -210,7 +210,8 @@ fn push_without_fxtrack_fails_loudly_after_the_wait() {
             "0.5",
         ],
     );
-    assert_ne!(code, Some(0), "{stdout}\n{stderr}");
+    // A vehicle that never answers is a link failure (README, exit codes), not bad arguments.
+    assert_eq!(code, Some(3), "{stdout}\n{stderr}");
     assert!(
         stderr.contains("no HEARTBEAT from component 191"),
         "{stderr}"

@@ -123,18 +123,104 @@ pub enum CliError {
         /// The path.
         path: String,
     },
-    /// The service, the stub, an endpoint, a key or the parameter file failed (the error
-    /// keeps its causes for the chain the binary prints).
+    /// The parameter file could not be read or is unusable.
     #[error(transparent)]
-    Failed(Box<dyn std::error::Error + Send + Sync + 'static>),
+    ParamStore(#[from] crate::params::store::StoreError),
+    /// The settings (configuration, parameter file and overrides together) are invalid.
+    #[error(transparent)]
+    Settings(#[from] crate::params::settings::SettingsError),
+    /// A connection string is invalid.
+    #[error(transparent)]
+    Endpoint(#[from] crate::link::EndpointError),
+    /// The signing key file is unusable.
+    #[error(transparent)]
+    Signing(#[from] crate::link::signing::SigningError),
+    /// The flight session failed (a link, the pilot's configuration, the log writer).
+    #[error(transparent)]
+    Service(#[from] crate::service::ServiceError),
+    /// A link failed outside a session.
+    #[error(transparent)]
+    Link(#[from] crate::link::LinkError),
+    /// Pushing parameters to a running fxtrack failed (`tune --push`): the connection, or
+    /// no heartbeat.
+    #[error(transparent)]
+    Push(#[from] crate::params::client::PushIoError),
+    /// A value cannot be sent as a MAVLink parameter.
+    #[error(transparent)]
+    Wanted(#[from] crate::params::client::WantedError),
+    /// The SITL stub or its Python environment failed.
+    #[error(transparent)]
+    Sitl(#[from] crate::sitl::SitlError),
+    /// The SITL stub exited with a failure.
+    #[error("the SITL stub exited with {code:?}")]
+    StubFailed {
+        /// Its exit code (`None`: killed by a signal).
+        code: Option<i32>,
+    },
+    /// The flight ran, but records of its log were lost (a full disk, a writer that fell
+    /// behind).
+    #[error("{path}: {lost} log records lost ({causes})")]
+    LogIncomplete {
+        /// The log.
+        path: String,
+        /// Records lost.
+        lost: u64,
+        /// Why.
+        causes: String,
+    },
+    /// Something that cannot fail did (a bug).
+    #[error("internal error: {0}")]
+    Internal(String),
     /// An argument combination is invalid.
     #[error("{0}")]
     Usage(String),
 }
 
+/// Exit code of bad arguments, configuration or input files.
+pub const EXIT_USAGE: u8 = 2;
+/// Exit code of a link failure: the connection could not be opened, or it failed (IO
+/// error, peer closed) during the flight.
+pub const EXIT_LINK: u8 = 3;
+/// Exit code of a flight whose log is incomplete (records lost).
+pub const EXIT_LOG_INCOMPLETE: u8 = 5;
+/// Exit code of a failed SITL stub (the demo).
+pub const EXIT_SITL: u8 = 6;
+/// Exit code of an internal error (a bug).
+pub const EXIT_INTERNAL: u8 = 70;
+
 impl CliError {
-    pub(crate) fn other(e: impl std::error::Error + Send + Sync + 'static) -> Self {
-        CliError::Failed(Box::new(e))
+    /// The process exit code for this error (README, "exit code"): link failures are not
+    /// reported as bad arguments.
+    pub fn exit_code(&self) -> u8 {
+        use crate::service::ServiceError;
+        match self {
+            CliError::Push(crate::params::client::PushIoError::Endpoint { .. }) => EXIT_USAGE,
+            CliError::Service(ServiceError::Link(_)) | CliError::Link(_) | CliError::Push(_) => {
+                EXIT_LINK
+            }
+            CliError::Service(ServiceError::Writer(_)) | CliError::LogIncomplete { .. } => {
+                EXIT_LOG_INCOMPLETE
+            }
+            CliError::Sitl(_) | CliError::StubFailed { .. } => EXIT_SITL,
+            CliError::Internal(_) => EXIT_INTERNAL,
+            CliError::Service(ServiceError::Pilot(_))
+            | CliError::Config(_)
+            | CliError::Override(_)
+            | CliError::Sim(_)
+            | CliError::Trajectory(_)
+            | CliError::Log(_)
+            | CliError::Report(_)
+            | CliError::Params(_)
+            | CliError::Controller(_)
+            | CliError::Io { .. }
+            | CliError::NotADirectory { .. }
+            | CliError::ParamStore(_)
+            | CliError::Settings(_)
+            | CliError::Endpoint(_)
+            | CliError::Signing(_)
+            | CliError::Wanted(_)
+            | CliError::Usage(_) => EXIT_USAGE,
+        }
     }
 
     /// Creates `dir` and its parents, naming the file in the way if that is what fails.
@@ -217,4 +303,51 @@ fn params(args: &ParamsArgs) -> Result<ExitCode, CliError> {
     let mut out = std::io::stdout().lock();
     crate::params::cli::run(&args.command, &file, &mut out)?;
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::LinkError;
+    use crate::service::ServiceError;
+
+    #[test]
+    fn a_link_failure_mid_flight_is_not_a_usage_error() {
+        let io = || std::io::Error::new(std::io::ErrorKind::ConnectionReset, "reset");
+        let mid_flight = CliError::from(ServiceError::Link(LinkError::Io(io())));
+        assert_eq!(mid_flight.exit_code(), EXIT_LINK);
+        assert_eq!(
+            CliError::from(ServiceError::Link(LinkError::Closed)).exit_code(),
+            EXIT_LINK
+        );
+        assert_eq!(CliError::from(LinkError::Io(io())).exit_code(), EXIT_LINK);
+        assert_eq!(CliError::Usage("bad".into()).exit_code(), EXIT_USAGE);
+        assert_eq!(CliError::io("out", io()).exit_code(), EXIT_USAGE);
+        let lost = CliError::LogIncomplete {
+            path: "f.csv".into(),
+            lost: 3,
+            causes: "disk full".into(),
+        };
+        assert_eq!(lost.exit_code(), EXIT_LOG_INCOMPLETE);
+        assert_eq!(lost.to_string(), "f.csv: 3 log records lost (disk full)");
+        assert_eq!(
+            CliError::StubFailed { code: Some(1) }.exit_code(),
+            EXIT_SITL
+        );
+        assert_eq!(CliError::Internal("x".into()).exit_code(), EXIT_INTERNAL);
+        // The codes are distinct from each other and from the flight outcomes 0, 1 and 4.
+        let mut codes = vec![
+            0,
+            1,
+            4,
+            EXIT_USAGE,
+            EXIT_LINK,
+            EXIT_LOG_INCOMPLETE,
+            EXIT_SITL,
+            EXIT_INTERNAL,
+        ];
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), 8);
+    }
 }

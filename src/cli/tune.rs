@@ -353,7 +353,7 @@ impl Problem {
         });
         results
             .into_inner()
-            .map_err(|_| CliError::Usage("a simulation worker panicked".into()))
+            .map_err(|_| CliError::Internal("a simulation worker panicked".into()))
     }
 
     /// Evaluates `settings`.
@@ -467,7 +467,7 @@ pub fn optimise(problem: Problem, iterations: u64) -> Result<Tuned, CliError> {
         v[i] += if x0[i] > 0.5 { -0.25 } else { 0.25 };
         simplex.push(v);
     }
-    let failed = |e: argmin::core::Error| CliError::Usage(format!("optimiser: {e}"));
+    let failed = |e: argmin::core::Error| CliError::Internal(format!("optimiser: {e}"));
     let solver = NelderMead::new(simplex)
         .with_sd_tolerance(1e-6)
         .map_err(failed)?;
@@ -598,7 +598,7 @@ pub fn push_values(
         .iter()
         .map(|(def, v)| Wanted::param(def, *v))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(CliError::other)?;
+        ?;
     let config = PushConfig {
         heartbeat_wait,
         ..PushConfig::default()
@@ -609,7 +609,7 @@ pub fn push_values(
         .map_err(|e| CliError::io("tokio runtime", e))?;
     let report = rt
         .block_on(push(connection, items, config))
-        .map_err(CliError::other)?;
+        ?;
     println!(
         "push: fxtrack is system {} on {connection}",
         report.system_id
