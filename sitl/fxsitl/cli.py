@@ -180,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
       help="pilot switches to POSCTL (PX4) / LOITER (ArduPilot) at T sim s")
     a("--blackout", type=_span, default=None, metavar="T0:T1",
       help="publish no LOCAL_POSITION_NED between T0 and T1 sim s")
+    a("--hold-estimates-until", dest="hold_file", default=None, metavar="PATH",
+      help="publish no LOCAL_POSITION_NED until PATH exists (an event trigger for tests); "
+           "the held time outside --blackout is added to --duration")
     a("--nan-estimate-at", type=_nonneg, default=None, metavar="T",
       help="publish one LOCAL_POSITION_NED with NaN x and vx at T sim s")
     a("--reject-offboard", type=int, default=0, metavar="N",
@@ -231,6 +234,7 @@ def parse_config(argv: Sequence[str] | None) -> Any:
         lockstep_timeout=ns.lockstep_timeout, speed=ns.speed, start=ns.start,
         duration=ns.duration, truth=ns.truth, events=ns.events, connection=ns.connection,
         gcs=ns.gcs, sysid=ns.sysid, takeover_at=ns.takeover_at, blackout=ns.blackout,
+        hold_file=ns.hold_file,
         nan_estimate_at=ns.nan_estimate_at, reject_offboard=ns.reject_offboard,
         restart_at=ns.restart_at, signing_key=key, allow_unsigned=ns.allow_unsigned,
         pos_gm=ns.pos_gm, vel_gm=ns.vel_gm, pos_drift=ns.pos_drift, est_delay=ns.est_delay,

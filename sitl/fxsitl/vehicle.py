@@ -22,6 +22,7 @@ out at their own due time.
 from __future__ import annotations
 
 import math
+import os
 import random
 import select
 import time
@@ -97,6 +98,7 @@ class Config:
     compid: int = 1
     takeover_at: float | None = None
     blackout: tuple[float, float] | None = None
+    hold_file: str | None = None
     nan_estimate_at: float | None = None
     reject_offboard: int = 0
     restart_at: float | None = None
@@ -205,6 +207,10 @@ class Vehicle:
         self.takeover_done = cfg.takeover_at is None
         self.restart_done = cfg.restart_at is None
         self.nan_done = cfg.nan_estimate_at is None
+        # --hold-estimates-until: estimates wait for a file (an event, not a time); the held
+        # steps outside any blackout extend --duration so the flight after it is unchanged.
+        self.hold_released = cfg.hold_file is None
+        self.hold_extra_us = 0
         # Counters.
         self.stats: dict[str, int] = {"lockstep_misses": 0, "commands": 0, "forwarded": 0,
                                       "ignored_while_rebooting": 0, "touchdowns": 0,
@@ -278,7 +284,8 @@ class Vehicle:
             self._drain_autopilot(now)
             delivered = self._publish(now)
             step_s = self.step_us / 1e6
-            if self.stop or (duration_us is not None and self.t_us >= duration_us):
+            if self.stop or (duration_us is not None
+                             and self.t_us >= duration_us + self.hold_extra_us):
                 cmd = self.ap.control(now, self.estimate(), step_s)
                 self._truth_row(now, cmd)
                 return EXIT_OK
@@ -657,6 +664,20 @@ class Vehicle:
         if out.heartbeat_now:
             self._send_all(self._heartbeat, now)
 
+    def _held(self, blackout: bool) -> bool:
+        """Whether --hold-estimates-until still withholds estimates (its file is missing);
+        counts the steps it alone withholds."""
+        if self.hold_released:
+            return False
+        assert self.cfg.hold_file is not None
+        if os.path.exists(self.cfg.hold_file):
+            self.hold_released = True
+            self.log_now("hold_released", held_s=self.hold_extra_us / 1e6)
+            return False
+        if not blackout:
+            self.hold_extra_us += self.step_us
+        return True
+
     def _publish(self, now: float) -> bool:
         """Heartbeat and telemetry due at t_k; True if an estimate reached the offboard wire
         during this step so far (published now, or released by the delay line)."""
@@ -681,6 +702,8 @@ class Vehicle:
         want_nan = (not self.nan_done and cfg.nan_estimate_at is not None
                     and now >= cfg.nan_estimate_at)
         blackout = cfg.blackout is not None and cfg.blackout[0] <= now < cfg.blackout[1]
+        if self._held(blackout):
+            blackout = True
         tb = self.time_boot_ms()
         for ls in self.links:
             for mid in STREAMED:

@@ -4,6 +4,7 @@ OFFBOARD rejections, autopilot restart, crash detection, link drop/latency/jitte
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -42,6 +43,29 @@ def test_blackout_publishes_no_estimates(fly: Fly) -> None:
     assert [m for m in f.msgs("ATTITUDE") if 1000 <= m.time_boot_ms < 1500]
     assert len(vehicle_heartbeats(f)) == 3
     assert f.summary["lockstep_misses"] == 0
+
+
+def test_hold_withholds_estimates_until_its_file_exists(fly: Fly, tmp_path: Path) -> None:
+    release = tmp_path / "release"
+    # The file appears after 1.5 s of wall time (about 7 sim s at 5x, less the stub's start):
+    # the client's script cannot do it, as it acts on estimates.
+    timer = threading.Timer(1.5, release.touch)
+    timer.start()
+    try:
+        f = fly(["--hold-estimates-until", str(release), "--duration", "2", "--speed", "5"],
+                Script())
+    finally:
+        timer.cancel()
+    stamps = [m.time_boot_ms for m in f.msgs("LOCAL_POSITION_NED")]
+    (ev,) = f.of("hold_released")
+    first = stamps[0]
+    # Nothing until the file appeared, then every period.
+    assert ev["t"] > 0 and first == round(ev["t"] * 1000)
+    assert stamps == list(range(first, stamps[-1] + 1, 20))
+    # The held time is added to the duration: 2 s of estimates after the release.
+    assert stamps[-1] == first + 2000
+    assert ev["held_s"] == pytest.approx(first / 1000, abs=1e-6)
+    assert len(vehicle_heartbeats(f)) >= 2 and f.summary["lockstep_misses"] == 0
 
 
 def test_nan_estimate_once(fly: Fly) -> None:

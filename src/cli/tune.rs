@@ -597,8 +597,7 @@ pub fn push_values(
     let items = values
         .iter()
         .map(|(def, v)| Wanted::param(def, *v))
-        .collect::<Result<Vec<_>, _>>()
-        ?;
+        .collect::<Result<Vec<_>, _>>()?;
     let config = PushConfig {
         heartbeat_wait,
         ..PushConfig::default()
@@ -607,9 +606,7 @@ pub fn push_values(
         .enable_all()
         .build()
         .map_err(|e| CliError::io("tokio runtime", e))?;
-    let report = rt
-        .block_on(push(connection, items, config))
-        ?;
+    let report = rt.block_on(push(connection, items, config))?;
     println!(
         "push: fxtrack is system {} on {connection}",
         report.system_id

@@ -136,6 +136,10 @@ pub struct Flight {
     pub signing_key: Option<PathBuf>,
     /// With signing, act on unsigned vehicle telemetry.
     pub accept_unsigned_telemetry: bool,
+    /// The stub withholds estimates until the client has finished (`--hold-estimates-until`):
+    /// fxtrack waits for them, serving parameters, for as long as the client needs, an event
+    /// trigger instead of a wall-clock window. The held time is added to the stub's duration.
+    pub hold_for_client: bool,
     /// Started once both sides are up, with the ports; runs beside the flight (a ground
     /// station client, a traffic generator...). Its result is returned in the outcome.
     pub client: Option<Box<dyn FnOnce(Ports) -> std::thread::JoinHandle<serde_json::Value> + Send>>,
@@ -177,6 +181,7 @@ impl Flight {
             params_file: None,
             signing_key: None,
             accept_unsigned_telemetry: false,
+            hold_for_client: false,
             client: None,
         }
     }
@@ -327,6 +332,12 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
             events_path.display().to_string(),
         ];
         args.extend(flight.stub_args.iter().cloned());
+        let release =
+            (flight.hold_for_client && flight.client.is_some()).then(|| dir.join("client-done"));
+        if let Some(path) = &release {
+            args.push("--hold-estimates-until".into());
+            args.push(path.display().to_string());
+        }
         let fxtrack_gcs = service.gcs_addr().map(|a| a.port());
         let stub = Stub::spawn(&project_root(), &python, &args)
             .await
@@ -337,7 +348,19 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
             stub_gcs: stub.ready.gcs_port,
             stub_link: stub.ready.link_port,
         };
-        let client = flight.client.take().map(|start| start(ports));
+        let client = flight.client.take().map(|start| {
+            let handle = start(ports);
+            match release {
+                // Releases the estimates once the client is done, also when it panicked
+                // (the panic then fails the test when the outcome is collected).
+                Some(path) => std::thread::spawn(move || {
+                    let result = handle.join();
+                    std::fs::write(&path, b"").expect("release the estimates");
+                    result.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+                }),
+                None => handle,
+            }
+        });
         let mut records: Vec<LogRecord> = Vec::new();
         let wall = tokio::time::sleep(Duration::from_secs_f64(flight.wall_limit));
         let stop = tokio::sync::Notify::new();

@@ -136,6 +136,8 @@ fn protocol_session(route: GcsRoute) {
         GcsRoute::Direct => "params-direct",
     };
     let mut f = parked_flight(name, PARK, 20.0);
+    // Every action happens before tracking, whatever the client's speed.
+    f.hold_for_client = true;
     match route {
         GcsRoute::Forwarded => f.stub_gcs = true,
         GcsRoute::Direct => f.fxtrack_gcs = Some("udpin:127.0.0.1:0".into()),
