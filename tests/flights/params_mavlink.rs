@@ -8,7 +8,8 @@
 //!
 //! The stub starts with an estimate blackout (`--blackout 0:T`): fxtrack then knows the
 //! vehicle and serves parameters but waits for estimates, which gives the client a window of
-//! wall time before the lockstep flight (many times faster than real time) begins.
+//! wall time before the lockstep flight (many times faster than real time) begins; the
+//! estimates also wait for the client to finish (`Flight::hold_for_client`), an event.
 
 use serde_json::Value;
 
@@ -50,16 +51,20 @@ fn park() -> String {
 }
 
 /// A hover flight whose first `blackout` simulated seconds have no estimates (fxtrack waits,
-/// serving parameters), paced at 5x real time meanwhile.
+/// serving parameters), paced at 5x real time meanwhile, and longer if a client is still at
+/// work: its estimates wait for the client to finish ([`Flight::hold_for_client`]), so every
+/// client action happens before tracking, however slowly the client runs.
 fn parked_flight(name: &str, blackout: f64, tracking: f64) -> Flight {
     let end = blackout + tracking + 6.0;
-    Flight::new(
+    let mut f = Flight::new(
         name,
         Trajectory::Hover { altitude: 0.0 },
         Some(tracking),
         end,
     )
-    .stub(&["--blackout", &format!("0:{blackout}")])
+    .stub(&["--blackout", &format!("0:{blackout}")]);
+    f.hold_for_client = true;
+    f
 }
 
 /// The client's JSON output, after checking it ran.
@@ -136,8 +141,6 @@ fn protocol_session(route: GcsRoute) {
         GcsRoute::Direct => "params-direct",
     };
     let mut f = parked_flight(name, PARK, 20.0);
-    // Every action happens before tracking, whatever the client's speed.
-    f.hold_for_client = true;
     match route {
         GcsRoute::Forwarded => f.stub_gcs = true,
         GcsRoute::Direct => f.fxtrack_gcs = Some("udpin:127.0.0.1:0".into()),
