@@ -151,7 +151,7 @@ impl Settings {
     /// The flight preset, built from the parameter table's defaults (the single declaration
     /// of them). The fields that are not parameters are the flight frame
     /// ([`PlantModel::flight`]) and the paper preset's largest step; the table writes every
-    /// other field over [`ControllerConfig::paper`] and [`unset_flight`] (a flight setting the
+    /// other field over [`ControllerConfig::paper`] and `unset_flight` (a flight setting the
     /// table missed stays NaN and fails [`Settings::validate`]; the tests prove every field
     /// is covered).
     pub fn flight() -> Self {
