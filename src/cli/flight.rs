@@ -31,7 +31,8 @@ pub struct CommonArgs {
     /// Configuration file (default: the built-in flight defaults, as in config/default.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Scheme: afxdo-adp (default), fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.
+    /// Scheme (default: the configuration's; kf-adp in the flight defaults): kf-adp, afxdo-adp,
+    /// fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.
     #[arg(long)]
     pub scheme: Option<String>,
     /// Override any parameter: `KEY=VALUE` (id, key or short name); repeatable.

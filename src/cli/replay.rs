@@ -27,7 +27,7 @@ pub struct ReplayArgs {
     /// Output directory (CSV, sidecar, figures, summary).
     #[arg(long, default_value = "out/replay")]
     pub out: PathBuf,
-    /// Scheme to replay (default: the flight preset's, afxdo-adp).
+    /// Scheme to replay (default: the flight defaults', kf-adp).
     #[arg(long)]
     pub scheme: Option<String>,
 }
