@@ -5,13 +5,13 @@
 //! out-of-range value, which fxtrack refuses with a STATUSTEXT that the result carries.
 //! Needs Python with pymavlink (target/sitl-venv, built on first use): fails loudly without.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use common::{Flight, fly, run_gcs_client, scratch};
+use crate::common::{Flight, fly, run_gcs_client, scratch};
 use fxtrack::params::client::{Outcome, PushConfig, Wanted, WireKind, push};
 use fxtrack::trajectory::Trajectory;
 
