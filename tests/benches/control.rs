@@ -93,7 +93,14 @@ fn sim_throughput(c: &mut Criterion) {
         group.throughput(Throughput::Elements(
             (spec.duration / spec.dt).round() as u64 + 1,
         ));
-        for scheme in [Scheme::AfxdoAdp, Scheme::Pid] {
+        // The flight default (kf-adp) on the flight preset; the paper's scheme and the PID on
+        // both.
+        let schemes: &[Scheme] = if preset == "flight" {
+            &[Scheme::KfAdp, Scheme::AfxdoAdp, Scheme::Pid]
+        } else {
+            &[Scheme::AfxdoAdp, Scheme::Pid]
+        };
+        for &scheme in schemes {
             group.bench_function(format!("{preset}/{}", scheme.name()), |b| {
                 b.iter(|| black_box(simulate(&spec, scheme, |_| {}).expect("sim")))
             });
