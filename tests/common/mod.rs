@@ -212,6 +212,22 @@ pub struct Outcome {
 }
 
 impl Outcome {
+    /// `DO_SET_MODE` commands the stub received: (sim time, param2, param3, result).
+    pub fn mode_commands(&self) -> Vec<(f64, f64, f64, i64)> {
+        self.events_of("command")
+            .into_iter()
+            .filter(|e| e["command"] == 176)
+            .map(|e| {
+                (
+                    e["t"].as_f64().unwrap_or(-1.0),
+                    e["params"][1].as_f64().unwrap_or(-1.0),
+                    e["params"][2].as_f64().unwrap_or(-1.0),
+                    e["result"].as_i64().unwrap_or(-1),
+                )
+            })
+            .collect()
+    }
+
     /// Events of one kind.
     pub fn events_of(&self, kind: &str) -> Vec<&serde_json::Value> {
         self.events.iter().filter(|e| e["event"] == kind).collect()

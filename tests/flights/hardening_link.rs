@@ -40,22 +40,6 @@ fn assert_setpoints_within_limits(o: &Outcome) {
     }
 }
 
-/// `DO_SET_MODE` commands the stub received: (sim time, param2, param3, result).
-fn mode_commands(o: &Outcome) -> Vec<(f64, f64, f64, i64)> {
-    o.events_of("command")
-        .into_iter()
-        .filter(|e| e["command"] == 176)
-        .map(|e| {
-            (
-                e["t"].as_f64().unwrap_or(-1.0),
-                e["params"][1].as_f64().unwrap_or(-1.0),
-                e["params"][2].as_f64().unwrap_or(-1.0),
-                e["result"].as_i64().unwrap_or(-1),
-            )
-        })
-        .collect()
-}
-
 /// Sim time of the first event of `kind` satisfying `f`.
 fn first_event(o: &Outcome, kind: &str, f: impl Fn(&serde_json::Value) -> bool) -> Option<f64> {
     o.events_of(kind)
@@ -140,7 +124,8 @@ fn half_second_blackout_fails_safe_to_hold_and_never_resumes() {
         "{:?}",
         o.report.phases
     );
-    let hold: Vec<_> = mode_commands(&o)
+    let hold: Vec<_> = o
+        .mode_commands()
         .into_iter()
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
         .collect();
@@ -157,9 +142,9 @@ fn half_second_blackout_fails_safe_to_hold_and_never_resumes() {
     });
     assert_eq!(engaged_after, None, "fxtrack streamed again");
     assert!(
-        mode_commands(&o).iter().all(|c| c.0 < 6.0 || c.1 != 6.0),
+        o.mode_commands().iter().all(|c| c.0 < 6.0 || c.1 != 6.0),
         "OFFBOARD requested after the failsafe: {:?}",
-        mode_commands(&o)
+        o.mode_commands()
     );
     assert!(
         o.truth
@@ -206,7 +191,7 @@ fn vehicle_restart_is_rediscovered_and_not_re_engaged() {
     );
     // fxtrack kept talking to the rebooted vehicle (same locked address): its Hold command
     // reached it after the reboot and was accepted.
-    let cmds = mode_commands(&o);
+    let cmds = o.mode_commands();
     assert!(
         cmds.iter()
             .any(|c| c.0 >= up && c.1 == 4.0 && c.2 == 3.0 && c.3 == 0),

@@ -100,22 +100,6 @@ fn noisy_estimates_rigidbody_default_tracks_within_30_cm() {
     assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
 }
 
-/// `DO_SET_MODE` commands the stub received: (sim time, param2, param3, result).
-fn mode_commands(o: &common::Outcome) -> Vec<(f64, f64, f64, i64)> {
-    o.events_of("command")
-        .into_iter()
-        .filter(|e| e["command"] == 176)
-        .map(|e| {
-            (
-                e["t"].as_f64().unwrap_or(-1.0),
-                e["params"][1].as_f64().unwrap_or(-1.0),
-                e["params"][2].as_f64().unwrap_or(-1.0),
-                e["result"].as_i64().unwrap_or(-1),
-            )
-        })
-        .collect()
-}
-
 #[test]
 fn ardupilot_guided_takeoff_and_track() {
     let mut f = Flight::new(
@@ -175,7 +159,7 @@ fn offboard_refused_at_first_then_accepted_on_retry() {
     )
     .stub(&["--reject-offboard", "2"]);
     let o = fly(f);
-    let cmds = mode_commands(&o);
+    let cmds = o.mode_commands();
     let offboard: Vec<_> = cmds.iter().filter(|c| c.1 == 6.0).collect();
     println!(
         "OFFBOARD requests (t, result): {:?}",
@@ -205,7 +189,7 @@ fn takeover_stops_setpoints_and_never_requests_offboard_again() {
         "{:?}",
         o.report.phases
     );
-    let cmds = mode_commands(&o);
+    let cmds = o.mode_commands();
     assert!(
         cmds.iter().all(|c| c.0 < 8.0),
         "mode requested after the takeover: {cmds:?}"
@@ -247,7 +231,8 @@ fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
         "{:?}",
         o.report.phases
     );
-    let hold: Vec<_> = mode_commands(&o)
+    let hold: Vec<_> = o
+        .mode_commands()
         .into_iter()
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
         .collect();
@@ -363,7 +348,8 @@ fn shutdown_stops_the_stream_and_commands_hold() {
             .any(|(_, p, _)| *p == fxtrack::vehicle::Phase::Tracking),
         "was tracking when stopped"
     );
-    let hold: Vec<_> = mode_commands(&o)
+    let hold: Vec<_> = o
+        .mode_commands()
         .into_iter()
         .filter(|c| c.1 == 4.0 && c.2 == 3.0)
         .collect();
