@@ -72,10 +72,11 @@
 //! disturbance estimate, as the AFXDO does. The covariance restarts from its initial value, so
 //! the first engaged steps converge at the filter's own pace.
 //!
-//! Cost: three independent 5-state filters (about 6,900 instructions per controller step with
-//! the per-axis critic, callgrind), no allocation, deterministic. The controller steps the
-//! observer in place under a [`KalmanCheckpoint`] (its state without the command ring), so
-//! the ring is never copied per step.
+//! Cost: three 5-state filters sharing one covariance (the covariance and gain are the same on
+//! every axis, so they are computed once: about 1,000 of the 4,200 instructions of a
+//! controller step with the per-axis critic, callgrind), no allocation, deterministic. The
+//! controller steps the observer in place under a [`KalmanCheckpoint`] (its state without the
+//! command ring), so the ring is never copied per step.
 
 use crate::control::config::{Feedforward, FeedforwardGains, ObserverGains};
 use crate::control::types::{Engagement, Reference, Vec3};
@@ -102,11 +103,17 @@ const N: usize = 5;
 type M4 = [[f64; 4]; 4];
 type M5 = [[f64; N]; N];
 
-/// One axis: state `[p, v, d, s, b]` and its covariance, at the measurement's time
-/// (`b` is the velocity estimate's own slowly wandering error, see [`ObserverGains::kf_vb_sd`]).
+/// The three axes' states `[p, v, d, s, b]` (`b` is the velocity estimate's own slowly
+/// wandering error, see [`ObserverGains::kf_vb_sd`]) and the covariance they share, at the
+/// measurement's time.
+///
+/// The axes have the same model, noise and measurement times and are anchored together, so
+/// their covariances (which never depend on the measured values) are the same matrix: it is
+/// kept once and its time and measurement updates run once per step instead of three times
+/// (bit-identical to three copies: the same operations on the same numbers).
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Axis {
-    x: [f64; N],
+struct Filter {
+    x: [[f64; N]; 3],
     p: M5,
 }
 
@@ -135,34 +142,51 @@ fn propagate(x: &[f64; 4], b: f64, dt: f64) -> [f64; 4] {
     ]
 }
 
-impl Axis {
-    fn anchored(p: f64, v: f64, d: f64, g: &ObserverGains) -> Self {
-        Self {
-            x: [p, v, d, 0.0, 0.0],
-            p: initial_covariance(g),
+fn vehicle(x: &[f64; N]) -> [f64; 4] {
+    [x[0], x[1], x[2], x[3]]
+}
+
+/// The Kalman gain `K = P H' S^-1` (5 x 2) of the measurement `[p, v + b]`, or `None` when
+/// the innovation covariance is not positive (only after a numerical breakdown).
+fn gain(p: &M5, rp: f64, rv: f64) -> Option<[[f64; 2]; N]> {
+    // H = [[1, 0, 0, 0, 0], [0, 1, 0, 0, 1]]; S = H P H' + R.
+    let s00 = p[0][0] + rp;
+    let s01 = p[0][1] + p[0][4];
+    let s11 = p[1][1] + 2.0 * p[1][4] + p[4][4] + rv;
+    let det = s00 * s11 - s01 * s01;
+    if !(det.is_finite() && det > 0.0) {
+        return None;
+    }
+    let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+    let mut k = [[0.0; 2]; N];
+    for (i, row) in k.iter_mut().enumerate() {
+        let (a, b) = (p[i][0], p[i][1] + p[i][4]);
+        row[0] = a * i00 + b * i01;
+        row[1] = a * i01 + b * i11;
+    }
+    Some(k)
+}
+
+impl Filter {
+    fn anchored(&mut self, p: &Vec3, v: &Vec3, g: &ObserverGains) {
+        for (i, x) in self.x.iter_mut().enumerate() {
+            *x = [p[i], v[i], x[2], 0.0, 0.0];
         }
+        self.p = initial_covariance(g);
     }
 
-    fn vehicle(&self) -> [f64; 4] {
-        [self.x[0], self.x[1], self.x[2], self.x[3]]
-    }
-
-    /// Time update over `dt` with input `b`: `x = F x + B b`, `P = F P F' + Q`, with the
-    /// step's factors (the same on every axis) computed once by the caller.
+    /// Time update over `dt` with the per-axis inputs `b`: `x = F x + B b` on each axis and
+    /// `P = F P F' + Q` once, with the step's factors.
     // Index loops: the triangular bounds are the point, and they read as the algebra does.
     #[allow(clippy::needless_range_loop)]
-    fn predict(&mut self, b: f64, dt: f64, factors: &StepFactors) {
-        let vehicle = propagate(&self.vehicle(), b, dt);
+    fn predict(&mut self, b: &Vec3, dt: f64, factors: &StepFactors) {
         let StepFactors {
             phi_b, q_b, ref q, ..
         } = *factors;
-        self.x = [
-            vehicle[0],
-            vehicle[1],
-            vehicle[2],
-            vehicle[3],
-            phi_b * self.x[4],
-        ];
+        for (i, x) in self.x.iter_mut().enumerate() {
+            let vehicle = propagate(&vehicle(x), b[i], dt);
+            *x = [vehicle[0], vehicle[1], vehicle[2], vehicle[3], phi_b * x[4]];
+        }
         // F = [[1, t, t^2/2, t^3/6, 0], [0, 1, t, t^2/2, 0], [0, 0, 1, t, 0],
         //      [0, 0, 0, 1, 0], [0, 0, 0, 0, phi_b]].
         let t = dt;
@@ -207,49 +231,37 @@ impl Axis {
         }
     }
 
-    /// Measurement update with position `zp` and velocity `zv = v + b + noise` (Joseph form).
+    /// Measurement update with positions `zp` and velocities `zv = v + b + noise` on each
+    /// axis (the covariance in Joseph form, once).
     #[allow(clippy::needless_range_loop)]
-    fn correct(&mut self, zp: f64, zv: f64, rp: f64, rv: f64) {
-        let p = &self.p;
-        // H = [[1, 0, 0, 0, 0], [0, 1, 0, 0, 1]]; S = H P H' + R.
-        let s00 = p[0][0] + rp;
-        let s01 = p[0][1] + p[0][4];
-        let s11 = p[1][1] + 2.0 * p[1][4] + p[4][4] + rv;
-        let det = s00 * s11 - s01 * s01;
-        if !(det.is_finite() && det > 0.0) {
+    fn correct(&mut self, zp: &Vec3, zv: &Vec3, rp: f64, rv: f64) {
+        let Some(k) = gain(&self.p, rp, rv) else {
             return;
-        }
-        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
-        // K = P H' S^-1 (5 x 2).
-        let mut k = [[0.0; 2]; N];
-        for (i, row) in k.iter_mut().enumerate() {
-            let (a, b) = (p[i][0], p[i][1] + p[i][4]);
-            row[0] = a * i00 + b * i01;
-            row[1] = a * i01 + b * i11;
-        }
-        let (y0, y1) = (zp - self.x[0], zv - (self.x[1] + self.x[4]));
-        for (x, row) in self.x.iter_mut().zip(&k) {
-            *x += row[0] * y0 + row[1] * y1;
-        }
-        // Joseph form: P = (I - K H) P (I - K H)' + K R K'.
-        let mut a = [[0.0; N]; N]; // I - K H
-        for i in 0..N {
-            a[i][i] = 1.0;
-            a[i][0] -= k[i][0];
-            a[i][1] -= k[i][1];
-            a[i][4] -= k[i][1];
-        }
-        let mut ap = [[0.0; N]; N];
-        for i in 0..N {
-            for j in 0..N {
-                ap[i][j] = (0..N).map(|m| a[i][m] * p[m][j]).sum();
+        };
+        for (i, x) in self.x.iter_mut().enumerate() {
+            let (y0, y1) = (zp[i] - x[0], zv[i] - (x[1] + x[4]));
+            for (x, row) in x.iter_mut().zip(&k) {
+                *x += row[0] * y0 + row[1] * y1;
             }
         }
+        // Joseph form: P = (I - K H) P (I - K H)' + K R K', with the sparsity of H: K H has
+        // three non-zero columns (0, and 1 and 4 which are both K's second column), so
+        // A P = P - K (H P) and (A P) A' = A P - (A P H') K', two products per entry each
+        // instead of five.
+        let p = &self.p;
+        let hp = [
+            p[0],
+            std::array::from_fn::<f64, N, _>(|j| p[1][j] + p[4][j]),
+        ];
+        let ap: M5 = std::array::from_fn(|i| {
+            std::array::from_fn(|j| p[i][j] - k[i][0] * hp[0][j] - k[i][1] * hp[1][j])
+        });
         let mut out = [[0.0; N]; N];
         for i in 0..N {
+            let (aph0, aph1) = (ap[i][0], ap[i][1] + ap[i][4]);
+            let (kr0, kr1) = (k[i][0] * rp, k[i][1] * rv);
             for j in i..N {
-                let apa: f64 = (0..N).map(|m| ap[i][m] * a[j][m]).sum();
-                let v = apa + k[i][0] * rp * k[j][0] + k[i][1] * rv * k[j][1];
+                let v = ap[i][j] - aph0 * k[j][0] - aph1 * k[j][1] + kr0 * k[j][0] + kr1 * k[j][1];
                 out[i][j] = v;
                 out[j][i] = v;
             }
@@ -389,7 +401,7 @@ impl History {
 #[derive(Debug, Clone)]
 pub struct KalmanObserver {
     started: bool,
-    axes: [Axis; 3],
+    filter: Filter,
     /// The command of the current step (set once the step's command is known).
     input: Vec3,
     /// The acceleration the vehicle is flying, as the actuation-lag model has it.
@@ -410,7 +422,7 @@ pub struct KalmanObserver {
 #[derive(Debug, Clone, Copy)]
 pub struct KalmanCheckpoint {
     started: bool,
-    axes: [Axis; 3],
+    filter: Filter,
     input: Vec3,
     applied: Vec3,
     head: usize,
@@ -437,10 +449,12 @@ pub struct KalmanEstimate {
 impl KalmanObserver {
     /// A fresh observer; `Delta^(0) = dhat0`.
     pub fn new(g: &ObserverGains) -> Self {
-        let axis = Axis::anchored(0.0, 0.0, g.dhat0, g);
         Self {
             started: false,
-            axes: [axis; 3],
+            filter: Filter {
+                x: [[0.0, 0.0, g.dhat0, 0.0, 0.0]; 3],
+                p: initial_covariance(g),
+            },
             input: Vec3::zeros(),
             applied: Vec3::zeros(),
             history: History::new(),
@@ -454,7 +468,7 @@ impl KalmanObserver {
     pub fn checkpoint(&self) -> KalmanCheckpoint {
         KalmanCheckpoint {
             started: self.started,
-            axes: self.axes,
+            filter: self.filter,
             input: self.input,
             applied: self.applied,
             head: self.history.head,
@@ -468,7 +482,7 @@ impl KalmanObserver {
     /// back: the ring slots written since must lie outside the committed window).
     pub fn restore(&mut self, c: &KalmanCheckpoint) {
         self.started = c.started;
-        self.axes = c.axes;
+        self.filter = c.filter;
         self.input = c.input;
         self.applied = c.applied;
         self.history.head = c.head;
@@ -489,10 +503,7 @@ impl KalmanObserver {
     ) -> KalmanEstimate {
         if !self.started || engagement == Engagement::Frozen {
             self.started = true;
-            for i in 0..3 {
-                let d = self.axes[i].x[2];
-                self.axes[i] = Axis::anchored(p[i], v[i], d, g);
-            }
+            self.filter.anchored(p, v, g);
             self.history.clear();
             // Whatever flew until now, the next command starts from itself.
             self.applied = self.input;
@@ -524,11 +535,8 @@ impl KalmanObserver {
             mean
         };
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
-        for i in 0..3 {
-            let axis = &mut self.axes[i];
-            axis.predict(b[i], dt, factors);
-            axis.correct(p[i], v[i], rp, rv);
-        }
+        self.filter.predict(&b, dt, factors);
+        self.filter.correct(p, v, rp, rv);
         let est = self.filtered(g);
         if g.kf_slew > 0.0 {
             let step = g.kf_slew * dt;
@@ -604,9 +612,9 @@ impl KalmanObserver {
             d_sd: Vec3::zeros(),
             s: Vec3::zeros(),
         };
+        let d_sd = self.filter.p[2][2].max(0.0).sqrt();
         for i in 0..3 {
-            let a = &self.axes[i];
-            let mut x = a.vehicle();
+            let mut x = vehicle(&self.filter.x[i]);
             if g.kf_delay > 0.0 {
                 x = self.predict_over_delay(i, x, g.kf_delay);
             }
@@ -614,7 +622,7 @@ impl KalmanObserver {
             out.v[i] = x[1];
             out.d[i] = x[2];
             out.s[i] = x[3];
-            out.d_sd[i] = a.p[2][2].max(0.0).sqrt();
+            out.d_sd[i] = d_sd;
         }
         out
     }
