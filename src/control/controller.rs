@@ -310,7 +310,7 @@ impl Controller {
         // was. The critic's filter matrix (the large part) is never copied: the learner
         // proposes a small update and advances M in place on commit.
         let mut limiter = self.state.limiter.clone();
-        let (u_raw, mut out, mut next) = match &mut self.state.law {
+        let (u_raw, sig, mut next) = match &mut self.state.law {
             Law::Adp { observer, learner } => {
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
@@ -338,36 +338,35 @@ impl Controller {
                 // vehicle is part of its compensation, like the cancellation of Delta^.
                 let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
                 let u_q = learn.v_q - delta_hat + lead;
-                let out = partial_output(
+                let sig = Signals {
                     e,
                     delta_hat,
                     lambda1,
                     lambda2,
                     u_f,
                     u_q,
-                    learn.v_q,
-                    learn.w,
-                    learn.value,
-                );
-                (u_f + u_q, out, NextLaw::Adp { pending })
+                    v_q: learn.v_q,
+                    w: learn.w,
+                    value: learn.value,
+                };
+                (u_f + u_q, sig, NextLaw::Adp { pending })
             }
             Law::Pid(pid) => {
                 let mut pid = pid.clone();
                 let a = pid.step(x, r, dt, input.engagement, &cfg.pid);
                 let u = a - f0_v;
-                let zero6 = Vec6::zeros();
-                let out = partial_output(
+                let sig = Signals {
                     e,
-                    Vec3::zeros(),
-                    zero6,
-                    zero6,
-                    u,
-                    Vec3::zeros(),
-                    Vec3::zeros(),
-                    Weights::default(),
-                    0.0,
-                );
-                (u, out, NextLaw::Pid(pid))
+                    delta_hat: Vec3::zeros(),
+                    lambda1: Vec6::zeros(),
+                    lambda2: Vec6::zeros(),
+                    u_f: u,
+                    u_q: Vec3::zeros(),
+                    v_q: Vec3::zeros(),
+                    w: Weights::default(),
+                    value: 0.0,
+                };
+                (u, sig, NextLaw::Pid(pid))
             }
         };
 
@@ -382,15 +381,15 @@ impl Controller {
 
         for (what, ok) in [
             ("command", finite3(&u) && finite3(&u_raw)),
-            ("disturbance estimate", finite3(&out.delta_hat)),
+            ("disturbance estimate", finite3(&sig.delta_hat)),
             (
                 "observer gain",
-                finite6(&out.lambda1) && finite6(&out.lambda2),
+                finite6(&sig.lambda1) && finite6(&sig.lambda2),
             ),
-            ("critic correction", finite3(&out.v_q)),
+            ("critic correction", finite3(&sig.v_q)),
             (
                 "critic weights",
-                out.w.as_slice().iter().all(|w| w.is_finite()) && out.value.is_finite(),
+                sig.w.as_slice().iter().all(|w| w.is_finite()) && sig.value.is_finite(),
             ),
         ] {
             if !ok {
@@ -399,9 +398,9 @@ impl Controller {
         }
 
         // Running cost (eq. 17), left rectangle rule like the metrics.
-        let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * out.e[i] * out.e[i]).sum();
+        let rate_e: f64 = (0..6).map(|i| cfg.critic.q[i] * sig.e[i] * sig.e[i]).sum();
         let rate_v: f64 = (0..3)
-            .map(|i| cfg.critic.r[i] * out.v_q[i] * out.v_q[i])
+            .map(|i| cfg.critic.r[i] * sig.v_q[i] * sig.v_q[i])
             .sum();
         let (mut cost_e, mut cost_v) = (self.state.cost_e, self.state.cost_v);
         let last_rate = if input.engagement == Engagement::Engaged {
@@ -443,13 +442,23 @@ impl Controller {
         self.state.cost_v = cost_v;
         self.state.last_rate = last_rate;
 
-        out.u = u;
-        out.u_unlimited = u_raw;
-        out.limited = limited;
-        out.cost_e = cost_e;
-        out.cost_v = cost_v;
-        out.cost = cost_e + cost_v;
-        Ok(out)
+        Ok(StepOutput {
+            u,
+            u_unlimited: u_raw,
+            limited,
+            e: sig.e,
+            delta_hat: sig.delta_hat,
+            lambda1: sig.lambda1,
+            lambda2: sig.lambda2,
+            u_f: sig.u_f,
+            u_q: sig.u_q,
+            v_q: sig.v_q,
+            w: sig.w,
+            value: sig.value,
+            cost: cost_e + cost_v,
+            cost_e,
+            cost_v,
+        })
     }
 }
 
@@ -462,8 +471,8 @@ enum NextLaw {
     Pid(Pid),
 }
 
-#[allow(clippy::too_many_arguments)]
-fn partial_output(
+/// The law's signals of a step, before the limits and the cost complete its output.
+struct Signals {
     e: Vec6,
     delta_hat: Vec3,
     lambda1: Vec6,
@@ -473,24 +482,6 @@ fn partial_output(
     v_q: Vec3,
     w: Weights,
     value: f64,
-) -> StepOutput {
-    StepOutput {
-        u: Vec3::zeros(),
-        u_unlimited: Vec3::zeros(),
-        limited: false,
-        e,
-        delta_hat,
-        lambda1,
-        lambda2,
-        u_f,
-        u_q,
-        v_q,
-        w,
-        value,
-        cost: 0.0,
-        cost_e: 0.0,
-        cost_v: 0.0,
-    }
 }
 
 #[cfg(test)]
