@@ -83,6 +83,9 @@ enum Law {
     Adp {
         observer: Observer,
         learner: AnyLearner,
+        /// The learner's update of the current step (a slot, not state: written by each
+        /// step's proposal and committed only if the step succeeds).
+        pending: PendingUpdate,
     },
     Pid(Pid),
 }
@@ -118,6 +121,7 @@ fn build_law(cfg: &ControllerConfig) -> Result<Law, BuildError> {
         LawKind::Adp => Law::Adp {
             observer: Observer::new(&cfg.observer),
             learner: AnyLearner::new(cfg)?,
+            pending: PendingUpdate::None,
         },
         LawKind::Pid => Law::Pid(Pid::default()),
     })
@@ -211,6 +215,7 @@ impl Controller {
         } else if let Law::Adp {
             observer: obs,
             learner: lrn,
+            ..
         } = &mut self.state.law
         {
             if learner {
@@ -311,7 +316,11 @@ impl Controller {
         // proposes a small update and advances M in place on commit.
         let mut limiter = self.state.limiter.clone();
         let (u_raw, sig, mut next) = match &mut self.state.law {
-            Law::Adp { observer, learner } => {
+            Law::Adp {
+                observer,
+                learner,
+                pending,
+            } => {
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
                 let (e, delta_hat, lambda1, lambda2, lead) = match observer {
@@ -333,7 +342,7 @@ impl Controller {
                         (e, d, obs.lambda1, obs.lambda2, Vec3::zeros())
                     }
                 };
-                let (learn, pending) = learner.propose(&e, dt, input.engagement, cfg)?;
+                let learn = learner.propose_into(&e, dt, input.engagement, cfg, pending)?;
                 // `u_f` stays the spec's feedforward; the Kalman observer's lead on a lagging
                 // vehicle is part of its compensation, like the cancellation of Delta^.
                 let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
@@ -349,7 +358,7 @@ impl Controller {
                     w: learn.w,
                     value: learn.value,
                 };
-                (u_f + u_q, sig, NextLaw::Adp { pending })
+                (u_f + u_q, sig, None)
             }
             Law::Pid(pid) => {
                 let mut pid = pid.clone();
@@ -366,14 +375,14 @@ impl Controller {
                     w: Weights::default(),
                     value: 0.0,
                 };
-                (u, sig, NextLaw::Pid(pid))
+                (u, sig, Some(pid))
             }
         };
 
         // Limits act on the kinematic acceleration u + f0_v.
         let (a, limited) = limiter.apply(u_raw + f0_v, &up, cfg.model.gravity, dt, &cfg.limits);
         let u = a - f0_v;
-        if let NextLaw::Pid(pid) = &mut next
+        if let Some(pid) = &mut next
             && limited
         {
             pid.limited(&(u_raw - u));
@@ -417,7 +426,14 @@ impl Controller {
         // the one the vehicle was given).
         let flown = applied.map_or(u, |a| a - f0_v);
         match (&mut self.state.law, next) {
-            (Law::Adp { observer, learner }, NextLaw::Adp { pending }) => {
+            (
+                Law::Adp {
+                    observer,
+                    learner,
+                    pending,
+                },
+                None,
+            ) => {
                 if let Observer::Kalman(k) = observer {
                     k.set_input(&(f0_v + flown));
                 } else {
@@ -431,9 +447,9 @@ impl Controller {
                     );
                     observer.set_known_dynamics(&known);
                 }
-                learner.commit(&pending);
+                learner.commit(pending);
             }
-            (Law::Pid(p), NextLaw::Pid(n)) => *p = n,
+            (Law::Pid(p), Some(n)) => *p = n,
             // `next` was built from `self.state.law` above: the variants always match.
             _ => {}
         }
@@ -460,15 +476,6 @@ impl Controller {
             cost_v,
         })
     }
-}
-
-/// The next state of the law, computed by a step and committed at its end (the observer
-/// steps in place under a checkpoint instead).
-// A short-lived stack value; boxing the large variant would allocate every step.
-#[allow(clippy::large_enum_variant)]
-enum NextLaw {
-    Adp { pending: PendingUpdate },
-    Pid(Pid),
 }
 
 /// The law's signals of a step, before the limits and the cost complete its output.

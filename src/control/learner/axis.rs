@@ -89,7 +89,9 @@ fn axis_policy(w: &AxisWeights, e: &Vec6, a: usize, r: f64) -> f64 {
     -0.5 * QuadraticAxis::gradient(w, e, a).1 / r
 }
 
-impl<L: AxisLaw> AxisLearner<L> {
+// The supertrait is repeated: with the const-generic projection in `propose_into`'s bound,
+// rustc 1.95 no longer elaborates it from `AxisLaw` alone.
+impl<L: AxisLaw + LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
     /// Three laws, one per axis.
     pub fn new(laws: [L; AXES]) -> Self {
         Self { laws }
@@ -109,6 +111,25 @@ impl<L: AxisLaw> AxisLearner<L> {
         engagement: Engagement,
         cfg: &ControllerConfig,
     ) -> Result<(LearnStep, Option<AxisUpdates<L>>), LearnError> {
+        let mut slot = None;
+        let step = self.propose_into(e, dt, engagement, cfg, &mut slot, Some)?;
+        Ok((step, slot))
+    }
+
+    /// [`propose`](Self::propose) writing the updates, wrapped by `wrap`, into `slot`
+    /// (untouched while frozen and on an error; see [`super::Learner::propose_into`]).
+    pub fn propose_into<S, F>(
+        &self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+        slot: &mut S,
+        wrap: F,
+    ) -> Result<LearnStep, LearnError>
+    where
+        F: FnOnce(AxisUpdates<L>) -> S,
+    {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
         let axis_update = |a: usize, rates: &L::Rates| {
@@ -148,7 +169,10 @@ impl<L: AxisLaw> AxisLearner<L> {
                 .copy_from_slice(critic_w.as_slice());
             value += critic_w.dot(&QuadraticAxis::sigma(e, a));
         }
-        Ok((LearnStep { v_q, w, value }, updates))
+        if let Some(u) = updates {
+            *slot = wrap(u);
+        }
+        Ok(LearnStep { v_q, w, value })
     }
 
     /// Applies the per-axis updates from [`propose`](Self::propose).

@@ -121,6 +121,23 @@ impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
         engagement: Engagement,
         cfg: &ControllerConfig,
     ) -> Result<(LearnStep, Option<L::Update>), LearnError> {
+        let mut slot = None;
+        let step = self.propose_into(e, dt, engagement, cfg, &mut slot, Some)?;
+        Ok((step, slot))
+    }
+
+    /// [`propose`](Self::propose) that writes the update, wrapped by `wrap`, straight into
+    /// `slot` (untouched while frozen, and on an error): the controller keeps one slot and
+    /// the update is not moved through every caller.
+    pub fn propose_into<S>(
+        &self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+        slot: &mut S,
+        wrap: impl FnOnce(L::Update) -> S,
+    ) -> Result<LearnStep, LearnError> {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
         let (sigma, grad) = self.basis.eval(e);
@@ -142,7 +159,10 @@ impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
             w: weights_of(critic_w),
             value: critic_w.dot(&sigma),
         };
-        Ok((step, update))
+        if let Some(u) = update {
+            *slot = wrap(u);
+        }
+        Ok(step)
     }
 
     /// Applies an update from [`propose`](Self::propose).
@@ -279,46 +299,59 @@ impl AnyLearner {
         engagement: Engagement,
         cfg: &ControllerConfig,
     ) -> Result<(LearnStep, PendingUpdate), LearnError> {
-        fn wrap<U>(
-            r: (LearnStep, Option<U>),
-            f: impl FnOnce(U) -> PendingUpdate,
-        ) -> (LearnStep, PendingUpdate) {
-            (r.0, r.1.map_or(PendingUpdate::None, f))
-        }
-        Ok(match self {
-            AnyLearner::None => (
-                LearnStep {
-                    v_q: Vec3::zeros(),
-                    w: Weights::default(),
-                    value: 0.0,
-                },
-                PendingUpdate::None,
-            ),
-            AnyLearner::GaussianCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
-                PendingUpdate::GaussianCritic,
-            ),
-            AnyLearner::GaussianActorCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
+        let mut slot = PendingUpdate::None;
+        let step = self.propose_into(e, dt, engagement, cfg, &mut slot)?;
+        Ok((step, slot))
+    }
+
+    /// [`propose`](Self::propose) into a slot the caller keeps (the update is large and the
+    /// controller steps at up to 1 kHz, so it is written once instead of moved through each
+    /// return). On success the slot holds the update to commit, [`PendingUpdate::None`] when
+    /// frozen; on an error its content is unspecified and must not be committed.
+    pub fn propose_into(
+        &self,
+        e: &Vec6,
+        dt: f64,
+        engagement: Engagement,
+        cfg: &ControllerConfig,
+        slot: &mut PendingUpdate,
+    ) -> Result<LearnStep, LearnError> {
+        *slot = PendingUpdate::None;
+        match self {
+            AnyLearner::None => Ok(LearnStep {
+                v_q: Vec3::zeros(),
+                w: Weights::default(),
+                value: 0.0,
+            }),
+            AnyLearner::GaussianCritic(l) => {
+                l.propose_into(e, dt, engagement, cfg, slot, PendingUpdate::GaussianCritic)
+            }
+            AnyLearner::GaussianActorCritic(l) => l.propose_into(
+                e,
+                dt,
+                engagement,
+                cfg,
+                slot,
                 PendingUpdate::GaussianActorCritic,
             ),
-            AnyLearner::QuadraticCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
-                PendingUpdate::QuadraticCritic,
-            ),
-            AnyLearner::QuadraticActorCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
+            AnyLearner::QuadraticCritic(l) => {
+                l.propose_into(e, dt, engagement, cfg, slot, PendingUpdate::QuadraticCritic)
+            }
+            AnyLearner::QuadraticActorCritic(l) => l.propose_into(
+                e,
+                dt,
+                engagement,
+                cfg,
+                slot,
                 PendingUpdate::QuadraticActorCritic,
             ),
-            AnyLearner::AxisCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
-                PendingUpdate::AxisCritic,
-            ),
-            AnyLearner::AxisActorCritic(l) => wrap(
-                l.propose(e, dt, engagement, cfg)?,
-                PendingUpdate::AxisActorCritic,
-            ),
-        })
+            AnyLearner::AxisCritic(l) => {
+                l.propose_into(e, dt, engagement, cfg, slot, PendingUpdate::AxisCritic)
+            }
+            AnyLearner::AxisActorCritic(l) => {
+                l.propose_into(e, dt, engagement, cfg, slot, PendingUpdate::AxisActorCritic)
+            }
+        }
     }
 
     /// Applies a proposed update (a mismatched one, impossible by construction, is ignored).
