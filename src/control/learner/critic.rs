@@ -85,16 +85,15 @@ fn solve_shifted<const P: usize>(
     // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
     // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
     let ms = m.as_slice();
-    let mut l: [[f64; P]; P] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| {
-            if j > i {
-                0.0
-            } else {
-                let v = decay * ms[i * P + j] + input * phi[i] * phi[j];
-                h * v + if i == j { 1.0 } else { 0.0 }
-            }
-        })
-    });
+    // The lower triangle only (the factorisation never reads above the diagonal).
+    let mut l = [[0.0f64; P]; P];
+    for (i, row) in l.iter_mut().enumerate() {
+        let ip = input * phi[i];
+        for (j, (lij, mij)) in row[..=i].iter_mut().zip(&ms[i * P..=i * P + i]).enumerate() {
+            *lij = h * (decay * mij + ip * phi[j]);
+        }
+        row[i] += 1.0;
+    }
     for j in 0..P {
         let (top, bottom) = l.split_at_mut(j + 1);
         let lj = &mut top[j];
@@ -110,18 +109,19 @@ fn solve_shifted<const P: usize>(
             li[j] = (li[j] - dot(&li[..j], &lj[..j])) * inv;
         }
     }
-    // L y = b, then L' w = y.
+    // L y = b, then L' w = y by rows of L: once w_k is known, row k of L holds its
+    // coefficients in every earlier equation (contiguous, unlike the column L' needs).
     let mut y = [0.0f64; P];
     for i in 0..P {
         y[i] = (b[i] - dot(&l[i][..i], &y[..i])) / l[i][i];
     }
     let mut w = SVector::<f64, P>::zeros();
-    for i in (0..P).rev() {
-        let mut s = y[i];
-        for k in i + 1..P {
-            s -= l[k][i] * w[k];
+    for k in (0..P).rev() {
+        let wk = y[k] / l[k][k];
+        w[k] = wk;
+        for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
+            *yi -= lki * wk;
         }
-        w[i] = s / l[i][i];
     }
     Some(w)
 }
