@@ -188,35 +188,36 @@ impl Filter {
             *x = [vehicle[0], vehicle[1], vehicle[2], vehicle[3], phi_b * x[4]];
         }
         // F = [[1, t, t^2/2, t^3/6, 0], [0, 1, t, t^2/2, 0], [0, 0, 1, t, 0],
-        //      [0, 0, 0, 1, 0], [0, 0, 0, 0, phi_b]].
+        //      [0, 0, 0, 1, 0], [0, 0, 0, 0, phi_b]]: the integrator chain (ones on the
+        // diagonal, zeros below it and in the last column) and the bias's decay, applied
+        // directly rather than as a general product full of 0 and 1 factors.
         let t = dt;
         let t2 = t * t / 2.0;
         let t3 = t2 * t / 3.0;
-        let f: M5 = [
-            [1.0, t, t2, t3, 0.0],
-            [0.0, 1.0, t, t2, 0.0],
-            [0.0, 0.0, 1.0, t, 0.0],
-            [0.0, 0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, phi_b],
+        let apply_f = |v: &[f64; N]| -> [f64; N] {
+            [
+                v[0] + t * v[1] + t2 * v[2] + t3 * v[3],
+                v[1] + t * v[2] + t2 * v[3],
+                v[2] + t * v[3],
+                v[3],
+                phi_b * v[4],
+            ]
+        };
+        // Row i of F P is F's row i combining the rows of P; row i of (F P) F' is F applied
+        // to row i of F P.
+        let p = &self.p;
+        let fp: M5 = [
+            std::array::from_fn(|j| p[0][j] + t * p[1][j] + t2 * p[2][j] + t3 * p[3][j]),
+            std::array::from_fn(|j| p[1][j] + t * p[2][j] + t2 * p[3][j]),
+            std::array::from_fn(|j| p[2][j] + t * p[3][j]),
+            p[3],
+            std::array::from_fn(|j| phi_b * p[4][j]),
         ];
-        // F P (upper-triangular F: skip the zeros).
-        let mut fp = [[0.0; N]; N];
-        for i in 0..N {
-            for j in 0..N {
-                let mut s = 0.0;
-                for k in i..N {
-                    s += f[i][k] * self.p[k][j];
-                }
-                fp[i][j] = s;
-            }
-        }
         // (F P) F' + Q, symmetric: fill the upper triangle and mirror.
         for i in 0..N {
+            let row = apply_f(&fp[i]);
             for j in i..N {
-                let mut s = 0.0;
-                for k in j..N {
-                    s += fp[i][k] * f[j][k];
-                }
+                let s = row[j];
                 let qij = if i < 4 && j < 4 {
                     q[i][j]
                 } else if i == 4 && j == 4 {
