@@ -157,3 +157,30 @@ fn bad_grid_input_is_refused_clearly() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn sim_and_sweep_default_to_the_configuration_s_scheme() {
+    // The flight defaults fly kf-adp; the paper preset is the paper's afxdo-adp. Without
+    // --scheme, `sim` and `sweep` run what the configuration names, not a fixed scheme.
+    let dir = scratch("default-scheme");
+    for (preset, want) in [("flight", "| kf-adp |"), ("paper", "| afxdo-adp |")] {
+        let o = fxtrack(&["sim", "--preset", preset, "--duration", "0.5"]);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "sim --preset {preset}: {text}");
+        assert!(text.contains(want), "sim --preset {preset}: {text}");
+    }
+    let out = dir.join("runs.jsonl");
+    let o = fxtrack(&[
+        "sweep",
+        "--duration",
+        "1",
+        "--window",
+        "0,1",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines = read(&out);
+    assert_eq!(lines.lines().count(), 1, "{lines}");
+    assert!(lines.contains("\"scheme\":\"kf-adp\""), "{lines}");
+}

@@ -55,9 +55,11 @@ pub struct SimArgs {
     /// Configuration file for the controller settings (its `preset` picks the frame).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Scheme: afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2, afxdo-nolearn, pid.
-    #[arg(long, default_value = "afxdo-adp")]
-    pub scheme: String,
+    /// Scheme (default: the configuration's; kf-adp in the flight defaults, afxdo-adp in the
+    /// paper preset): kf-adp, afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2,
+    /// afxdo-nolearn, pid.
+    #[arg(long)]
+    pub scheme: Option<String>,
     /// Run every scheme on the same plant and print one comparison table.
     #[arg(long)]
     pub compare: bool,
@@ -396,18 +398,25 @@ fn table(runs: &[SchemeRun]) -> String {
 /// Runs `fxtrack sim`.
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     let (settings, spec, preset) = scenario(args)?;
+    let names = || {
+        Scheme::ALL
+            .iter()
+            .map(|s| s.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let schemes: Vec<Scheme> = if args.compare {
         Scheme::ALL.to_vec()
+    } else if let Some(name) = &args.scheme {
+        vec![Scheme::from_name(name).ok_or_else(|| {
+            CliError::Usage(format!("unknown scheme {name:?}; use one of {}", names()))
+        })?]
     } else {
-        vec![Scheme::from_name(&args.scheme).ok_or_else(|| {
+        vec![settings.controller.scheme().ok_or_else(|| {
             CliError::Usage(format!(
-                "unknown scheme {:?}; use one of {}",
-                args.scheme,
-                Scheme::ALL
-                    .iter()
-                    .map(|s| s.name())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                "the configuration's law, observer and learner are not one named scheme: \
+                 choose one with --scheme ({})",
+                names()
             ))
         })?]
     };

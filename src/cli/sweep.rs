@@ -121,7 +121,8 @@ pub struct SweepArgs {
     /// Configuration file for the controller settings.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Schemes, comma-separated, or `all` (default afxdo-adp).
+    /// Schemes, comma-separated, or `all` (default: the configuration's; kf-adp in the flight
+    /// defaults).
     #[arg(long)]
     pub scheme: Option<String>,
     /// A parameter and its values, `KEY=V1,V2,...` (one value: fixed for every run; more:
@@ -190,12 +191,7 @@ fn combined(args: &SweepArgs) -> Result<(String, String, Vec<String>, Vec<String
             (None, Some(f)) => Ok(f),
             (None, None) => Ok(default.to_string()),
         };
-    let schemes = once(
-        "scheme",
-        &args.scheme,
-        file.scheme.map(|v| v.join(",")),
-        "afxdo-adp",
-    )?;
+    let schemes = once("scheme", &args.scheme, file.scheme.map(|v| v.join(",")), "")?;
     let seeds = once("seeds", &args.seeds, file.seeds, "1")?;
     let mut sets = args.set.clone();
     for (key, values) in &file.set {
@@ -458,7 +454,18 @@ fn fnv(bytes: &[u8], mut h: u64) -> u64 {
 fn plan(args: &SweepArgs) -> Result<Plan, CliError> {
     let (preset, base) = base_settings(args.config.as_deref(), args.preset)?;
     let (scheme_text, seed_text, sets, scenario_texts) = combined(args)?;
-    let schemes = parse_schemes(&scheme_text)?;
+    // No scheme named: the configuration's own (kf-adp in the flight defaults).
+    let schemes = if scheme_text.is_empty() {
+        vec![base.controller.scheme().ok_or_else(|| {
+            CliError::Usage(
+                "the configuration's law, observer and learner are not one named scheme: \
+                 choose with --scheme"
+                    .to_string(),
+            )
+        })?]
+    } else {
+        parse_schemes(&scheme_text)?
+    };
     let settings = grid(&base, &sets)?;
     let seeds = parse_seeds(&seed_text)?;
     let texts: Vec<String> = if scenario_texts.is_empty() {
