@@ -407,36 +407,28 @@ pub fn run(
                 u_plant = u;
                 pending.pop_front();
             }
-            let ext1 = if actuated {
-                let (next, a1, e1) = plant.step_actuated(
-                    t,
+            // The step's end time from the index, like every step's start: the force at
+            // the end is the next step's force at its start, evaluated once.
+            let t_end = (n + 1) as f64 * dt;
+            let forces = plant.stage_forces(t, dt, t_end, &ext);
+            if actuated {
+                (x, a) = plant.step_actuated_forced(
                     &x,
                     &a,
                     &target_of(&u_plant),
                     r.lag,
                     &wind_accel(&gust),
                     dt,
-                    &ext,
+                    &forces,
                 );
-                x = next;
-                a = a1;
                 if let Some(g) = &mut gust {
                     g.advance();
                 }
-                e1
             } else {
-                let (next, e1) = plant.step_cached(t, &x, &u_plant, dt, &ext);
-                x = next;
-                e1
-            };
+                x = plant.step_forced(&x, &u_plant, dt, &forces);
+            }
+            ext = forces.end;
             n += 1;
-            // Reuse the force at t + dt when it is the force at the next step's time.
-            let t_next = n as f64 * dt;
-            ext = if (t + dt).to_bits() == t_next.to_bits() {
-                ext1
-            } else {
-                plant.external_accel(t_next)
-            };
             if keep > 0 {
                 if history.len() >= keep {
                     history.pop_front();

@@ -10,12 +10,31 @@ use crate::control::config::VerticalAxis;
 use crate::control::types::{StateEstimate, Vec3};
 
 /// The paper's external force `wp(t)` in the z-up frame, N.
+///
+/// One `sin_cos` of `t`; the harmonics follow from the double- and sum-angle identities
+/// (`sin 2t = 2 s c`, `cos 2t = (c - s)(c + s)`, `sin 3t = sin 2t c + cos 2t s`, `4t` from
+/// `2t` likewise). They agree with evaluating each harmonic directly to a few ulp
+/// (absolute, the force is O(1)) and cost one trig call instead of seven distinct ones.
 pub fn paper_force(t: f64) -> Vec3 {
-    Vec3::new(
-        (4.0 * t).sin() + (2.0 * t).cos() - t.sin(),
-        (4.0 * t).cos() + (2.0 * t).sin() - t.cos(),
-        (3.0 * t).sin() * (2.0 * t).cos() - t.cos(),
-    )
+    let (s1, c1) = t.sin_cos();
+    let s2 = 2.0 * s1 * c1;
+    let c2 = (c1 - s1) * (c1 + s1);
+    let s3 = s2 * c1 + c2 * s1;
+    let s4 = 2.0 * s2 * c2;
+    let c4 = (c2 - s2) * (c2 + s2);
+    Vec3::new(s4 + c2 - s1, c4 + s2 - c1, s3 * c2 - c1)
+}
+
+/// The external acceleration at the three RK4 stage times of one step: its start, its
+/// midpoint and its end (the start's value is the previous step's end).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageForces {
+    /// At the step's start `t`.
+    pub start: Vec3,
+    /// At `t + dt / 2`.
+    pub mid: Vec3,
+    /// At the step's end.
+    pub end: Vec3,
 }
 
 /// The simulated vehicle.
@@ -90,6 +109,16 @@ impl Plant {
         if self.external_force { d + ext } else { d }
     }
 
+    /// The external accelerations of the step from `t` to `t_end` (`t + dt` in exact
+    /// arithmetic), `start` given (the previous step's `end`).
+    pub fn stage_forces(&self, t: f64, dt: f64, t_end: f64, start: &Vec3) -> StageForces {
+        StageForces {
+            start: *start,
+            mid: self.external_accel(t + 0.5 * dt),
+            end: self.external_accel(t_end),
+        }
+    }
+
     /// [`Plant::step`] with the external acceleration at `t` given (`ext0`, from the
     /// previous step or [`Plant::external_accel`]) and returned at `t + dt` for the next
     /// step: two force evaluations per step instead of four, the same numbers bit for bit.
@@ -101,23 +130,33 @@ impl Plant {
         dt: f64,
         ext0: &Vec3,
     ) -> (StateEstimate, Vec3) {
+        let ext = self.stage_forces(t, dt, t + dt, ext0);
+        (self.step_forced(x, u, dt, &ext), ext.end)
+    }
+
+    /// One RK4 step of `dt` with `u` held and the external acceleration at the stage times
+    /// given.
+    pub fn step_forced(
+        &self,
+        x: &StateEstimate,
+        u: &Vec3,
+        dt: f64,
+        ext: &StageForces,
+    ) -> StateEstimate {
         let drift = -self.gravity * self.up() + u;
-        let ext_mid = self.external_accel(t + 0.5 * dt);
-        let ext1 = self.external_accel(t + dt);
         let f = |v: &Vec3, ext: &Vec3| drift + self.disturbance_with(v, ext);
         let (h2, h) = (0.5 * dt, dt);
-        let k1 = (x.v, f(&x.v, ext0));
+        let k1 = (x.v, f(&x.v, &ext.start));
         let v2 = x.v + k1.1 * h2;
-        let k2 = (v2, f(&v2, &ext_mid));
+        let k2 = (v2, f(&v2, &ext.mid));
         let v3 = x.v + k2.1 * h2;
-        let k3 = (v3, f(&v3, &ext_mid));
+        let k3 = (v3, f(&v3, &ext.mid));
         let v4 = x.v + k3.1 * h;
-        let k4 = (v4, f(&v4, &ext1));
-        let next = StateEstimate {
+        let k4 = (v4, f(&v4, &ext.end));
+        StateEstimate {
             p: x.p + (k1.0 + k2.0 * 2.0 + k3.0 * 2.0 + k4.0) * (dt / 6.0),
             v: x.v + (k1.1 + k2.1 * 2.0 + k3.1 * 2.0 + k4.1) * (dt / 6.0),
-        };
-        (next, ext1)
+        }
     }
 
     /// One RK4 step of the plant with an actuation model: the target acceleration
@@ -138,25 +177,42 @@ impl Plant {
         dt: f64,
         ext0: &Vec3,
     ) -> (StateEstimate, Vec3, Vec3) {
+        let ext = self.stage_forces(t, dt, t + dt, ext0);
+        let (next, a_next) = self.step_actuated_forced(x, a, target, lag, extra, dt, &ext);
+        (next, a_next, ext.end)
+    }
+
+    /// [`Plant::step_actuated`] with the external acceleration at the stage times given;
+    /// returns the new state and the new applied acceleration.
+    #[allow(clippy::too_many_arguments)] // one integration step of a three-part state
+    pub fn step_actuated_forced(
+        &self,
+        x: &StateEstimate,
+        a: &Vec3,
+        target: &Vec3,
+        lag: f64,
+        extra: &Vec3,
+        dt: f64,
+        ext: &StageForces,
+    ) -> (StateEstimate, Vec3) {
         let g = -self.gravity * self.up() + extra;
-        let ext_mid = self.external_accel(t + 0.5 * dt);
-        let ext1 = self.external_accel(t + dt);
+        let (ext0, ext_mid, ext1) = (&ext.start, &ext.mid, &ext.end);
         let (h2, h) = (0.5 * dt, dt);
         if lag <= 0.0 {
             let drift = g + target;
             let f = |v: &Vec3, ext: &Vec3| drift + self.disturbance_with(v, ext);
             let k1 = f(&x.v, ext0);
             let v2 = x.v + k1 * h2;
-            let k2 = f(&v2, &ext_mid);
+            let k2 = f(&v2, ext_mid);
             let v3 = x.v + k2 * h2;
-            let k3 = f(&v3, &ext_mid);
+            let k3 = f(&v3, ext_mid);
             let v4 = x.v + k3 * h;
-            let k4 = f(&v4, &ext1);
+            let k4 = f(&v4, ext1);
             let next = StateEstimate {
                 p: x.p + (x.v + v2 * 2.0 + v3 * 2.0 + v4) * (dt / 6.0),
                 v: x.v + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0),
             };
-            return (next, *target, ext1);
+            return (next, *target);
         }
         let inv = 1.0 / lag;
         let f = |v: &Vec3, acc: &Vec3, ext: &Vec3| {
@@ -167,17 +223,17 @@ impl Plant {
         };
         let k1 = f(&x.v, a, ext0);
         let (v2, a2) = (x.v + k1.0 * h2, a + k1.1 * h2);
-        let k2 = f(&v2, &a2, &ext_mid);
+        let k2 = f(&v2, &a2, ext_mid);
         let (v3, a3) = (x.v + k2.0 * h2, a + k2.1 * h2);
-        let k3 = f(&v3, &a3, &ext_mid);
+        let k3 = f(&v3, &a3, ext_mid);
         let (v4, a4) = (x.v + k3.0 * h, a + k3.1 * h);
-        let k4 = f(&v4, &a4, &ext1);
+        let k4 = f(&v4, &a4, ext1);
         let next = StateEstimate {
             p: x.p + (x.v + v2 * 2.0 + v3 * 2.0 + v4) * (dt / 6.0),
             v: x.v + (k1.0 + k2.0 * 2.0 + k3.0 * 2.0 + k4.0) * (dt / 6.0),
         };
         let a_next = a + (k1.1 + k2.1 * 2.0 + k3.1 * 2.0 + k4.1) * (dt / 6.0);
-        (next, a_next, ext1)
+        (next, a_next)
     }
 
     fn derivative(&self, t: f64, x: &StateEstimate, u: &Vec3) -> StateEstimate {
@@ -286,6 +342,28 @@ mod tests {
         let (y, _, _) =
             ned.step_actuated(0.3, &x0, &z, &u, 0.0, &z, 0.001, &ned.external_accel(0.3));
         assert!((y.p - ned.step(0.3, &x0, &u, 0.001).p).norm() < 1e-15);
+    }
+
+    #[test]
+    fn the_force_from_one_sincos_matches_the_direct_harmonics() {
+        let direct = |t: f64| {
+            Vec3::new(
+                (4.0 * t).sin() + (2.0 * t).cos() - t.sin(),
+                (4.0 * t).cos() + (2.0 * t).sin() - t.cos(),
+                (3.0 * t).sin() * (2.0 * t).cos() - t.cos(),
+            )
+        };
+        let mut worst = 0.0f64;
+        for k in 0..200_000 {
+            let t = k as f64 * 0.000_731 - 3.0;
+            // A few ulp of an O(1) force, plus what rounding the direct form's argument
+            // `3t` costs it (half an ulp of 3t); a wrong identity would be off by O(1).
+            let bound = 4.0 * f64::EPSILON * (4.0 + 3.0 * t.abs());
+            let err = (paper_force(t) - direct(t)).amax();
+            assert!(err < bound, "t = {t}: {err:e}");
+            worst = worst.max(err / bound);
+        }
+        assert!(worst > 0.0, "the identities are not the direct form");
     }
 
     #[test]
