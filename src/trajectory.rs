@@ -222,24 +222,16 @@ impl Trajectory {
         match self {
             Trajectory::Paper => {
                 let w1 = 0.1 * PI;
-                let w2 = 0.2 * PI;
+                // 0.2 pi = 2 (0.1 pi) in floating point too, so w2 t = 2 (w1 t): one
+                // sin_cos and the double-angle identities give both harmonics.
+                let w2 = 2.0 * w1;
+                let (s1, c1) = (w1 * t).sin_cos();
+                let (s2, c2) = (2.0 * s1 * c1, (c1 - s1) * (c1 + s1));
                 let ez = (-0.3 * t).exp();
                 Reference {
-                    p: Vec3::new(
-                        10.0 * (1.0 - (w1 * t).cos()),
-                        5.0 * (w2 * t).sin(),
-                        9.0 * (1.0 - ez),
-                    ),
-                    v: Vec3::new(
-                        10.0 * w1 * (w1 * t).sin(),
-                        5.0 * w2 * (w2 * t).cos(),
-                        2.7 * ez,
-                    ),
-                    a: Vec3::new(
-                        10.0 * w1 * w1 * (w1 * t).cos(),
-                        -5.0 * w2 * w2 * (w2 * t).sin(),
-                        -0.81 * ez,
-                    ),
+                    p: Vec3::new(10.0 * (1.0 - c1), 5.0 * s2, 9.0 * (1.0 - ez)),
+                    v: Vec3::new(10.0 * w1 * s1, 5.0 * w2 * c2, 2.7 * ez),
+                    a: Vec3::new(10.0 * w1 * w1 * c1, -5.0 * w2 * w2 * s2, -0.81 * ez),
                 }
             }
             Trajectory::Hover { altitude } => Reference::hold(Vec3::new(0.0, 0.0, *altitude)),
@@ -694,6 +686,25 @@ mod tests {
         }
         let r = Trajectory::Paper.sample(0.0);
         assert!((r.v - Vec3::new(0.0, PI, 2.7)).norm() < 1e-12);
+        // The harmonics from one sin_cos agree with Table 2 evaluated directly.
+        assert_eq!(0.2 * PI, 2.0 * (0.1 * PI));
+        for k in 0..20_000 {
+            let t = k as f64 * 0.001_3;
+            let (w1, w2) = (0.1 * PI, 0.2 * PI);
+            let r = Trajectory::Paper.sample(t);
+            let p = Vec3::new(10.0 * (1.0 - (w1 * t).cos()), 5.0 * (w2 * t).sin(), r.p.z);
+            let v = Vec3::new(10.0 * w1 * (w1 * t).sin(), 5.0 * w2 * (w2 * t).cos(), r.v.z);
+            let a = Vec3::new(
+                10.0 * w1 * w1 * (w1 * t).cos(),
+                -5.0 * w2 * w2 * (w2 * t).sin(),
+                r.a.z,
+            );
+            assert!((r.p - p).amax() < 1e-13, "p at {t}");
+            assert!(
+                (r.v - v).amax() < 1e-13 && (r.a - a).amax() < 1e-13,
+                "v, a at {t}"
+            );
+        }
     }
 
     #[test]
