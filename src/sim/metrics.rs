@@ -99,83 +99,106 @@ pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
     2.0 * (1.0 / (1.0 - beta) + 1.0 / (alpha - 1.0))
 }
 
-/// Tracks the settle time of one signal against a band fixed at the end of the run.
-///
-/// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
-/// or above any threshold is the newest kept sample at or above it. With the band known
-/// from the start (position and velocity) only the newest sample at or above it is kept,
-/// so memory is constant however long the run. Without it (the disturbance band, a
-/// fraction of the final max |Delta|) a slowly decaying signal adds one entry per sample,
-/// none exceeding an earlier one; only simulations know the true `Delta`.
-#[derive(Debug, Clone, Default)]
-struct SettleTracker {
-    /// `(t, |signal|)` of the kept samples, values strictly decreasing bottom to top.
-    stack: Vec<(f64, f64)>,
-    /// For each stack entry, the time of the sample that followed it.
-    next_t: Vec<Option<f64>>,
-    /// The band, when known from the start: samples below it are never the answer.
-    band: Option<f64>,
+/// Tracks the settle time of one signal against a band known from the start (position
+/// and velocity): only the last sample at or above the band can be the answer, so three
+/// numbers are all it keeps, and a sample costs two comparisons.
+#[derive(Debug, Clone, Copy)]
+struct BandSettle {
+    band: f64,
+    /// Some sample was at or above the band (NaN counts as above).
+    ever_out: bool,
+    /// The newest sample was at or above the band.
+    last_out: bool,
+    /// Time of the sample that followed the newest one at or above the band.
+    after_out: f64,
 }
 
-impl SettleTracker {
-    /// A tracker for a band known from the start.
-    fn with_band(band: f64) -> Self {
+impl BandSettle {
+    fn new(band: f64) -> Self {
         Self {
-            band: Some(band),
-            ..Self::default()
+            band,
+            ever_out: false,
+            last_out: false,
+            after_out: f64::NAN,
         }
     }
 
     fn push(&mut self, t: f64, magnitude: f64) {
-        // The sample before this one now has a successor.
-        if let Some(slot) = self.next_t.last_mut()
-            && slot.is_none()
-        {
-            *slot = Some(t);
+        if self.last_out {
+            self.after_out = t;
+        }
+        // `!(m < band)`: NaN is out of band.
+        let out = !(magnitude < self.band);
+        self.last_out = out;
+        self.ever_out |= out;
+    }
+
+    /// Settle time from a run that started at `t0` and ended at `t_end`.
+    fn settle(&self, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
+        let settle = if !self.ever_out {
+            t0
+        } else if self.last_out {
+            return None; // out of band at the last sample
+        } else {
+            self.after_out
+        };
+        settled(settle, t0, t_end, tail)
+    }
+}
+
+/// `Some(settle - t0)` unless the signal settled only in the last `tail` seconds.
+fn settled(settle: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
+    if settle > t_end - tail {
+        None
+    } else {
+        Some(settle - t0)
+    }
+}
+
+/// Tracks the settle time of one signal against a band fixed at the end of the run (the
+/// disturbance band, a fraction of the final max |Delta|).
+///
+/// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
+/// or above any threshold is the newest kept sample at or above it. A slowly decaying
+/// signal adds one entry per sample, none exceeding an earlier one; only simulations know
+/// the true `Delta`.
+#[derive(Debug, Clone, Default)]
+struct SettleTracker {
+    /// `(|signal|, time of the sample that followed it)` of the kept samples, values
+    /// strictly decreasing bottom to top. The top is the newest sample, which has no
+    /// successor yet (its time is NaN).
+    stack: Vec<(f64, f64)>,
+}
+
+impl SettleTracker {
+    fn push(&mut self, t: f64, magnitude: f64) {
+        // The newest sample is always the top: it now has a successor.
+        if let Some(top) = self.stack.last_mut() {
+            top.1 = t;
         }
         let m = if magnitude.is_nan() {
             f64::INFINITY
         } else {
             magnitude
         };
-        if let Some(band) = self.band {
-            if m < band {
-                return;
-            }
-            // Only the newest sample at or above a known band can be the answer.
-            self.stack.clear();
-            self.next_t.clear();
-        }
-        while let Some(&(_, v)) = self.stack.last() {
+        while let Some(&(v, _)) = self.stack.last() {
             if v <= m {
                 self.stack.pop();
-                self.next_t.pop();
             } else {
                 break;
             }
         }
-        self.stack.push((t, m));
-        self.next_t.push(None);
+        self.stack.push((m, f64::NAN));
     }
 
     /// Settle time against `band`, from a run that started at `t0` and ended at `t_end`.
     fn settle(&self, band: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
-        let last_out = self
-            .stack
-            .iter()
-            .zip(&self.next_t)
-            .rev()
-            .find(|((_, v), _)| *v >= band);
-        let settle = match last_out {
+        let settle = match self.stack.iter().rposition(|&(v, _)| v >= band) {
             None => t0,
-            Some((_, None)) => return None, // out of band at the last sample
-            Some((_, Some(next))) => *next,
+            Some(i) if i + 1 == self.stack.len() => return None, // out at the last sample
+            Some(i) => self.stack[i].1,
         };
-        if settle > t_end - tail {
-            None
-        } else {
-            Some(settle - t0)
-        }
+        settled(settle, t0, t_end, tail)
     }
 }
 
@@ -200,8 +223,8 @@ pub struct MetricsAccumulator {
     settle_delta: [SettleTracker; 3],
     delta_max: [f64; 3],
     delta_known: bool,
-    settle_pos: [SettleTracker; 3],
-    settle_vel: [SettleTracker; 3],
+    settle_pos: [BandSettle; 3],
+    settle_vel: [BandSettle; 3],
     j_e: f64,
     j_v: f64,
     j_10: f64,
@@ -225,8 +248,8 @@ impl MetricsAccumulator {
             settle_delta: Default::default(),
             delta_max: [0.0; 3],
             delta_known: false,
-            settle_pos: std::array::from_fn(|_| SettleTracker::with_band(opts.pos_band)),
-            settle_vel: std::array::from_fn(|_| SettleTracker::with_band(opts.vel_band)),
+            settle_pos: [BandSettle::new(opts.pos_band); 3],
+            settle_vel: [BandSettle::new(opts.vel_band); 3],
             j_e: 0.0,
             j_v: 0.0,
             j_10: 0.0,
@@ -323,14 +346,14 @@ impl MetricsAccumulator {
         let last = self.prev.as_ref();
         let t_end = last.map_or(t0, |r| r.t);
         let tail = self.opts.tail;
-        let settle3 = |trackers: &[SettleTracker; 3], bands: [f64; 3]| -> [Option<f64>; 3] {
-            std::array::from_fn(|i| trackers[i].settle(bands[i], t0, t_end, tail))
+        let banded = |trackers: &[BandSettle; 3]| -> [Option<f64>; 3] {
+            std::array::from_fn(|i| trackers[i].settle(t0, t_end, tail))
         };
         let settle_delta = if self.delta_known {
-            settle3(
-                &self.settle_delta,
-                self.delta_max.map(|m| self.opts.delta_band_fraction * m),
-            )
+            std::array::from_fn(|i| {
+                let band = self.opts.delta_band_fraction * self.delta_max[i];
+                self.settle_delta[i].settle(band, t0, t_end, tail)
+            })
         } else {
             [None; 3]
         };
@@ -344,8 +367,8 @@ impl MetricsAccumulator {
         let (alpha, beta) = self.opts.exponents;
         Metrics {
             settle_delta,
-            settle_pos: settle3(&self.settle_pos, [self.opts.pos_band; 3]),
-            settle_vel: settle3(&self.settle_vel, [self.opts.vel_band; 3]),
+            settle_pos: banded(&self.settle_pos),
+            settle_vel: banded(&self.settle_vel),
             e_p_final: last.map_or([0.0; 3], |r| [r.e[0], r.e[1], r.e[2]]),
             j: self.j_e + self.j_v,
             j_10: self.j_10,
@@ -445,10 +468,10 @@ mod tests {
     }
 
     #[test]
-    fn settle_trackers_stay_small_on_a_slow_decay_and_agree_with_the_definition() {
+    fn settle_trackers_agree_with_the_definition_on_a_slow_decay() {
         // |e| decays monotonically through the band over 100 000 samples, |Delta - Delta^|
-        // too, with a late excursion on one channel: position and velocity trackers keep
-        // one entry each.
+        // too (the disturbance tracker keeps one entry per sample), with a late excursion
+        // on one channel.
         let n = 100_000;
         let recs: Vec<_> = (0..=n)
             .map(|k| {
@@ -467,13 +490,6 @@ mod tests {
             .collect();
         let mut acc = MetricsAccumulator::new(MetricOptions::default());
         recs.iter().for_each(|r| acc.push(r));
-        let kept: usize = acc
-            .settle_pos
-            .iter()
-            .chain(&acc.settle_vel)
-            .map(|s| s.stack.len())
-            .sum();
-        assert!(kept <= 6, "{kept} entries kept");
         // The definition: the first sample after the last one at or above the band.
         let naive = |f: &dyn Fn(&LogRecord) -> f64, band: f64| {
             let last = recs.iter().rposition(|r| f(r) >= band);
@@ -486,6 +502,48 @@ mod tests {
         assert!((m.settle_vel[1].expect("settles") - vel).abs() < 1e-9);
         let delta = naive(&|r| (1.0 - r.output.delta_hat[0]).abs(), 0.05).expect("settles");
         assert!((m.settle_delta[0].expect("settles") - delta).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_banded_and_the_suffix_maxima_trackers_agree() {
+        // Pseudo-random signals around the band, with NaN samples and runs that end in and
+        // out of band: both trackers implement the same definition.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let band = 0.1;
+        let mut outcomes = [0usize; 3];
+        for run in 0..400 {
+            let (mut banded, mut maxima) = (BandSettle::new(band), SettleTracker::default());
+            let len = 1 + run % 50;
+            let decay = next() * 0.3;
+            for k in 0..len {
+                let t = 0.5 + k as f64 * 0.01;
+                let m = if next() < 0.02 {
+                    f64::NAN
+                } else {
+                    0.2 * next() * (-(k as f64) * decay).exp()
+                };
+                banded.push(t, m);
+                maxima.push(t, m);
+            }
+            let t_end = 0.5 + (len - 1) as f64 * 0.01;
+            for tail in [0.0, 0.05] {
+                let a = banded.settle(0.5, t_end, tail);
+                assert_eq!(a, maxima.settle(band, 0.5, t_end, tail), "run {run}");
+                outcomes[match a {
+                    None => 0,
+                    Some(x) if x == 0.0 => 1,
+                    Some(_) => 2,
+                }] += 1;
+            }
+        }
+        // Every kind of outcome occurred.
+        assert!(outcomes.iter().all(|&n| n > 10), "{outcomes:?}");
     }
 
     #[test]
