@@ -349,9 +349,13 @@ pub fn run(
                 dt: step_dt,
                 engagement: Engagement::Engaged,
             };
-            let out = controller
-                .step(&input)
-                .map_err(|source| SimError::Step { t, source })?;
+            // Borrowed where the controller returned it: a StepOutput is some 520 bytes,
+            // and only a sink needs a copy.
+            let stepped = controller.step(&input);
+            let out = match stepped {
+                Ok(ref out) => out,
+                Err(source) => return Err(SimError::Step { t, source }),
+            };
             if let Some(prev) = u_prev {
                 sq_du += (out.u - prev).norm_squared();
                 n_du += 1;
@@ -366,13 +370,13 @@ pub fn run(
             } else {
                 plant.disturbance_with(&x.v, &ext)
             };
-            acc.push_output(t, &out, Some(&delta_true));
+            acc.push_output(t, out, Some(&delta_true));
             if let Some(sink) = sink.as_mut() {
                 let rec = record.get_or_insert_with(|| LogRecord {
                     t,
                     reference,
                     state: est,
-                    output: out,
+                    output: *out,
                     vehicle_time: None,
                     delta_true: None,
                     p_true: None,
@@ -382,7 +386,7 @@ pub fn run(
                 rec.t = t;
                 rec.reference = reference;
                 rec.state = est;
-                rec.output = out;
+                rec.output = *out;
                 rec.delta_true = Some(delta_true);
                 rec.p_true = (noisy || keep > 0).then_some(x.p);
                 sink(rec);
