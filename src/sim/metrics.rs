@@ -159,28 +159,38 @@ fn settled(settle: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
 /// disturbance band, a fraction of the final max |Delta|).
 ///
 /// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
-/// or above any threshold is the newest kept sample at or above it. A slowly decaying
-/// signal adds one entry per sample, none exceeding an earlier one; only simulations know
-/// the true `Delta`.
+/// or above any threshold is the newest kept sample at or above it. Each sample comes with
+/// a floor the final band cannot fall below (the fraction of the max |Delta| so far); a
+/// sample under it can never be the answer and is not kept, so once the estimate has
+/// converged a sample costs a comparison. Above the floor a slowly decaying signal adds
+/// one entry per sample, none exceeding an earlier one; only simulations know the true
+/// `Delta`.
 #[derive(Debug, Clone, Default)]
 struct SettleTracker {
     /// `(|signal|, time of the sample that followed it)` of the kept samples, values
-    /// strictly decreasing bottom to top. The top is the newest sample, which has no
-    /// successor yet (its time is NaN).
+    /// strictly decreasing bottom to top.
     stack: Vec<(f64, f64)>,
+    /// The top is the newest sample, which has no successor yet (its time is NaN).
+    top_is_newest: bool,
 }
 
 impl SettleTracker {
-    fn push(&mut self, t: f64, magnitude: f64) {
-        // The newest sample is always the top: it now has a successor.
-        if let Some(top) = self.stack.last_mut() {
-            top.1 = t;
+    fn push(&mut self, t: f64, magnitude: f64, floor: f64) {
+        if self.top_is_newest {
+            // The newest sample now has a successor.
+            if let Some(top) = self.stack.last_mut() {
+                top.1 = t;
+            }
+            self.top_is_newest = false;
         }
         let m = if magnitude.is_nan() {
             f64::INFINITY
         } else {
             magnitude
         };
+        if m < floor {
+            return;
+        }
         while let Some(&(v, _)) = self.stack.last() {
             if v <= m {
                 self.stack.pop();
@@ -189,13 +199,16 @@ impl SettleTracker {
             }
         }
         self.stack.push((m, f64::NAN));
+        self.top_is_newest = true;
     }
 
-    /// Settle time against `band`, from a run that started at `t0` and ended at `t_end`.
+    /// Settle time against `band` (at or above every floor pushed), from a run that
+    /// started at `t0` and ended at `t_end`.
     fn settle(&self, band: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
         let settle = match self.stack.iter().rposition(|&(v, _)| v >= band) {
             None => t0,
-            Some(i) if i + 1 == self.stack.len() => return None, // out at the last sample
+            // Out of band at the last sample.
+            Some(i) if i + 1 == self.stack.len() && self.top_is_newest => return None,
             Some(i) => self.stack[i].1,
         };
         settled(settle, t0, t_end, tail)
@@ -298,9 +311,14 @@ impl MetricsAccumulator {
         }
         if let Some(delta) = delta_true {
             self.delta_known = true;
+            // The final band `fraction * max |Delta|` is at least `fraction * max |Delta|`
+            // so far (the max only grows, rounding is monotone). A negative or NaN fraction
+            // floors at 0, which drops nothing (magnitudes are >= 0, NaN counts as inf).
+            let fraction = self.opts.delta_band_fraction.max(0.0);
             for i in 0..3 {
                 self.delta_max[i] = self.delta_max[i].max(delta[i].abs());
-                self.settle_delta[i].push(t, (delta[i] - output.delta_hat[i]).abs());
+                let floor = fraction * self.delta_max[i];
+                self.settle_delta[i].push(t, (delta[i] - output.delta_hat[i]).abs(), floor);
             }
         }
         self.samples += 1;
@@ -311,7 +329,10 @@ impl MetricsAccumulator {
             v_q: output.v_q,
             u: output.u,
         });
-        self.w_last = output.w;
+        // Only the weights in use: the rest are zero and never read.
+        let n = output.w.len.min(output.w.values.len());
+        self.w_last.values[..n].copy_from_slice(&output.w.values[..n]);
+        self.w_last.len = n;
     }
 
     /// Left-rectangle integration of the sample `rec` over `dt`.
@@ -518,7 +539,11 @@ mod tests {
         let band = 0.1;
         let mut outcomes = [0usize; 3];
         for run in 0..400 {
-            let (mut banded, mut maxima) = (BandSettle::new(band), SettleTracker::default());
+            let (mut banded, mut maxima, mut floored) = (
+                BandSettle::new(band),
+                SettleTracker::default(),
+                SettleTracker::default(),
+            );
             let len = 1 + run % 50;
             let decay = next() * 0.3;
             for k in 0..len {
@@ -529,12 +554,15 @@ mod tests {
                     0.2 * next() * (-(k as f64) * decay).exp()
                 };
                 banded.push(t, m);
-                maxima.push(t, m);
+                maxima.push(t, m, f64::NEG_INFINITY);
+                // A floor that rises to the band: what it drops cannot be the answer.
+                floored.push(t, m, band * (k + 1) as f64 / len as f64);
             }
             let t_end = 0.5 + (len - 1) as f64 * 0.01;
             for tail in [0.0, 0.05] {
                 let a = banded.settle(0.5, t_end, tail);
                 assert_eq!(a, maxima.settle(band, 0.5, t_end, tail), "run {run}");
+                assert_eq!(a, floored.settle(band, 0.5, t_end, tail), "run {run}");
                 outcomes[match a {
                     None => 0,
                     Some(x) if x == 0.0 => 1,
