@@ -296,7 +296,8 @@ pub fn run(
     let mut u_plant = up * plant.gravity;
     let mut u_prev: Option<Vec3> = None;
     let mut skipped: u64 = 0;
-    let mut ext = plant.external_accel(0.0);
+    // The external acceleration at the current physics step's start.
+    let mut force_track = plant.force_track(0.0, dt);
     let mut truth = TruthMetrics {
         rms_pos_true: 0.0,
         du_rms: 0.0,
@@ -366,9 +367,11 @@ pub fn run(
                 // applied acceleration falls short of the command (lag, mass mismatch), and
                 // the wind pushes.
                 let applied = if r.lag > 0.0 { a } else { target_of(&out.u) };
-                plant.disturbance_with(&x.v, &ext) + wind_accel(&gust) + (applied - out.u)
+                plant.disturbance_with(&x.v, &force_track.accel())
+                    + wind_accel(&gust)
+                    + (applied - out.u)
             } else {
-                plant.disturbance_with(&x.v, &ext)
+                plant.disturbance_with(&x.v, &force_track.accel())
             };
             acc.push_output(t, out, Some(&delta_true));
             if let Some(sink) = sink.as_mut() {
@@ -403,7 +406,6 @@ pub fn run(
             break;
         }
         for _ in 0..sub {
-            let t = n as f64 * dt;
             while let Some(&(at, u)) = pending.front() {
                 if at > n {
                     break;
@@ -414,7 +416,7 @@ pub fn run(
             // The step's end time from the index, like every step's start: the force at
             // the end is the next step's force at its start, evaluated once.
             let t_end = (n + 1) as f64 * dt;
-            let forces = plant.stage_forces(t, dt, t_end, &ext);
+            let forces = plant.advance_forces(&mut force_track, t_end);
             if actuated {
                 (x, a) = plant.step_actuated_forced(
                     &x,
@@ -431,7 +433,6 @@ pub fn run(
             } else {
                 x = plant.step_forced(&x, &u_plant, dt, &forces);
             }
-            ext = forces.end;
             n += 1;
             if keep > 0 {
                 if history.len() >= keep {

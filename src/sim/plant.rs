@@ -16,7 +16,11 @@ use crate::control::types::{StateEstimate, Vec3};
 /// `2t` likewise). They agree with evaluating each harmonic directly to a few ulp
 /// (absolute, the force is O(1)) and cost one trig call instead of seven distinct ones.
 pub fn paper_force(t: f64) -> Vec3 {
-    let (s1, c1) = t.sin_cos();
+    paper_force_at_phase(t.sin_cos())
+}
+
+/// [`paper_force`] from `(sin t, cos t)`.
+fn paper_force_at_phase((s1, c1): (f64, f64)) -> Vec3 {
     let s2 = 2.0 * s1 * c1;
     let c2 = (c1 - s1) * (c1 + s1);
     let s3 = s2 * c1 + c2 * s1;
@@ -35,6 +39,26 @@ pub struct StageForces {
     pub mid: Vec3,
     /// At the step's end.
     pub end: Vec3,
+}
+
+/// The external acceleration along a run of fixed steps `dt`, one `sin_cos` per step: at
+/// each step's end. The midpoint's phase is the start's rotated by `dt / 2`, a few ulp
+/// from evaluating it directly and never accumulated (every start was evaluated directly).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceTrack {
+    /// `(sin, cos)` of `dt / 2`.
+    half: (f64, f64),
+    /// `(sin, cos)` of the force's phase `t + force_t0` at the current step's start.
+    phase: (f64, f64),
+    /// The external acceleration there.
+    accel: Vec3,
+}
+
+impl ForceTrack {
+    /// The external acceleration at the current step's start.
+    pub fn accel(&self) -> Vec3 {
+        self.accel
+    }
 }
 
 /// The simulated vehicle.
@@ -91,11 +115,52 @@ impl Plant {
         if !self.external_force {
             return Vec3::zeros();
         }
-        let mut f = paper_force(t + self.force_t0);
+        self.accel_at_phase((t + self.force_t0).sin_cos())
+    }
+
+    /// `wp / m` in the plant's frame from the force's phase `(sin, cos)`.
+    fn accel_at_phase(&self, phase: (f64, f64)) -> Vec3 {
+        let mut f = paper_force_at_phase(phase);
         if self.frame == VerticalAxis::ZDown {
             f.z = -f.z;
         }
         f / self.mass
+    }
+
+    /// A [`ForceTrack`] of steps `dt` starting at `t`.
+    pub fn force_track(&self, t: f64, dt: f64) -> ForceTrack {
+        let phase = (t + self.force_t0).sin_cos();
+        ForceTrack {
+            half: (0.5 * dt).sin_cos(),
+            phase,
+            accel: if self.external_force {
+                self.accel_at_phase(phase)
+            } else {
+                Vec3::zeros()
+            },
+        }
+    }
+
+    /// The external accelerations of the track's current step, which ends at `t_end`
+    /// (`t + dt` in exact arithmetic); the track moves on to the next step.
+    pub fn advance_forces(&self, track: &mut ForceTrack, t_end: f64) -> StageForces {
+        let start = track.accel;
+        if !self.external_force {
+            return StageForces {
+                start,
+                mid: start,
+                end: start,
+            };
+        }
+        let ((s, c), (sh, ch)) = (track.phase, track.half);
+        let mid = self.accel_at_phase((s * ch + c * sh, c * ch - s * sh));
+        track.phase = (t_end + self.force_t0).sin_cos();
+        track.accel = self.accel_at_phase(track.phase);
+        StageForces {
+            start,
+            mid,
+            end: track.accel,
+        }
     }
 
     /// The lumped disturbance `Delta(t, v)` on the velocity rows, m/s^2.
@@ -364,6 +429,48 @@ mod tests {
             worst = worst.max(err / bound);
         }
         assert!(worst > 0.0, "the identities are not the direct form");
+    }
+
+    #[test]
+    fn a_force_track_is_the_force_at_the_stage_times() {
+        for plant in [
+            Plant::paper(),
+            Plant {
+                force_t0: 1234.5,
+                mass: 2.5,
+                ..Plant::paper_ned()
+            },
+        ] {
+            let dt = 0.001;
+            let mut track = plant.force_track(0.0, dt);
+            assert_eq!(track.accel(), plant.external_accel(0.0));
+            let mut worst = 0.0f64;
+            for n in 0..30_000u64 {
+                let t = n as f64 * dt;
+                let t_end = (n + 1) as f64 * dt;
+                let f = plant.advance_forces(&mut track, t_end);
+                // Start and end are the direct evaluations, bit for bit.
+                assert_eq!(f.start, plant.external_accel(t), "step {n}");
+                assert_eq!(f.end, plant.external_accel(t_end), "step {n}");
+                assert_eq!(track.accel(), f.end);
+                // The rotated midpoint: a few ulp of the phase (which grows with t + t0).
+                let err = (f.mid - plant.external_accel(t + 0.5 * dt)).amax();
+                let bound = 8.0 * f64::EPSILON * (4.0 + 3.0 * (t + plant.force_t0).abs());
+                assert!(err < bound, "step {n}: {err:e}");
+                worst = worst.max(err);
+            }
+            assert!(worst > 0.0, "the midpoint is rotated, not evaluated");
+        }
+        let off = Plant {
+            external_force: false,
+            ..Plant::paper()
+        };
+        let mut track = off.force_track(3.0, 0.001);
+        let f = off.advance_forces(&mut track, 3.001);
+        assert_eq!(
+            (f.start, f.mid, f.end),
+            (Vec3::zeros(), Vec3::zeros(), Vec3::zeros())
+        );
     }
 
     #[test]
