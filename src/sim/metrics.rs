@@ -105,7 +105,7 @@ pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
 #[derive(Debug, Clone, Copy)]
 struct BandSettle {
     band: f64,
-    /// Some sample was at or above the band (NaN counts as above).
+    /// Some sample was at or above the band (NaN counts as infinite).
     ever_out: bool,
     /// The newest sample was at or above the band.
     last_out: bool,
@@ -127,8 +127,8 @@ impl BandSettle {
         if self.last_out {
             self.after_out = t;
         }
-        // `!(m < band)`: NaN is out of band.
-        let out = !(magnitude < self.band);
+        // NaN is out of band (as an infinite magnitude).
+        let out = magnitude >= self.band || (magnitude.is_nan() && f64::INFINITY >= self.band);
         self.last_out = out;
         self.ever_out |= out;
     }
@@ -565,13 +565,21 @@ mod tests {
                 assert_eq!(a, floored.settle(band, 0.5, t_end, tail), "run {run}");
                 outcomes[match a {
                     None => 0,
-                    Some(x) if x == 0.0 => 1,
+                    Some(0.0) => 1,
                     Some(_) => 2,
                 }] += 1;
             }
         }
         // Every kind of outcome occurred.
         assert!(outcomes.iter().all(|&n| n > 10), "{outcomes:?}");
+        // A NaN band: nothing is at or above it, NaN samples included.
+        let (mut banded, mut maxima) = (BandSettle::new(f64::NAN), SettleTracker::default());
+        for (k, m) in [1.0, f64::NAN, 0.0, f64::NAN].into_iter().enumerate() {
+            banded.push(k as f64, m);
+            maxima.push(k as f64, m, f64::NEG_INFINITY);
+        }
+        assert_eq!(banded.settle(0.0, 3.0, 0.0), Some(0.0));
+        assert_eq!(maxima.settle(f64::NAN, 0.0, 3.0, 0.0), Some(0.0));
     }
 
     #[test]
