@@ -127,15 +127,18 @@ impl BandSettle {
         if self.last_out {
             self.after_out = t;
         }
-        // NaN is out of band (as an infinite magnitude).
-        let out = magnitude >= self.band || (magnitude.is_nan() && f64::INFINITY >= self.band);
+        // A NaN magnitude is out of band (as an infinite one); a NaN band is handled once,
+        // in `settle`.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let out = !(magnitude < self.band);
         self.last_out = out;
         self.ever_out |= out;
     }
 
     /// Settle time from a run that started at `t0` and ended at `t_end`.
     fn settle(&self, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
-        let settle = if !self.ever_out {
+        // Nothing is at or above a NaN band.
+        let settle = if !self.ever_out || self.band.is_nan() {
             t0
         } else if self.last_out {
             return None; // out of band at the last sample
