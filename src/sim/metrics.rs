@@ -99,83 +99,122 @@ pub fn theoretical_settle(alpha: f64, beta: f64) -> f64 {
     2.0 * (1.0 / (1.0 - beta) + 1.0 / (alpha - 1.0))
 }
 
-/// Tracks the settle time of one signal against a band fixed at the end of the run.
-///
-/// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
-/// or above any threshold is the newest kept sample at or above it. With the band known
-/// from the start (position and velocity) only the newest sample at or above it is kept,
-/// so memory is constant however long the run. Without it (the disturbance band, a
-/// fraction of the final max |Delta|) a slowly decaying signal adds one entry per sample,
-/// none exceeding an earlier one; only simulations know the true `Delta`.
-#[derive(Debug, Clone, Default)]
-struct SettleTracker {
-    /// `(t, |signal|)` of the kept samples, values strictly decreasing bottom to top.
-    stack: Vec<(f64, f64)>,
-    /// For each stack entry, the time of the sample that followed it.
-    next_t: Vec<Option<f64>>,
-    /// The band, when known from the start: samples below it are never the answer.
-    band: Option<f64>,
+/// Tracks the settle time of one signal against a band known from the start (position
+/// and velocity): only the last sample at or above the band can be the answer, so three
+/// numbers are all it keeps, and a sample costs two comparisons.
+#[derive(Debug, Clone, Copy)]
+struct BandSettle {
+    band: f64,
+    /// Some sample was at or above the band (NaN counts as infinite).
+    ever_out: bool,
+    /// The newest sample was at or above the band.
+    last_out: bool,
+    /// Time of the sample that followed the newest one at or above the band.
+    after_out: f64,
 }
 
-impl SettleTracker {
-    /// A tracker for a band known from the start.
-    fn with_band(band: f64) -> Self {
+impl BandSettle {
+    fn new(band: f64) -> Self {
         Self {
-            band: Some(band),
-            ..Self::default()
+            band,
+            ever_out: false,
+            last_out: false,
+            after_out: f64::NAN,
         }
     }
 
     fn push(&mut self, t: f64, magnitude: f64) {
-        // The sample before this one now has a successor.
-        if let Some(slot) = self.next_t.last_mut()
-            && slot.is_none()
-        {
-            *slot = Some(t);
+        if self.last_out {
+            self.after_out = t;
+        }
+        // A NaN magnitude is out of band (as an infinite one); a NaN band is handled once,
+        // in `settle`.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let out = !(magnitude < self.band);
+        self.last_out = out;
+        self.ever_out |= out;
+    }
+
+    /// Settle time from a run that started at `t0` and ended at `t_end`.
+    fn settle(&self, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
+        // Nothing is at or above a NaN band.
+        let settle = if !self.ever_out || self.band.is_nan() {
+            t0
+        } else if self.last_out {
+            return None; // out of band at the last sample
+        } else {
+            self.after_out
+        };
+        settled(settle, t0, t_end, tail)
+    }
+}
+
+/// `Some(settle - t0)` unless the signal settled only in the last `tail` seconds.
+fn settled(settle: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
+    if settle > t_end - tail {
+        None
+    } else {
+        Some(settle - t0)
+    }
+}
+
+/// Tracks the settle time of one signal against a band fixed at the end of the run (the
+/// disturbance band, a fraction of the final max |Delta|).
+///
+/// Keeps the suffix maxima of `|signal|`: after the run, the last time the signal was at
+/// or above any threshold is the newest kept sample at or above it. Each sample comes with
+/// a floor the final band cannot fall below (the fraction of the max |Delta| so far); a
+/// sample under it can never be the answer and is not kept, so once the estimate has
+/// converged a sample costs a comparison. Above the floor a slowly decaying signal adds
+/// one entry per sample, none exceeding an earlier one; only simulations know the true
+/// `Delta`.
+#[derive(Debug, Clone, Default)]
+struct SettleTracker {
+    /// `(|signal|, time of the sample that followed it)` of the kept samples, values
+    /// strictly decreasing bottom to top.
+    stack: Vec<(f64, f64)>,
+    /// The top is the newest sample, which has no successor yet (its time is NaN).
+    top_is_newest: bool,
+}
+
+impl SettleTracker {
+    fn push(&mut self, t: f64, magnitude: f64, floor: f64) {
+        if self.top_is_newest {
+            // The newest sample now has a successor.
+            if let Some(top) = self.stack.last_mut() {
+                top.1 = t;
+            }
+            self.top_is_newest = false;
         }
         let m = if magnitude.is_nan() {
             f64::INFINITY
         } else {
             magnitude
         };
-        if let Some(band) = self.band {
-            if m < band {
-                return;
-            }
-            // Only the newest sample at or above a known band can be the answer.
-            self.stack.clear();
-            self.next_t.clear();
+        if m < floor {
+            return;
         }
-        while let Some(&(_, v)) = self.stack.last() {
+        while let Some(&(v, _)) = self.stack.last() {
             if v <= m {
                 self.stack.pop();
-                self.next_t.pop();
             } else {
                 break;
             }
         }
-        self.stack.push((t, m));
-        self.next_t.push(None);
+        self.stack.push((m, f64::NAN));
+        self.top_is_newest = true;
     }
 
-    /// Settle time against `band`, from a run that started at `t0` and ended at `t_end`.
+    /// Settle time against `band` (at or above every floor pushed), from a run that
+    /// started at `t0` and ended at `t_end`.
     fn settle(&self, band: f64, t0: f64, t_end: f64, tail: f64) -> Option<f64> {
-        let last_out = self
-            .stack
-            .iter()
-            .zip(&self.next_t)
-            .rev()
-            .find(|((_, v), _)| *v >= band);
-        let settle = match last_out {
+        let settle = match self.stack.iter().rposition(|&(v, _)| v >= band) {
             None => t0,
-            Some((_, None)) => return None, // out of band at the last sample
-            Some((_, Some(next))) => *next,
+            // Out of band at the last sample.
+            Some(i) if i + 1 == self.stack.len() && self.top_is_newest => return None,
+            Some(i) => self.stack[i].1,
         };
-        if settle > t_end - tail {
-            None
-        } else {
-            Some(settle - t0)
-        }
+        settled(settle, t0, t_end, tail)
     }
 }
 
@@ -200,8 +239,8 @@ pub struct MetricsAccumulator {
     settle_delta: [SettleTracker; 3],
     delta_max: [f64; 3],
     delta_known: bool,
-    settle_pos: [SettleTracker; 3],
-    settle_vel: [SettleTracker; 3],
+    settle_pos: [BandSettle; 3],
+    settle_vel: [BandSettle; 3],
     j_e: f64,
     j_v: f64,
     j_10: f64,
@@ -225,8 +264,8 @@ impl MetricsAccumulator {
             settle_delta: Default::default(),
             delta_max: [0.0; 3],
             delta_known: false,
-            settle_pos: std::array::from_fn(|_| SettleTracker::with_band(opts.pos_band)),
-            settle_vel: std::array::from_fn(|_| SettleTracker::with_band(opts.vel_band)),
+            settle_pos: [BandSettle::new(opts.pos_band); 3],
+            settle_vel: [BandSettle::new(opts.vel_band); 3],
             j_e: 0.0,
             j_v: 0.0,
             j_10: 0.0,
@@ -275,9 +314,14 @@ impl MetricsAccumulator {
         }
         if let Some(delta) = delta_true {
             self.delta_known = true;
+            // The final band `fraction * max |Delta|` is at least `fraction * max |Delta|`
+            // so far (the max only grows, rounding is monotone). A negative or NaN fraction
+            // floors at 0, which drops nothing (magnitudes are >= 0, NaN counts as inf).
+            let fraction = self.opts.delta_band_fraction.max(0.0);
             for i in 0..3 {
                 self.delta_max[i] = self.delta_max[i].max(delta[i].abs());
-                self.settle_delta[i].push(t, (delta[i] - output.delta_hat[i]).abs());
+                let floor = fraction * self.delta_max[i];
+                self.settle_delta[i].push(t, (delta[i] - output.delta_hat[i]).abs(), floor);
             }
         }
         self.samples += 1;
@@ -288,7 +332,10 @@ impl MetricsAccumulator {
             v_q: output.v_q,
             u: output.u,
         });
-        self.w_last = output.w;
+        // Only the weights in use: the rest are zero and never read.
+        let n = output.w.len.min(output.w.values.len());
+        self.w_last.values[..n].copy_from_slice(&output.w.values[..n]);
+        self.w_last.len = n;
     }
 
     /// Left-rectangle integration of the sample `rec` over `dt`.
@@ -323,14 +370,14 @@ impl MetricsAccumulator {
         let last = self.prev.as_ref();
         let t_end = last.map_or(t0, |r| r.t);
         let tail = self.opts.tail;
-        let settle3 = |trackers: &[SettleTracker; 3], bands: [f64; 3]| -> [Option<f64>; 3] {
-            std::array::from_fn(|i| trackers[i].settle(bands[i], t0, t_end, tail))
+        let banded = |trackers: &[BandSettle; 3]| -> [Option<f64>; 3] {
+            std::array::from_fn(|i| trackers[i].settle(t0, t_end, tail))
         };
         let settle_delta = if self.delta_known {
-            settle3(
-                &self.settle_delta,
-                self.delta_max.map(|m| self.opts.delta_band_fraction * m),
-            )
+            std::array::from_fn(|i| {
+                let band = self.opts.delta_band_fraction * self.delta_max[i];
+                self.settle_delta[i].settle(band, t0, t_end, tail)
+            })
         } else {
             [None; 3]
         };
@@ -344,8 +391,8 @@ impl MetricsAccumulator {
         let (alpha, beta) = self.opts.exponents;
         Metrics {
             settle_delta,
-            settle_pos: settle3(&self.settle_pos, [self.opts.pos_band; 3]),
-            settle_vel: settle3(&self.settle_vel, [self.opts.vel_band; 3]),
+            settle_pos: banded(&self.settle_pos),
+            settle_vel: banded(&self.settle_vel),
             e_p_final: last.map_or([0.0; 3], |r| [r.e[0], r.e[1], r.e[2]]),
             j: self.j_e + self.j_v,
             j_10: self.j_10,
@@ -445,10 +492,10 @@ mod tests {
     }
 
     #[test]
-    fn settle_trackers_stay_small_on_a_slow_decay_and_agree_with_the_definition() {
+    fn settle_trackers_agree_with_the_definition_on_a_slow_decay() {
         // |e| decays monotonically through the band over 100 000 samples, |Delta - Delta^|
-        // too, with a late excursion on one channel: position and velocity trackers keep
-        // one entry each.
+        // too (the disturbance tracker keeps one entry per sample), with a late excursion
+        // on one channel.
         let n = 100_000;
         let recs: Vec<_> = (0..=n)
             .map(|k| {
@@ -467,13 +514,6 @@ mod tests {
             .collect();
         let mut acc = MetricsAccumulator::new(MetricOptions::default());
         recs.iter().for_each(|r| acc.push(r));
-        let kept: usize = acc
-            .settle_pos
-            .iter()
-            .chain(&acc.settle_vel)
-            .map(|s| s.stack.len())
-            .sum();
-        assert!(kept <= 6, "{kept} entries kept");
         // The definition: the first sample after the last one at or above the band.
         let naive = |f: &dyn Fn(&LogRecord) -> f64, band: f64| {
             let last = recs.iter().rposition(|r| f(r) >= band);
@@ -486,6 +526,63 @@ mod tests {
         assert!((m.settle_vel[1].expect("settles") - vel).abs() < 1e-9);
         let delta = naive(&|r| (1.0 - r.output.delta_hat[0]).abs(), 0.05).expect("settles");
         assert!((m.settle_delta[0].expect("settles") - delta).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_banded_and_the_suffix_maxima_trackers_agree() {
+        // Pseudo-random signals around the band, with NaN samples and runs that end in and
+        // out of band: both trackers implement the same definition.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let band = 0.1;
+        let mut outcomes = [0usize; 3];
+        for run in 0..400 {
+            let (mut banded, mut maxima, mut floored) = (
+                BandSettle::new(band),
+                SettleTracker::default(),
+                SettleTracker::default(),
+            );
+            let len = 1 + run % 50;
+            let decay = next() * 0.3;
+            for k in 0..len {
+                let t = 0.5 + k as f64 * 0.01;
+                let m = if next() < 0.02 {
+                    f64::NAN
+                } else {
+                    0.2 * next() * (-(k as f64) * decay).exp()
+                };
+                banded.push(t, m);
+                maxima.push(t, m, f64::NEG_INFINITY);
+                // A floor that rises to the band: what it drops cannot be the answer.
+                floored.push(t, m, band * (k + 1) as f64 / len as f64);
+            }
+            let t_end = 0.5 + (len - 1) as f64 * 0.01;
+            for tail in [0.0, 0.05] {
+                let a = banded.settle(0.5, t_end, tail);
+                assert_eq!(a, maxima.settle(band, 0.5, t_end, tail), "run {run}");
+                assert_eq!(a, floored.settle(band, 0.5, t_end, tail), "run {run}");
+                outcomes[match a {
+                    None => 0,
+                    Some(0.0) => 1,
+                    Some(_) => 2,
+                }] += 1;
+            }
+        }
+        // Every kind of outcome occurred.
+        assert!(outcomes.iter().all(|&n| n > 10), "{outcomes:?}");
+        // A NaN band: nothing is at or above it, NaN samples included.
+        let (mut banded, mut maxima) = (BandSettle::new(f64::NAN), SettleTracker::default());
+        for (k, m) in [1.0, f64::NAN, 0.0, f64::NAN].into_iter().enumerate() {
+            banded.push(k as f64, m);
+            maxima.push(k as f64, m, f64::NEG_INFINITY);
+        }
+        assert_eq!(banded.settle(0.0, 3.0, 0.0), Some(0.0));
+        assert_eq!(maxima.settle(f64::NAN, 0.0, 3.0, 0.0), Some(0.0));
     }
 
     #[test]

@@ -296,7 +296,8 @@ pub fn run(
     let mut u_plant = up * plant.gravity;
     let mut u_prev: Option<Vec3> = None;
     let mut skipped: u64 = 0;
-    let mut ext = plant.external_accel(0.0);
+    // The external acceleration at the current physics step's start.
+    let mut force_track = plant.force_track(0.0, dt);
     let mut truth = TruthMetrics {
         rms_pos_true: 0.0,
         du_rms: 0.0,
@@ -349,9 +350,13 @@ pub fn run(
                 dt: step_dt,
                 engagement: Engagement::Engaged,
             };
-            let out = controller
-                .step(&input)
-                .map_err(|source| SimError::Step { t, source })?;
+            // Borrowed where the controller returned it: a StepOutput is some 520 bytes,
+            // and only a sink needs a copy.
+            let stepped = controller.step(&input);
+            let out = match stepped {
+                Ok(ref out) => out,
+                Err(source) => return Err(SimError::Step { t, source }),
+            };
             if let Some(prev) = u_prev {
                 sq_du += (out.u - prev).norm_squared();
                 n_du += 1;
@@ -362,17 +367,19 @@ pub fn run(
                 // applied acceleration falls short of the command (lag, mass mismatch), and
                 // the wind pushes.
                 let applied = if r.lag > 0.0 { a } else { target_of(&out.u) };
-                plant.disturbance_with(&x.v, &ext) + wind_accel(&gust) + (applied - out.u)
+                plant.disturbance_with(&x.v, &force_track.accel())
+                    + wind_accel(&gust)
+                    + (applied - out.u)
             } else {
-                plant.disturbance_with(&x.v, &ext)
+                plant.disturbance_with(&x.v, &force_track.accel())
             };
-            acc.push_output(t, &out, Some(&delta_true));
+            acc.push_output(t, out, Some(&delta_true));
             if let Some(sink) = sink.as_mut() {
                 let rec = record.get_or_insert_with(|| LogRecord {
                     t,
                     reference,
                     state: est,
-                    output: out,
+                    output: *out,
                     vehicle_time: None,
                     delta_true: None,
                     p_true: None,
@@ -382,7 +389,7 @@ pub fn run(
                 rec.t = t;
                 rec.reference = reference;
                 rec.state = est;
-                rec.output = out;
+                rec.output = *out;
                 rec.delta_true = Some(delta_true);
                 rec.p_true = (noisy || keep > 0).then_some(x.p);
                 sink(rec);
@@ -399,7 +406,6 @@ pub fn run(
             break;
         }
         for _ in 0..sub {
-            let t = n as f64 * dt;
             while let Some(&(at, u)) = pending.front() {
                 if at > n {
                     break;
@@ -407,36 +413,27 @@ pub fn run(
                 u_plant = u;
                 pending.pop_front();
             }
-            let ext1 = if actuated {
-                let (next, a1, e1) = plant.step_actuated(
-                    t,
+            // The step's end time from the index, like every step's start: the force at
+            // the end is the next step's force at its start, evaluated once.
+            let t_end = (n + 1) as f64 * dt;
+            let forces = plant.advance_forces(&mut force_track, t_end);
+            if actuated {
+                (x, a) = plant.step_actuated_forced(
                     &x,
                     &a,
                     &target_of(&u_plant),
                     r.lag,
                     &wind_accel(&gust),
                     dt,
-                    &ext,
+                    &forces,
                 );
-                x = next;
-                a = a1;
                 if let Some(g) = &mut gust {
                     g.advance();
                 }
-                e1
             } else {
-                let (next, e1) = plant.step_cached(t, &x, &u_plant, dt, &ext);
-                x = next;
-                e1
-            };
+                x = plant.step_forced(&x, &u_plant, dt, &forces);
+            }
             n += 1;
-            // Reuse the force at t + dt when it is the force at the next step's time.
-            let t_next = n as f64 * dt;
-            ext = if (t + dt).to_bits() == t_next.to_bits() {
-                ext1
-            } else {
-                plant.external_accel(t_next)
-            };
             if keep > 0 {
                 if history.len() >= keep {
                     history.pop_front();
