@@ -14,7 +14,7 @@ use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_
 use fxtrack::control::config::Scheme;
 use fxtrack::control::learner::{AnyLearner, FilteredCritic, LearningLaw};
 use fxtrack::control::types::Engagement;
-use fxtrack::sim::simulate;
+use fxtrack::sim::run;
 use nalgebra::SVector;
 
 fn control_step(c: &mut Criterion) {
@@ -100,9 +100,12 @@ fn sim_throughput(c: &mut Criterion) {
         } else {
             &[Scheme::AfxdoAdp, Scheme::Pid]
         };
+        // As `fxtrack sim` without a log, `sweep` and `tune` run it: no sink, so no log
+        // record is built.
         for &scheme in schemes {
+            let cfg = spec.controller.with_scheme(scheme);
             group.bench_function(format!("{preset}/{}", scheme.name()), |b| {
-                b.iter(|| black_box(simulate(&spec, scheme, |_| {}).expect("sim")))
+                b.iter(|| black_box(run(&spec, &cfg, None).expect("sim")))
             });
         }
     }

@@ -24,7 +24,6 @@ use std::process::ExitCode;
 use fxtrack::control::config::Scheme;
 use fxtrack::control::learner::{AnyLearner, FilteredCritic, LearningLaw};
 use fxtrack::control::types::Engagement;
-use fxtrack::sim::simulate;
 use nalgebra::SVector;
 
 fn list() -> Vec<String> {
@@ -100,8 +99,10 @@ fn run_sim(preset: &str, scheme: &str, ms: u64) -> Result<f64, String> {
     let scheme = Scheme::from_name(scheme).ok_or(format!("unknown scheme {scheme}"))?;
     let spec =
         cases::sim_spec(preset, ms as f64 / 1000.0).ok_or(format!("unknown preset {preset}"))?;
-    let m = simulate(&spec, scheme, |_| {}).map_err(|e| e.to_string())?;
-    Ok(m.j)
+    // As `fxtrack sim` without a log, `sweep` and `tune` run it: no sink, so no log record.
+    let cfg = spec.controller.with_scheme(scheme);
+    let o = fxtrack::sim::run(&spec, &cfg, None).map_err(|e| e.to_string())?;
+    Ok(o.metrics.j)
 }
 
 fn run(case: &str, n: u64) -> Result<f64, String> {
