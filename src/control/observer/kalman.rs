@@ -73,7 +73,7 @@
 //! the first engaged steps converge at the filter's own pace.
 //!
 //! Cost: three 5-state filters sharing one covariance (the covariance and gain are the same on
-//! every axis, so they are computed once: about 1,000 of the 4,200 instructions of a
+//! every axis, so they are computed once: about 950 of the 3,800 instructions of a
 //! controller step with the per-axis critic, callgrind), no allocation, deterministic. The
 //! controller steps the observer in place under a [`KalmanCheckpoint`] (its state without the
 //! command ring), so the ring is never copied per step.
