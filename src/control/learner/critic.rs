@@ -94,6 +94,9 @@ fn solve_shifted<const P: usize>(
         }
         row[i] += 1.0;
     }
+    // The reciprocals of L's diagonal: the substitutions multiply by them instead of dividing
+    // (a division's latency, on the step's critical path, for each of 2P unknowns).
+    let mut inv_d = [0.0f64; P];
     for j in 0..P {
         let (top, bottom) = l.split_at_mut(j + 1);
         let lj = &mut top[j];
@@ -104,6 +107,7 @@ fn solve_shifted<const P: usize>(
         let d = d.sqrt();
         lj[j] = d;
         let inv = 1.0 / d;
+        inv_d[j] = inv;
         let lj = &top[j];
         for li in bottom.iter_mut() {
             li[j] = (li[j] - dot(&li[..j], &lj[..j])) * inv;
@@ -113,11 +117,11 @@ fn solve_shifted<const P: usize>(
     // coefficients in every earlier equation (contiguous, unlike the column L' needs).
     let mut y = [0.0f64; P];
     for i in 0..P {
-        y[i] = (b[i] - dot(&l[i][..i], &y[..i])) / l[i][i];
+        y[i] = (b[i] - dot(&l[i][..i], &y[..i])) * inv_d[i];
     }
     let mut w = SVector::<f64, P>::zeros();
     for k in (0..P).rev() {
-        let wk = y[k] / l[k][k];
+        let wk = y[k] * inv_d[k];
         w[k] = wk;
         for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
             *yi -= lki * wk;
