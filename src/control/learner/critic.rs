@@ -6,8 +6,8 @@
 //! - the filters are integrated exactly for a regressor held over the step:
 //!   `M+ = exp(-c dt) M + (1 - exp(-c dt)) / c Phi Phi'` (likewise `N`);
 //! - the weights take an implicit (backward) Euler step,
-//!   `W+ = (I + dt Y M+)^-1 (W - dt Y N+)`, solved by Cholesky (`I + dt Y M` is symmetric
-//!   positive definite). It is unconditionally stable and has the continuous law's fixed
+//!   `W+ = (I + dt Y M+)^-1 (W - dt Y N+)`, solved by Cholesky or `L D L'` (`I + dt Y M` is
+//!   symmetric positive definite). It is unconditionally stable and has the continuous law's fixed
 //!   point `W = -M^-1 N`, so it stays accurate at 30-250 Hz where explicit Euler diverges.
 
 use nalgebra::{SMatrix, SVector};
@@ -72,9 +72,26 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     sum
 }
 
+/// Solves `(I + h (decay M + input phi phi')) w = b`: [`solve_ldl`] for the per-axis blocks
+/// (P = 3), [`solve_cholesky`] for the 15- and 21-term bases (measured, see `solve_ldl`).
+fn solve_shifted<const P: usize>(
+    m: &SMatrix<f64, P, P>,
+    decay: f64,
+    input: f64,
+    phi: &SVector<f64, P>,
+    h: f64,
+    b: &SVector<f64, P>,
+) -> Option<SVector<f64, P>> {
+    if P <= 3 {
+        solve_ldl(m, decay, input, phi, h, b)
+    } else {
+        solve_cholesky(m, decay, input, phi, h, b)
+    }
+}
+
 /// Solves `(I + h (decay M + input phi phi')) w = b` by Cholesky on a stack copy of the lower
 /// triangle; `None` if the matrix is not positive definite (only with non-finite inputs).
-fn solve_shifted<const P: usize>(
+fn solve_cholesky<const P: usize>(
     m: &SMatrix<f64, P, P>,
     decay: f64,
     input: f64,
@@ -122,6 +139,78 @@ fn solve_shifted<const P: usize>(
     let mut w = SVector::<f64, P>::zeros();
     for k in (0..P).rev() {
         let wk = y[k] * inv_d[k];
+        w[k] = wk;
+        for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
+            *yi -= lki * wk;
+        }
+    }
+    Some(w)
+}
+
+/// Solves `(I + h (decay M + input phi phi')) w = b` by an `L D L'` factorisation on a stack
+/// copy of the lower triangle; `None` if the matrix is not positive definite (only with
+/// non-finite inputs).
+///
+/// The factorisation is a chain over the columns; each link of Cholesky's holds a square root
+/// and a division, `L D L'`'s one division. At P = 3 (the per-axis critic, whose three small
+/// chains are most of its latency) that made the flight default's step 7 % faster; at P = 15
+/// the extra product `L D` per row cost more than the square roots saved (criterion, idle
+/// machine: 1.10-1.18 us with Cholesky against 1.27 us), so the larger bases keep Cholesky.
+fn solve_ldl<const P: usize>(
+    m: &SMatrix<f64, P, P>,
+    decay: f64,
+    input: f64,
+    phi: &SVector<f64, P>,
+    h: f64,
+    b: &SVector<f64, P>,
+) -> Option<SVector<f64, P>> {
+    // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
+    // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
+    let ms = m.as_slice();
+    // The lower triangle only (the factorisation never reads above the diagonal).
+    let mut l = [[0.0f64; P]; P];
+    for (i, row) in l.iter_mut().enumerate() {
+        let ip = input * phi[i];
+        for (j, (lij, mij)) in row[..=i].iter_mut().zip(&ms[i * P..=i * P + i]).enumerate() {
+            *lij = h * (decay * mij + ip * phi[j]);
+        }
+        row[i] += 1.0;
+    }
+    // Left-looking: row j of L times D (`ld`) once, then D_j and column j below it.
+    let mut d = [0.0f64; P];
+    let mut inv_d = [0.0f64; P];
+    let mut ld = [0.0f64; P];
+    for j in 0..P {
+        let (top, bottom) = l.split_at_mut(j + 1);
+        let lj = &mut top[j];
+        for ((x, lk), dk) in ld[..j].iter_mut().zip(&lj[..j]).zip(&d[..j]) {
+            *x = lk * dk;
+        }
+        let dj = lj[j] - dot(&lj[..j], &ld[..j]);
+        if !(dj > 0.0 && dj.is_finite()) {
+            return None;
+        }
+        lj[j] = 1.0;
+        d[j] = dj;
+        let inv = 1.0 / dj;
+        inv_d[j] = inv;
+        for li in bottom.iter_mut() {
+            li[j] = (li[j] - dot(&li[..j], &ld[..j])) * inv;
+        }
+    }
+    // L y = b (unit diagonal), z = D^-1 y, then L' w = z by rows of L: once w_k is known,
+    // row k of L holds its coefficients in every earlier equation (contiguous, unlike the
+    // column L' needs).
+    let mut y = [0.0f64; P];
+    for i in 0..P {
+        y[i] = b[i] - dot(&l[i][..i], &y[..i]);
+    }
+    for (yi, r) in y.iter_mut().zip(&inv_d) {
+        *yi *= r;
+    }
+    let mut w = SVector::<f64, P>::zeros();
+    for k in (0..P).rev() {
+        let wk = y[k];
         w[k] = wk;
         for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
             *yi -= lki * wk;
@@ -227,7 +316,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cholesky_solve_matches_nalgebra() {
+    fn both_solves_match_nalgebra() {
         let m = SMatrix::<f64, 5, 5>::from_fn(|i, j| 1.0 / (1.0 + i as f64 + j as f64));
         let phi = SVector::<f64, 5>::new(0.3, -1.0, 0.5, 2.0, -0.1);
         let b = SVector::<f64, 5>::new(1.0, 2.0, 3.0, 4.0, 5.0);
@@ -237,7 +326,12 @@ mod tests {
             a[(i, i)] += 1.0;
         }
         let want = a.cholesky().expect("spd").solve(&b);
-        let got = solve_shifted(&m, decay, input, &phi, h, &b).expect("spd");
-        assert!((got - want).norm() < 1e-12, "{got} vs {want}");
+        for (name, got) in [
+            ("cholesky", solve_cholesky(&m, decay, input, &phi, h, &b)),
+            ("ldl", solve_ldl(&m, decay, input, &phi, h, &b)),
+        ] {
+            let got = got.expect("spd");
+            assert!((got - want).norm() < 1e-12, "{name}: {got} vs {want}");
+        }
     }
 }
