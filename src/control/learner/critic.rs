@@ -72,8 +72,10 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     sum
 }
 
-/// Solves `(I + h (decay M + input phi phi')) w = b`: [`solve_ldl`] for the per-axis blocks
-/// (P = 3), [`solve_cholesky`] for the 15- and 21-term bases (measured, see `solve_ldl`).
+/// Solves `(I + h (decay M + input phi phi')) w = b`; `None` if the matrix is not positive
+/// definite (only with non-finite inputs). The matrix is factorised on a stack copy of its
+/// lower triangle: [`factor_ldl`] for the per-axis blocks (P = 3), [`factor_cholesky`] for
+/// the 15- and 21-term bases (measured, see `factor_ldl`).
 fn solve_shifted<const P: usize>(
     m: &SMatrix<f64, P, P>,
     decay: f64,
@@ -82,27 +84,35 @@ fn solve_shifted<const P: usize>(
     h: f64,
     b: &SVector<f64, P>,
 ) -> Option<SVector<f64, P>> {
+    let mut l = shifted_lower(m, decay, input, phi, h);
+    let ones = [1.0f64; P];
     if P <= 3 {
-        solve_ldl(m, decay, input, phi, h, b)
+        // L y = b (unit diagonal), z = D^-1 y, L' w = z.
+        let inv_d = factor_ldl(&mut l)?;
+        let mut y = forward_substitute(&l, b, &ones);
+        for (yi, r) in y.iter_mut().zip(&inv_d) {
+            *yi *= r;
+        }
+        Some(back_substitute(&l, y, &ones))
     } else {
-        solve_cholesky(m, decay, input, phi, h, b)
+        let inv = factor_cholesky(&mut l)?;
+        let y = forward_substitute(&l, b, &inv);
+        Some(back_substitute(&l, y, &inv))
     }
 }
 
-/// Solves `(I + h (decay M + input phi phi')) w = b` by Cholesky on a stack copy of the lower
-/// triangle; `None` if the matrix is not positive definite (only with non-finite inputs).
-fn solve_cholesky<const P: usize>(
+/// The lower triangle of `I + h (decay M + input phi phi')` (nothing above the diagonal is
+/// ever read).
+fn shifted_lower<const P: usize>(
     m: &SMatrix<f64, P, P>,
     decay: f64,
     input: f64,
     phi: &SVector<f64, P>,
     h: f64,
-    b: &SVector<f64, P>,
-) -> Option<SVector<f64, P>> {
+) -> [[f64; P]; P] {
     // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
     // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
     let ms = m.as_slice();
-    // The lower triangle only (the factorisation never reads above the diagonal).
     let mut l = [[0.0f64; P]; P];
     for (i, row) in l.iter_mut().enumerate() {
         let ip = input * phi[i];
@@ -111,8 +121,13 @@ fn solve_cholesky<const P: usize>(
         }
         row[i] += 1.0;
     }
-    // The reciprocals of L's diagonal: the substitutions multiply by them instead of dividing
-    // (a division's latency, on the step's critical path, for each of 2P unknowns).
+    l
+}
+
+/// Cholesky `A = L L'` in place; returns the reciprocals of L's diagonal, by which the
+/// substitutions multiply instead of dividing (a division's latency, on the step's critical
+/// path, for each of 2P unknowns).
+fn factor_cholesky<const P: usize>(l: &mut [[f64; P]; P]) -> Option<[f64; P]> {
     let mut inv_d = [0.0f64; P];
     for j in 0..P {
         let (top, bottom) = l.split_at_mut(j + 1);
@@ -130,52 +145,17 @@ fn solve_cholesky<const P: usize>(
             li[j] = (li[j] - dot(&li[..j], &lj[..j])) * inv;
         }
     }
-    // L y = b, then L' w = y by rows of L: once w_k is known, row k of L holds its
-    // coefficients in every earlier equation (contiguous, unlike the column L' needs).
-    let mut y = [0.0f64; P];
-    for i in 0..P {
-        y[i] = (b[i] - dot(&l[i][..i], &y[..i])) * inv_d[i];
-    }
-    let mut w = SVector::<f64, P>::zeros();
-    for k in (0..P).rev() {
-        let wk = y[k] * inv_d[k];
-        w[k] = wk;
-        for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
-            *yi -= lki * wk;
-        }
-    }
-    Some(w)
+    Some(inv_d)
 }
 
-/// Solves `(I + h (decay M + input phi phi')) w = b` by an `L D L'` factorisation on a stack
-/// copy of the lower triangle; `None` if the matrix is not positive definite (only with
-/// non-finite inputs).
+/// `A = L D L'` in place (unit diagonal stored as 1); returns the reciprocals of `D`.
 ///
 /// The factorisation is a chain over the columns; each link of Cholesky's holds a square root
 /// and a division, `L D L'`'s one division. At P = 3 (the per-axis critic, whose three small
 /// chains are most of its latency) that made the flight default's step 7 % faster; at P = 15
 /// the extra product `L D` per row cost more than the square roots saved (criterion, idle
 /// machine: 1.10-1.18 us with Cholesky against 1.27 us), so the larger bases keep Cholesky.
-fn solve_ldl<const P: usize>(
-    m: &SMatrix<f64, P, P>,
-    decay: f64,
-    input: f64,
-    phi: &SVector<f64, P>,
-    h: f64,
-    b: &SVector<f64, P>,
-) -> Option<SVector<f64, P>> {
-    // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
-    // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
-    let ms = m.as_slice();
-    // The lower triangle only (the factorisation never reads above the diagonal).
-    let mut l = [[0.0f64; P]; P];
-    for (i, row) in l.iter_mut().enumerate() {
-        let ip = input * phi[i];
-        for (j, (lij, mij)) in row[..=i].iter_mut().zip(&ms[i * P..=i * P + i]).enumerate() {
-            *lij = h * (decay * mij + ip * phi[j]);
-        }
-        row[i] += 1.0;
-    }
+fn factor_ldl<const P: usize>(l: &mut [[f64; P]; P]) -> Option<[f64; P]> {
     // Left-looking: row j of L times D (`ld`) once, then D_j and column j below it.
     let mut d = [0.0f64; P];
     let mut inv_d = [0.0f64; P];
@@ -198,25 +178,40 @@ fn solve_ldl<const P: usize>(
             li[j] = (li[j] - dot(&li[..j], &ld[..j])) * inv;
         }
     }
-    // L y = b (unit diagonal), z = D^-1 y, then L' w = z by rows of L: once w_k is known,
-    // row k of L holds its coefficients in every earlier equation (contiguous, unlike the
-    // column L' needs).
+    Some(inv_d)
+}
+
+/// `L y = b`, with `y_i` scaled by `scale[i]` (the reciprocal of a diagonal entry, or 1 for
+/// a unit diagonal).
+#[allow(clippy::needless_range_loop)] // y's prefix is read while y[i] is written
+fn forward_substitute<const P: usize>(
+    l: &[[f64; P]; P],
+    b: &SVector<f64, P>,
+    scale: &[f64; P],
+) -> [f64; P] {
     let mut y = [0.0f64; P];
     for i in 0..P {
-        y[i] = b[i] - dot(&l[i][..i], &y[..i]);
+        y[i] = (b[i] - dot(&l[i][..i], &y[..i])) * scale[i];
     }
-    for (yi, r) in y.iter_mut().zip(&inv_d) {
-        *yi *= r;
-    }
+    y
+}
+
+/// `L' w = y` by rows of L (once `w_k` is known, row k of L holds its coefficients in every
+/// earlier equation: contiguous, unlike the column `L'` needs), `w_k` scaled by `scale[k]`.
+fn back_substitute<const P: usize>(
+    l: &[[f64; P]; P],
+    mut y: [f64; P],
+    scale: &[f64; P],
+) -> SVector<f64, P> {
     let mut w = SVector::<f64, P>::zeros();
     for k in (0..P).rev() {
-        let wk = y[k];
+        let wk = y[k] * scale[k];
         w[k] = wk;
         for (yi, lki) in y[..k].iter_mut().zip(&l[k][..k]) {
             *yi -= lki * wk;
         }
     }
-    Some(w)
+    w
 }
 
 /// The per-step factors of the law, the same for every block of a per-axis critic: the
@@ -326,11 +321,23 @@ mod tests {
             a[(i, i)] += 1.0;
         }
         let want = a.cholesky().expect("spd").solve(&b);
+        let lower = shifted_lower(&m, decay, input, &phi, h);
+        let ones = [1.0; 5];
+        let (mut lc, mut ll) = (lower, lower);
+        let inv = factor_cholesky(&mut lc).expect("spd");
+        let cholesky = back_substitute(&lc, forward_substitute(&lc, &b, &inv), &inv);
+        let inv_d = factor_ldl(&mut ll).expect("spd");
+        let mut y = forward_substitute(&ll, &b, &ones);
+        for (yi, r) in y.iter_mut().zip(&inv_d) {
+            *yi *= r;
+        }
+        let ldl = back_substitute(&ll, y, &ones);
+        let dispatched = solve_shifted(&m, decay, input, &phi, h, &b).expect("spd");
         for (name, got) in [
-            ("cholesky", solve_cholesky(&m, decay, input, &phi, h, &b)),
-            ("ldl", solve_ldl(&m, decay, input, &phi, h, &b)),
+            ("cholesky", cholesky),
+            ("ldl", ldl),
+            ("solve_shifted", dispatched),
         ] {
-            let got = got.expect("spd");
             assert!((got - want).norm() < 1e-12, "{name}: {got} vs {want}");
         }
     }
