@@ -44,8 +44,14 @@ impl std::fmt::Debug for dyn RecordSink + '_ {
     }
 }
 
-/// Records the queue holds at most ([`SessionWriter::spawn`]'s default, about 20 s at 50 Hz).
-pub const QUEUE_RECORDS: usize = 1024;
+/// Records the queue holds at most ([`SessionWriter::spawn`]'s default): about 160 s at
+/// 50 Hz, 33 s at 250 Hz, 8 s at 1 kHz. A companion computer's SD card can stall writes for
+/// seconds, and a flight must not lose its log to that; the queue's slots are allocated when
+/// the flight starts (8,256 slots of 768 bytes: 6.3 MB).
+///
+/// It was 1,024 (20 s at 50 Hz, 1 s at 1 kHz) until a signed SITL test flight, flown faster
+/// than real time on a busy 2-core machine, lost 519 of 3,062 records to a starved writer.
+pub const QUEUE_RECORDS: usize = 8192;
 
 /// Room kept for parameter saves beyond the records, so a backlog of records never
 /// crowds out a parameter change.
