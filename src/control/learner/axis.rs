@@ -74,7 +74,7 @@ impl AxisLaw for ActorCritic<TERMS_PER_AXIS> {
     }
 }
 
-/// The updates of the three axes, from [`AxisLearner::propose`].
+/// The updates of the three axes, from [`AxisLearner::propose_into`].
 pub type AxisUpdates<L> = [<L as LearningLaw<TERMS_PER_AXIS>>::Update; AXES];
 
 /// Three per-axis laws over [`QuadraticAxis`].
@@ -102,22 +102,9 @@ impl<L: AxisLaw + LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
         &self.laws[a]
     }
 
-    /// One step at error `e` (see [`super::Learner::propose`]): the step's signals and the
-    /// per-axis updates to commit (`None` while frozen).
-    pub fn propose(
-        &self,
-        e: &Vec6,
-        dt: f64,
-        engagement: Engagement,
-        cfg: &ControllerConfig,
-    ) -> Result<(LearnStep, Option<AxisUpdates<L>>), LearnError> {
-        let mut slot = None;
-        let step = self.propose_into(e, dt, engagement, cfg, &mut slot, Some)?;
-        Ok((step, slot))
-    }
-
-    /// [`propose`](Self::propose) writing the updates, wrapped by `wrap`, into `slot`
-    /// (untouched while frozen and on an error; see [`super::Learner::propose_into`]).
+    /// One step at error `e` (see [`super::Learner::propose_into`]): returns the step's
+    /// signals and writes the per-axis updates, wrapped by `wrap`, into `slot` (untouched
+    /// while frozen and on an error).
     pub fn propose_into<S, F>(
         &self,
         e: &Vec6,
@@ -175,7 +162,7 @@ impl<L: AxisLaw + LearningLaw<TERMS_PER_AXIS>> AxisLearner<L> {
         Ok(LearnStep { v_q, w, value })
     }
 
-    /// Applies the per-axis updates from [`propose`](Self::propose).
+    /// Applies the per-axis updates from [`propose_into`](Self::propose_into).
     pub fn commit(&mut self, updates: &AxisUpdates<L>) {
         for (law, u) in self.laws.iter_mut().zip(updates) {
             law.commit(u);

@@ -112,23 +112,10 @@ fn weights_of<const P: usize>(w: &SVector<f64, P>) -> Weights {
 }
 
 impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
-    /// One learner step at error `e`: the step's signals and the update to commit (`None`
-    /// while frozen).
-    pub fn propose(
-        &self,
-        e: &Vec6,
-        dt: f64,
-        engagement: Engagement,
-        cfg: &ControllerConfig,
-    ) -> Result<(LearnStep, Option<L::Update>), LearnError> {
-        let mut slot = None;
-        let step = self.propose_into(e, dt, engagement, cfg, &mut slot, Some)?;
-        Ok((step, slot))
-    }
-
-    /// [`propose`](Self::propose) that writes the update, wrapped by `wrap`, straight into
-    /// `slot` (untouched while frozen, and on an error): the controller keeps one slot and
-    /// the update is not moved through every caller.
+    /// One learner step at error `e`: returns the step's signals and writes the update to
+    /// commit, wrapped by `wrap`, straight into `slot` (untouched while frozen, and on an
+    /// error): the controller keeps one slot and the update is not moved through every
+    /// caller.
     pub fn propose_into<S>(
         &self,
         e: &Vec6,
@@ -165,7 +152,7 @@ impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
         Ok(step)
     }
 
-    /// Applies an update from [`propose`](Self::propose).
+    /// Applies an update from [`propose_into`](Self::propose_into).
     pub fn commit(&mut self, update: &L::Update) {
         self.law.commit(update);
     }
