@@ -228,6 +228,13 @@ impl Outcome {
             .collect()
     }
 
+    /// The first `DO_SET_MODE` to PX4's Hold (main mode 4 AUTO, sub mode 3 LOITER).
+    pub fn first_hold(&self) -> Option<(f64, f64, f64, i64)> {
+        self.mode_commands()
+            .into_iter()
+            .find(|c| c.1 == 4.0 && c.2 == 3.0)
+    }
+
     /// Events of one kind.
     pub fn events_of(&self, kind: &str) -> Vec<&serde_json::Value> {
         self.events.iter().filter(|e| e["event"] == kind).collect()
@@ -577,4 +584,27 @@ pub fn capture_logs<T>(f: impl FnOnce() -> T) -> (T, String) {
     )
     .into_owned();
     (out, text)
+}
+
+/// A hover flown at real time (the stub paces its silence; 0.2 s of fxtrack's clock is 0.2 s
+/// of the vehicle's) with the estimates blacked out over `window` (`"FROM:TO"`, s): it must
+/// end in Failsafe. Returns the outcome and the first Hold command.
+pub fn fly_blackout(name: &str, window: &str, duration: f64) -> (Outcome, (f64, f64, f64, i64)) {
+    let mut f = Flight::new(
+        name,
+        fxtrack::trajectory::Trajectory::Hover { altitude: 0.0 },
+        Some(30.0),
+        duration,
+    )
+    .stub(&["--blackout", window]);
+    f.speed = 1.0;
+    let o = fly(f);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Failsafe,
+        "{:?}",
+        o.report.phases
+    );
+    let first = o.first_hold().expect("Hold commanded");
+    (o, first)
 }

@@ -109,27 +109,7 @@ fn fifty_ms_latency_with_jitter_keeps_tracking_bounded() {
 
 #[test]
 fn half_second_blackout_fails_safe_to_hold_and_never_resumes() {
-    let mut f = Flight::new(
-        "blackout-05",
-        Trajectory::Hover { altitude: 0.0 },
-        Some(30.0),
-        9.0,
-    )
-    .stub(&["--blackout", "6:6.5"]);
-    f.speed = 1.0;
-    let o = fly(f);
-    assert_eq!(
-        o.report.phase,
-        fxtrack::vehicle::Phase::Failsafe,
-        "{:?}",
-        o.report.phases
-    );
-    let hold: Vec<_> = o
-        .mode_commands()
-        .into_iter()
-        .filter(|c| c.1 == 4.0 && c.2 == 3.0)
-        .collect();
-    let first = hold.first().expect("Hold commanded");
+    let (o, first) = common::fly_blackout("blackout-05", "6:6.5", 9.0);
     println!(
         "0.5 s blackout at 6.00 s: Hold commanded at {:.3} s",
         first.0

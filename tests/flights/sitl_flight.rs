@@ -214,29 +214,7 @@ fn takeover_stops_setpoints_and_never_requests_offboard_again() {
 
 #[test]
 fn estimate_blackout_triggers_hold_within_the_stale_timeout() {
-    let mut f = Flight::new(
-        "blackout",
-        Trajectory::Hover { altitude: 0.0 },
-        Some(30.0),
-        16.0,
-    )
-    .stub(&["--blackout", "8:12"]);
-    // During the blackout the stub paces itself: at real time, 0.2 s of fxtrack's clock
-    // is 0.2 s of the vehicle's.
-    f.speed = 1.0;
-    let o = fly(f);
-    assert_eq!(
-        o.report.phase,
-        fxtrack::vehicle::Phase::Failsafe,
-        "{:?}",
-        o.report.phases
-    );
-    let hold: Vec<_> = o
-        .mode_commands()
-        .into_iter()
-        .filter(|c| c.1 == 4.0 && c.2 == 3.0)
-        .collect();
-    let first = hold.first().expect("Hold commanded");
+    let (o, first) = common::fly_blackout("blackout", "8:12", 16.0);
     // The last estimate went out at 8 s minus one period. The 0.2 s staleness limit runs on
     // fxtrack's wall clock and the stub paces the blackout on its own, so on a loaded machine
     // the vehicle time of the Hold measures the load (8.38 s seen beside other builds, over
@@ -348,12 +326,7 @@ fn shutdown_stops_the_stream_and_commands_hold() {
             .any(|(_, p, _)| *p == fxtrack::vehicle::Phase::Tracking),
         "was tracking when stopped"
     );
-    let hold: Vec<_> = o
-        .mode_commands()
-        .into_iter()
-        .filter(|c| c.1 == 4.0 && c.2 == 3.0)
-        .collect();
-    let t_hold = hold.first().expect("Hold commanded").0;
+    let t_hold = o.first_hold().expect("Hold commanded").0;
     let after = o
         .events_of("lockstep_engaged")
         .into_iter()
