@@ -1,7 +1,8 @@
 """Every fxtrack benchmark in one command, printed as one markdown table.
 
     python3 sitl/bench_all.py [--quick] [--json FILE] [--out DIR] [--no-build]
-        [--skip criterion,instructions,latency,offline,sitl,robust] [--latency-duration S]
+        [--skip criterion,instructions,latency,offline,sweep,sitl,robust]
+        [--latency-duration S]
 
 Run it from anywhere with the system ``python3`` (standard library only). It sets itself
 up: ``cargo build --release`` and ``cargo bench --no-run`` for the two bench targets, then
@@ -24,6 +25,10 @@ there. Then, in order:
 - ``offline``: ``fxtrack sim --compare`` on the paper trajectory with the paper disturbance,
   flight preset (NED) and paper preset: RMS position error (whole run and 6-20 s), control
   energy and cost J per scheme.
+- ``sweep``: ``fxtrack sweep`` of 1,000 seeds of 20 s flights of the flight default with
+  estimate noise on every core (50 with ``--quick``): wall and CPU time. Its target and those
+  of the step and ``sim`` figures from the fast-offline-evaluation issue are the table's
+  ``fast offline`` rows.
 - ``sitl``: ``fxtrack demo --scheme S --no-compare`` per scheme against the stub (point
   mass and rigid body): RMS over 6-20 s of tracking, energy, J.
 - ``robust``: ``sitl/bench_robust.py``'s robustness matrix (every scheme over estimate
@@ -63,7 +68,7 @@ SITL = Path(__file__).resolve().parent
 ROOT = SITL.parent
 SCHEMES = ["kf-adp", "afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2", "afxdo-nolearn",
            "pid"]
-SECTIONS = ["criterion", "instructions", "latency", "offline", "sitl", "robust"]
+SECTIONS = ["criterion", "instructions", "latency", "offline", "sweep", "sitl", "robust"]
 STEP_CASES = ["kf-adp/quadratic-axis", "afxdo-adp/quadratic-axis", "afxdo-adp/quadratic", "afxdo-adp/gaussian",
               "fido-adp/quadratic", "fido-adp/gaussian", "eso-adp/quadratic", "eso-adp/gaussian",
               "adpfrl/quadratic", "adpfrl/gaussian", "adp2/quadratic", "adp2/gaussian",
@@ -79,6 +84,15 @@ P99_TARGET_US = 200.0
 STALE_MS = 200.0  # fxtrack's FXT_FS_STALE_T
 RMS_RATIO_TARGET = 0.5
 ENERGY_RATIO_TARGET = 1.1
+
+# Targets of the fast-offline-evaluation issue (15): criterion medians of three control
+# steps, x real time of two `sim` presets, and the wall time of a 1,000-run sweep.
+FAST_STEP_TARGETS_NS = {"kf-adp/quadratic-axis": ("flight default", 500.0),
+                        "afxdo-nolearn": ("afxdo-nolearn", 300.0),
+                        "afxdo-adp/gaussian": ("paper preset, Gaussian critic", 1000.0)}
+FAST_SIM_TARGETS_X = {"flight/kf-adp": 2000.0, "paper/afxdo-adp": 1000.0}
+SWEEP_TARGET_S = 20.0
+SWEEP_SCENARIO = "pos-noise=0.02,vel-noise=0.05"
 
 
 @dataclass
@@ -101,6 +115,7 @@ class Plan:
     presets: list[str]
     sitl_models: list[str]
     sitl_schemes: list[str]
+    sweep_runs: int = 1000
     skip: set[str] = field(default_factory=set)
     latency_nice: int | None = None
 
@@ -120,7 +135,8 @@ def make_plan(quick: bool, skip: set[str], latency_duration: float | None = None
             sim_cases=["flight/afxdo-adp"], step_n=(200, 1200), sim_ms=(200, 1200),
             controllers=["fxtrack", "baseline"], rates=[250], backgrounds=[0, 10000],
             latency_duration=dur, echo_duration=dur, presets=["flight", "paper"],
-            sitl_models=["pointmass"], sitl_schemes=["afxdo-adp", "pid"], skip=skip)
+            sitl_models=["pointmass"], sitl_schemes=["afxdo-adp", "pid"], sweep_runs=50,
+            skip=skip)
     dur = latency_duration or 60.0
     return Plan(
         quick=False,
@@ -371,6 +387,7 @@ def compute_rows(res: dict[str, Any]) -> list[list[str]]:
                                          else f"missed ({SIM_TARGET_X / x:.0f}x short)")
         rows.append(["sim throughput", f"{case} 20 s, dt 1 ms", result, ">= 10,000x",
                      verdict, fmt_load(crit_load)])
+    rows.extend(fast_offline_rows(res))
     if miss_c and not miss_i:
         rows.append(["criterion", "all", miss_c, "", "", ""])
     if miss_i and not miss_c:
@@ -431,6 +448,48 @@ def compute_rows(res: dict[str, Any]) -> list[list[str]]:
         for t in rb.get("targets") or []:
             target, _, bound = t["target"].partition(": ")
             rows.append(["robustness", target, t["measured"], bound, t["verdict"], ""])
+    return rows
+
+
+def fast_offline_rows(res: dict[str, Any]) -> list[list[str]]:
+    """The fast-offline-evaluation issue's targets, one row each: the figures are those of
+    the control-step and sim rows above (criterion medians) and of the ``sweep`` section."""
+    rows = []
+    crit_load = fmt_load((res.get("criterion") or {}).get("load"))
+    for case, (label, target) in FAST_STEP_TARGETS_NS.items():
+        c = _crit(res, f"control_step/{case}")
+        if c is None:
+            continue
+        med = c["median_ns"]
+        verdict = "met" if med <= target else f"missed ({med / target:.2f}x)"
+        rows.append(["fast offline", f"step {case} ({label})",
+                     f"{fmt_ns(med)} median; {fmt_num(_instr(res, f'step/{case}'))} instructions",
+                     f"<= {fmt_ns(target)}", verdict, crit_load])
+    for case, target in FAST_SIM_TARGETS_X.items():
+        c = _crit(res, f"sim_20s_dt1ms/{case}")
+        if c is None:
+            continue
+        x = SIM_SECONDS / (c["median_ns"] / 1e9)
+        verdict = "met" if x >= target else f"missed ({target / x:.2f}x short)"
+        rows.append(["fast offline", f"sim {case}", f"{fmt_num(x)}x real time",
+                     f">= {fmt_num(target)}x", verdict, crit_load])
+    sw = res.get("sweep") or {}
+    miss = _skipped(res, "sweep")
+    if miss and not sw.get("wall_s"):
+        rows.append(["fast offline", "sweep", miss, "", "", ""])
+    elif sw.get("wall_s") is not None:
+        runs, wall = sw.get("runs"), sw["wall_s"]
+        result = (f"{runs:,} runs of {sw.get('seconds', SIM_SECONDS):g} s: "
+                  f"{fmt_num(wall)} s wall, {fmt_num(sw.get('cpu_s'))} s CPU on "
+                  f"{sw.get('threads', '-')} threads")
+        if runs == 1000:
+            verdict = "met" if wall <= SWEEP_TARGET_S else \
+                f"missed ({wall / SWEEP_TARGET_S:.1f}x)"
+        else:
+            verdict = f"- ({runs:,} runs, not the target's 1,000)"
+        rows.append(["fast offline", f"sweep {sw.get('scenario', '')}", result,
+                     f"1,000 runs <= {SWEEP_TARGET_S:.0f} s", verdict,
+                     fmt_load((sw.get("load_start"), sw.get("load_end")))])
     return rows
 
 
@@ -728,6 +787,35 @@ def run_offline(plan: Plan, out: Path) -> dict[str, Any]:
     return {"contexts": contexts}
 
 
+def run_sweep(plan: Plan, out: Path) -> dict[str, Any]:
+    """``fxtrack sweep`` of ``plan.sweep_runs`` 20 s flights of the flight default (kf-adp at
+    50 Hz) with estimate noise, on every core: wall time, and CPU time from the child's
+    resource usage."""
+    d = out / "sweep"
+    d.mkdir(parents=True, exist_ok=True)
+    jsonl = d / "sweep.jsonl"
+    threads = os.cpu_count() or 1
+    load0 = loadavg()
+    cpu0 = os.times()
+    t0 = time.perf_counter()
+    r = run([fxtrack_exe(), "sweep", "--seeds", f"1..{plan.sweep_runs}", "--scenario",
+             SWEEP_SCENARIO, "-j", str(threads), "--out", str(jsonl)], timeout=1800)
+    wall = time.perf_counter() - t0
+    cpu1 = os.times()
+    if r.returncode != 0:
+        return {"error": f"fxtrack sweep exited {r.returncode}: {r.stderr[-300:]}"}
+    lines = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
+    failed = sum(1 for x in lines if x.get("error"))
+    if len(lines) != plan.sweep_runs or failed:
+        return {"error": f"fxtrack sweep wrote {len(lines)} runs, {failed} failed "
+                         f"(asked for {plan.sweep_runs})"}
+    cpu = (cpu1.children_user - cpu0.children_user) + (cpu1.children_system
+                                                       - cpu0.children_system)
+    return {"runs": len(lines), "seconds": SIM_SECONDS, "scenario": SWEEP_SCENARIO,
+            "threads": threads, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+            "load_start": load0, "load_end": loadavg()}
+
+
 def run_robust(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
     """``bench_robust.py``'s matrix in process (its full plan, or its ``--quick`` one)."""
     import bench_robust as br  # same directory; imports this module
@@ -829,6 +917,7 @@ def main(argv: list[str] | None = None) -> int:
         ("instructions", lambda: run_instructions(plan, exes.get("instructions"))),
         ("latency", lambda: run_latency(plan, python, out)),
         ("offline", lambda: run_offline(plan, out)),
+        ("sweep", lambda: run_sweep(plan, out)),
         ("sitl", lambda: run_sitl(plan, python, out)),
         ("robust", lambda: run_robust(plan, python, out)),
     ]

@@ -239,6 +239,9 @@ def test_quick_plan_is_small_and_full_plan_covers_the_issue() -> None:
     assert set(f.sitl_schemes) == set(ba.SCHEMES) and f.sitl_models == ["pointmass",
                                                                         "rigidbody"]
     assert set(f.step_cases) == set(ba.STEP_CASES)
+    assert q.sweep_runs == 50 and f.sweep_runs == 1000
+    assert set(ba.FAST_STEP_TARGETS_NS) <= set(f.step_cases)
+    assert set(ba.FAST_SIM_TARGETS_X) <= set(f.sim_cases)
     assert ba.make_plan(True, set(), 7.0).latency_duration == 7.0
 
 
@@ -279,3 +282,35 @@ def test_robust_section_rows() -> None:
     del res["robust"]
     assert rows_by_case(ba.render(res))["robustness :: all"][2] == "not run"
     assert "robust" in ba.SECTIONS
+
+
+def test_fast_offline_rows_judge_the_issue_targets() -> None:
+    res = canned()
+    crit = res["criterion"]["results"]
+    crit["control_step/kf-adp/quadratic-axis"] = {"median_ns": 283.0, "low_ns": 1, "high_ns": 2}
+    crit["control_step/afxdo-nolearn"] = {"median_ns": 330.0, "low_ns": 1, "high_ns": 2}
+    crit["sim_20s_dt1ms/flight/kf-adp"] = {"median_ns": 7.5e6, "low_ns": 1, "high_ns": 2}
+    crit["sim_20s_dt1ms/paper/afxdo-adp"] = {"median_ns": 25e6, "low_ns": 1, "high_ns": 2}
+    res["instructions"]["cases"]["step/kf-adp/quadratic-axis"] = {"per_step": 3805.0}
+    res["sweep"] = {"runs": 1000, "seconds": 20.0, "scenario": ba.SWEEP_SCENARIO,
+                    "threads": 2, "wall_s": 21.5, "cpu_s": 40.2,
+                    "load_start": [1.0], "load_end": [2.0]}
+    rows = rows_by_case(ba.render(res))
+    kf = rows["fast offline :: step kf-adp/quadratic-axis (flight default)"]
+    assert kf[2:5] == ["283 ns median; 3,805 instructions", "<= 500 ns", "met"]
+    assert rows["fast offline :: step afxdo-nolearn (afxdo-nolearn)"][4] == "missed (1.10x)"
+    gauss = rows["fast offline :: step afxdo-adp/gaussian (paper preset, Gaussian critic)"]
+    assert gauss[3:5] == ["<= 1.00 us", "missed (3.10x)"]
+    flight = rows["fast offline :: sim flight/kf-adp"]
+    assert flight[2:5] == ["2,667x real time", ">= 2,000x", "met"]
+    assert rows["fast offline :: sim paper/afxdo-adp"][4] == "missed (1.25x short)"
+    sweep = rows[f"fast offline :: sweep {ba.SWEEP_SCENARIO}"]
+    assert sweep[2] == "1,000 runs of 20 s: 21.5 s wall, 40.2 s CPU on 2 threads"
+    assert sweep[3:] == ["1,000 runs <= 20 s", "missed (1.1x)", "1.0 -> 2.0"]
+    # The quick plan's smaller sweep is shown but not judged against the 1,000-run target.
+    res["sweep"] = {**res["sweep"], "runs": 50, "wall_s": 1.0}
+    sweep = rows_by_case(ba.render(res))[f"fast offline :: sweep {ba.SWEEP_SCENARIO}"]
+    assert sweep[4] == "- (50 runs, not the target's 1,000)"
+    res["sweep"] = {"error": "fxtrack sweep exited 2: bad option"}
+    assert rows_by_case(ba.render(res))["fast offline :: sweep"][2] == \
+        "failed: fxtrack sweep exited 2: bad option"
