@@ -74,21 +74,17 @@ impl Gaussian {
 
 impl Basis<TERMS> for Gaussian {
     fn eval(&self, e: &Vec6) -> (SVector<f64, TERMS>, SMatrix<f64, TERMS, 6>) {
-        let mut sigma = SVector::<f64, TERMS>::zeros();
-        let mut grad = SMatrix::<f64, TERMS, 6>::zeros();
-        let fast = self.terms_by_recurrence(e);
-        for (i, &s) in self.centres.iter().enumerate() {
-            let d = e.add_scalar(-s);
-            let value = match &fast {
-                Some(t) => t[i],
-                None => (-d.norm_squared() * self.inv_q2).exp(),
-            };
-            sigma[i] = value;
-            let scale = -2.0 * self.inv_q2 * value;
-            for j in 0..6 {
-                grad[(i, j)] = scale * d[j];
-            }
-        }
+        // Built element by element (no zeroed matrix filled afterwards): sigma_i, then
+        // d sigma_i / d e_j = -2 sigma_i (e_j - s_i) / q^2.
+        let sigma = match self.terms_by_recurrence(e) {
+            Some(t) => SVector::<f64, TERMS>::from(t),
+            None => SVector::from_fn(|i, _| {
+                (-e.add_scalar(-self.centres[i]).norm_squared() * self.inv_q2).exp()
+            }),
+        };
+        let grad = SMatrix::<f64, TERMS, 6>::from_fn(|i, j| {
+            (-2.0 * self.inv_q2 * sigma[i]) * (e[j] - self.centres[i])
+        });
         (sigma, grad)
     }
 }

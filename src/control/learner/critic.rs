@@ -84,7 +84,9 @@ fn solve_shifted<const P: usize>(
     h: f64,
     b: &SVector<f64, P>,
 ) -> Option<SVector<f64, P>> {
-    let mut l = shifted_lower(m, decay, input, phi, h);
+    // Filled in place: returning the 1.8 kB triangle by value cost a copy per step at P = 15.
+    let mut l = [[0.0f64; P]; P];
+    shifted_lower(&mut l, m, decay, input, phi, h);
     let ones = [1.0f64; P];
     if P <= 3 {
         // L y = b (unit diagonal), z = D^-1 y, L' w = z.
@@ -101,19 +103,19 @@ fn solve_shifted<const P: usize>(
     }
 }
 
-/// The lower triangle of `I + h (decay M + input phi phi')` (nothing above the diagonal is
-/// ever read).
+/// Writes the lower triangle of `I + h (decay M + input phi phi')` into `l` (nothing above
+/// the diagonal is written or ever read).
 fn shifted_lower<const P: usize>(
+    l: &mut [[f64; P]; P],
     m: &SMatrix<f64, P, P>,
     decay: f64,
     input: f64,
     phi: &SVector<f64, P>,
     h: f64,
-) -> [[f64; P]; P] {
+) {
     // Column-major M: M[(i, j)] = ms[j * P + i], and M is symmetric, so row i of the lower
     // triangle is column i read up to the diagonal: ms[i * P + j] for j <= i.
     let ms = m.as_slice();
-    let mut l = [[0.0f64; P]; P];
     for (i, row) in l.iter_mut().enumerate() {
         let ip = input * phi[i];
         for (j, (lij, mij)) in row[..=i].iter_mut().zip(&ms[i * P..=i * P + i]).enumerate() {
@@ -121,7 +123,6 @@ fn shifted_lower<const P: usize>(
         }
         row[i] += 1.0;
     }
-    l
 }
 
 /// Cholesky `A = L L'` in place; returns the reciprocals of L's diagonal, by which the
@@ -321,7 +322,8 @@ mod tests {
             a[(i, i)] += 1.0;
         }
         let want = a.cholesky().expect("spd").solve(&b);
-        let lower = shifted_lower(&m, decay, input, &phi, h);
+        let mut lower = [[0.0; 5]; 5];
+        shifted_lower(&mut lower, &m, decay, input, &phi, h);
         let ones = [1.0; 5];
         let (mut lc, mut ll) = (lower, lower);
         let inv = factor_cholesky(&mut lc).expect("spd");

@@ -127,28 +127,30 @@ impl<B: Basis<P>, L: LearningLaw<P>, const P: usize> Learner<B, L, P> {
     ) -> Result<LearnStep, LearnError> {
         let c = &cfg.critic;
         let ff = &cfg.feedforward;
-        let (sigma, grad) = self.basis.eval(e);
-        let update = if engagement == Engagement::Engaged {
-            let v_q = policy(&grad, self.law.policy_weights(), &c.r);
-            let e_dot = model_derivative(e, &v_q, ff.structure, &ff.kp, &ff.kv);
-            let phi = grad * e_dot;
-            let psi = e.component_mul(e).dot(&c.q) + v_q.component_mul(&v_q).dot(&c.r);
-            Some(self.law.propose(&phi, psi, e.norm_squared(), dt, c)?)
-        } else {
-            None
-        };
-        let (policy_w, critic_w) = match &update {
-            Some(u) => L::updated_weights(u),
-            None => (self.law.policy_weights(), self.law.critic_weights()),
-        };
-        let step = LearnStep {
-            v_q: policy(&grad, policy_w, &c.r),
+        // Borrowed where it lies: destructuring the pair moved the 0.8 kB Gaussian Jacobian.
+        let basis = self.basis.eval(e);
+        let (sigma, grad) = (&basis.0, &basis.1);
+        let signals = |policy_w: &SVector<f64, P>, critic_w: &SVector<f64, P>| LearnStep {
+            v_q: policy(grad, policy_w, &c.r),
             w: weights_of(critic_w),
-            value: critic_w.dot(&sigma),
+            value: critic_w.dot(sigma),
         };
-        if let Some(u) = update {
-            *slot = wrap(u);
+        if engagement != Engagement::Engaged {
+            return Ok(signals(
+                self.law.policy_weights(),
+                self.law.critic_weights(),
+            ));
         }
+        let v_q = policy(grad, self.law.policy_weights(), &c.r);
+        let e_dot = model_derivative(e, &v_q, ff.structure, &ff.kp, &ff.kv);
+        let phi = grad * e_dot;
+        let psi = e.component_mul(e).dot(&c.q) + v_q.component_mul(&v_q).dot(&c.r);
+        // Moved once, into the slot (not through an Option first: each move of the update
+        // is a copy of a few hundred bytes at the Gaussian and 21-term bases).
+        let update = self.law.propose(&phi, psi, e.norm_squared(), dt, c)?;
+        let (policy_w, critic_w) = L::updated_weights(&update);
+        let step = signals(policy_w, critic_w);
+        *slot = wrap(update);
         Ok(step)
     }
 
