@@ -32,24 +32,69 @@ pub fn read_log(csv_path: impl AsRef<Path>) -> Result<(Option<Sidecar>, Vec<LogR
 }
 
 /// Parses log records from any reader; `name` identifies the source in errors.
+///
+/// A log cut off in the middle of its last line (the disk filled up, or the process died,
+/// while the row was being written) reads as the complete rows before it, with a warning:
+/// only a malformed line that is the last one and has no line end is dropped; any other is
+/// an error.
 pub fn read_records(
     reader: impl io::Read,
     name: impl Into<PathBuf>,
 ) -> Result<Vec<LogRecord>, LogError> {
     let path = name.into();
-    let mut csv = open_csv(reader, &path, &COLUMNS)?;
+    let mut csv = open_csv(LastByte::new(reader), &path, &COLUMNS)?;
     let mut row = csv::StringRecord::new();
     let mut records = Vec::new();
     loop {
-        match csv.read_record(&mut row) {
-            Ok(true) => {}
+        let parsed = match csv.read_record(&mut row) {
+            Ok(true) => parse_record(&mut Cells::new(&row, &COLUMNS, &path)),
             Ok(false) => break,
-            Err(source) => return Err(csv_error(&path, source)),
+            Err(source) => Err(csv_error(&path, source)),
+        };
+        match parsed {
+            Ok(record) => records.push(record),
+            Err(e) if cut_off_here(&mut csv) => {
+                tracing::warn!(
+                    "{}: the last line is incomplete (the log was cut off: a full disk or a \
+                     crash) and is left out; {} complete rows read ({})",
+                    path.display(),
+                    records.len(),
+                    crate::Chain(&e)
+                );
+                break;
+            }
+            Err(e) => return Err(e),
         }
-        let mut cells = Cells::new(&row, &COLUMNS, &path);
-        records.push(parse_record(&mut cells)?);
     }
     Ok(records)
+}
+
+/// Whether the record just read was the input's last and the input ends without a line end.
+fn cut_off_here<R: io::Read>(csv: &mut csv::Reader<LastByte<R>>) -> bool {
+    let mut rest = csv::StringRecord::new();
+    matches!(csv.read_record(&mut rest), Ok(false)) && csv.get_ref().last != Some(b'\n')
+}
+
+/// A reader that remembers the last byte it passed on (after the end: the input's last).
+struct LastByte<R> {
+    inner: R,
+    last: Option<u8>,
+}
+
+impl<R> LastByte<R> {
+    fn new(inner: R) -> Self {
+        Self { inner, last: None }
+    }
+}
+
+impl<R: io::Read> io::Read for LastByte<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        if let Some(&b) = buf[..n].last() {
+            self.last = Some(b);
+        }
+        Ok(n)
+    }
 }
 
 /// Opens a CSV stream and checks that its header is exactly `columns`.
@@ -575,5 +620,35 @@ mod tests {
         assert!(matches!(err, LogError::Io { .. }), "{err:?}");
         let msg = crate::Chain(&err).to_string();
         assert_eq!(msg.matches("disk full").count(), 1, "{msg}");
+    }
+
+    #[test]
+    fn a_log_cut_off_in_its_last_line_reads_up_to_the_cut() {
+        let records = synthetic_log(20, 0.01, 2.0, 1);
+        let bytes = to_csv(&records);
+        let last_start = bytes[..bytes.len() - 1]
+            .iter()
+            .rposition(|&b| b == b'\n')
+            .expect("rows")
+            + 1;
+        // Cut anywhere inside the last row: the 19 complete rows, exactly.
+        for cut in [last_start + 1, last_start + 40, bytes.len() - 30] {
+            let back = read_records(&bytes[..cut], "cut.csv").expect("reads the complete rows");
+            assert_same(&records[..19], &back);
+        }
+        // Only the final line end missing: the last row is whole and kept.
+        let back = read_records(&bytes[..bytes.len() - 1], "cut.csv").expect("reads");
+        assert_same(&records, &back);
+        // A malformed last row that does end its line is corruption, not a cut: an error.
+        let mut bad = bytes[..last_start + 40].to_vec();
+        bad.push(b'\n');
+        let err = read_records(&bad[..], "bad.csv").expect_err("malformed");
+        assert!(err.to_string().starts_with("bad.csv:21:"), "{err}");
+        // So is a malformed row before the end, even when the file ends without a line end.
+        let mut mid = bytes[..last_start].to_vec();
+        mid.splice(last_start - 20..last_start - 20, *b",extra");
+        mid.extend_from_slice(&bytes[last_start..bytes.len() - 1]);
+        let err = read_records(&mid[..], "mid.csv").expect_err("malformed");
+        assert!(err.to_string().starts_with("mid.csv:20:"), "{err}");
     }
 }
