@@ -38,7 +38,8 @@ pub struct CommonArgs {
     /// Override any parameter: `KEY=VALUE` (id, key or short name); repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Directory for the flight log (default: `log.dir` of the configuration).
+    /// Directory for the flight log. `fly`: `flight-<time>.csv` in it (default: `log.dir` of
+    /// the configuration); `demo`: `<LOG_DIR>/<scheme>/flight.csv` (default: under `--out`).
     #[arg(long)]
     pub log_dir: Option<PathBuf>,
 }
@@ -432,17 +433,23 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
             report.log_errors.join("; ")
         ));
     }
-    sidecar.write_next_to(&log_path)?;
+    // The summary first: a sidecar that cannot be written (a full disk) is an error, but the
+    // flight's figures are not lost with it.
     let metrics = metrics.finish();
     print_summary("fxtrack fly", &report, metrics.as_ref());
     println!("   log: {}", log_path.display());
+    let sidecar_written = sidecar.write_next_to(&log_path);
     if report.log_records_lost > 0 {
+        if let Err(e) = &sidecar_written {
+            eprintln!("fxtrack: error: {}", crate::Chain(e));
+        }
         return Err(CliError::LogIncomplete {
             path: log_path.display().to_string(),
             lost: report.log_records_lost,
             causes: report.log_errors.join("; "),
         });
     }
+    sidecar_written?;
     Ok(match report.phase {
         Phase::Done => ExitCode::SUCCESS,
         Phase::Released => ExitCode::from(4),
@@ -456,6 +463,8 @@ struct DemoFlight {
     records: Vec<LogRecord>,
     settings: Settings,
     log: PathBuf,
+    /// Whether `log` (and its sidecar) could be written.
+    log_written: Result<(), CliError>,
     /// The sidecar written next to `log`: the report's Runs table shows its source, scheme,
     /// frame and start time.
     sidecar: Sidecar,
@@ -580,7 +589,10 @@ async fn demo_flight(
     }
     let rows = read_truth(&truth)?;
     merge_truth(&mut records, &rows);
-    let log = dir.join("flight.csv");
+    let log = match &args.common.log_dir {
+        Some(d) => d.join(label).join("flight.csv"),
+        None => dir.join("flight.csv"),
+    };
     let mut sidecar = Sidecar::new(Source::Demo, Frame::Ned, label, settings_json(&settings));
     let tlog = match tlog {
         Some((_, w)) => Some(finish_tlog(w)?),
@@ -588,12 +600,15 @@ async fn demo_flight(
     };
     sidecar.extra = json!({ "report": report, "stub": exit.summary, "tlog": tlog });
     sidecar.link_senders = report.vehicle_link.senders.clone();
-    write_log(&log, &records, &sidecar)?;
+    // Kept, not returned early: the flight is in memory, and its summary and report are
+    // still given when the log cannot be written (a full disk).
+    let log_written = write_log(&log, &records, &sidecar);
     Ok(DemoFlight {
         report,
         records,
         settings,
         log,
+        log_written,
         sidecar,
     })
 }
@@ -631,14 +646,21 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     }
     progress.finish();
     let mut logs = Vec::new();
-    for (label, f) in &flights {
+    let mut log_failure = None;
+    for (label, f) in &mut flights {
         let metrics = tracking_metrics(&f.records, &f.settings, Some((6.0, 20.0)));
         print_summary(
             &format!("{label} (RMS over 6-20 s of tracking)"),
             &f.report,
             metrics.as_ref(),
         );
-        println!("   log: {}", f.log.display());
+        match std::mem::replace(&mut f.log_written, Ok(())) {
+            Ok(()) => println!("   log: {}", f.log.display()),
+            Err(e) => {
+                println!("   log: NOT WRITTEN ({})", crate::Chain(&e));
+                log_failure.get_or_insert(e);
+            }
+        }
         logs.push(demo_report_log(label, &f.records, &f.sidecar));
     }
     let opts = crate::report::ReportOptions {
@@ -658,6 +680,9 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
             "fxtrack demo: the flight did not complete (final phase {})",
             flights[0].1.report.phase.name()
         );
+    }
+    if let Some(e) = log_failure {
+        return Err(e);
     }
     Ok(if ok {
         ExitCode::SUCCESS

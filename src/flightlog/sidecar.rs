@@ -8,6 +8,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
+use crate::atomic_file::{Access, write_atomic};
 use crate::flightlog::error::LogError;
 
 /// Which command produced the log.
@@ -127,20 +128,20 @@ impl Sidecar {
         Ok(path)
     }
 
-    /// Writes the sidecar to `path` as pretty-printed JSON.
+    /// Writes the sidecar to `path` as pretty-printed JSON, atomically: on any error (a full
+    /// disk) no partial sidecar is left behind, and an existing one is untouched.
     pub fn write(&self, path: &Path) -> Result<(), LogError> {
-        let io_err = |source| LogError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = File::create(path).map_err(io_err)?;
-        let mut out = io::BufWriter::new(file);
-        serde_json::to_writer_pretty(&mut out, self).map_err(|source| LogError::Sidecar {
+        let mut bytes = serde_json::to_vec_pretty(self).map_err(|source| LogError::Sidecar {
             path: path.to_path_buf(),
             source,
         })?;
-        out.write_all(b"\n").map_err(io_err)?;
-        out.flush().map_err(io_err)
+        bytes.push(b'\n');
+        write_atomic(path, Access::Default, |f| f.write_all(&bytes)).map_err(|source| {
+            LogError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        })
     }
 
     /// Reads a sidecar from `path`.

@@ -10,6 +10,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod demo;
 mod hardening_input;
 mod hardening_link;
 mod hardening_longrun;
