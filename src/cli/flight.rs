@@ -281,17 +281,25 @@ fn print_senders(senders: &[crate::flightlog::SenderRow]) {
     );
 }
 
+/// Writes a log held in memory and its sidecar. Both are attempted: the records first,
+/// which are the data, and the sidecar even when they failed; the first error is returned.
 fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<(), CliError> {
     if let Some(dir) = path.parent() {
         CliError::create_dir(dir)?;
     }
-    sidecar.write_next_to(path)?;
-    let mut w = LogWriter::create(path)?;
-    for r in records {
-        w.write(r)?;
-    }
-    w.finish()?;
-    Ok(())
+    let csv = (|| -> Result<(), CliError> {
+        let mut w = LogWriter::create(path)?;
+        for r in records {
+            w.write(r)?;
+        }
+        w.finish()?;
+        Ok(())
+    })();
+    let side = sidecar
+        .write_next_to(path)
+        .map(|_| ())
+        .map_err(CliError::from);
+    csv.and(side)
 }
 
 /// Starts recording a `.tlog` at `path` (creating its directory).
