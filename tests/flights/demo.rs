@@ -2,23 +2,29 @@
 //! flight default against the SITL stub, its log where `--log-dir` puts it, the stub's truth
 //! and the report under `--out`.
 
-use std::process::Command;
+use std::path::Path;
+use std::process::{Command, Output};
 
 use crate::common;
+
+/// `fxtrack demo --no-compare --out OUT --log-dir LOGS` with the test environment's Python.
+fn demo(out: &Path, logs: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fxtrack"))
+        .args(["demo", "--no-compare", "--out"])
+        .arg(out)
+        .arg("--log-dir")
+        .arg(logs)
+        .env("FXTRACK_PYTHON", common::python())
+        .output()
+        .expect("fxtrack runs")
+}
 
 #[test]
 fn demo_flies_the_stub_and_writes_its_log_where_asked() {
     let _slot = common::flight_slot();
     let dir = common::scratch("demo_cli");
     let (out, logs) = (dir.join("out"), dir.join("logs"));
-    let run = Command::new(env!("CARGO_BIN_EXE_fxtrack"))
-        .args(["demo", "--no-compare", "--out"])
-        .arg(&out)
-        .arg("--log-dir")
-        .arg(&logs)
-        .env("FXTRACK_PYTHON", common::python())
-        .output()
-        .expect("fxtrack runs");
+    let run = demo(&out, &logs);
     let stdout = String::from_utf8_lossy(&run.stdout);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{stdout}\n{stderr}");
@@ -57,14 +63,7 @@ fn a_log_that_cannot_be_written_loses_neither_the_summary_nor_the_report() {
     // is, as a full disk would make it fail.
     let sidecar = logs.join("kf-adp").join("flight.json");
     std::fs::create_dir_all(sidecar.join("in-the-way")).expect("blocking directory");
-    let run = Command::new(env!("CARGO_BIN_EXE_fxtrack"))
-        .args(["demo", "--no-compare", "--out"])
-        .arg(&out)
-        .arg("--log-dir")
-        .arg(&logs)
-        .env("FXTRACK_PYTHON", common::python())
-        .output()
-        .expect("fxtrack runs");
+    let run = demo(&out, &logs);
     let stdout = String::from_utf8_lossy(&run.stdout);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "{stdout}\n{stderr}");
