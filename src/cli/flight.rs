@@ -12,7 +12,9 @@ use crate::config::FileConfig;
 use crate::control::config::Scheme;
 use crate::flight_settings::EndAction;
 use crate::flightlog::tlog::{TlogSink, TlogSummary, TlogWriter};
-use crate::flightlog::{Frame, LogRecord, LogWriter, Sidecar, Source, merge_truth, read_truth};
+use crate::flightlog::{
+    Frame, LogError, LogRecord, LogWriter, Sidecar, Source, merge_truth, read_truth,
+};
 use crate::link::parse_endpoint;
 use crate::link::signing::SigningConfig;
 use crate::params::Settings;
@@ -287,19 +289,18 @@ fn write_log(path: &Path, records: &[LogRecord], sidecar: &Sidecar) -> Result<()
     if let Some(dir) = path.parent() {
         CliError::create_dir(dir)?;
     }
-    let csv = (|| -> Result<(), CliError> {
-        let mut w = LogWriter::create(path)?;
-        for r in records {
-            w.write(r)?;
-        }
-        w.finish()?;
-        Ok(())
-    })();
-    let side = sidecar
-        .write_next_to(path)
-        .map(|_| ())
-        .map_err(CliError::from);
-    csv.and(side)
+    let csv = write_records(path, records);
+    let side = sidecar.write_next_to(path).map(|_| ());
+    Ok(csv.and(side)?)
+}
+
+fn write_records(path: &Path, records: &[LogRecord]) -> Result<(), LogError> {
+    let mut w = LogWriter::create(path)?;
+    for r in records {
+        w.write(r)?;
+    }
+    w.finish()?;
+    Ok(())
 }
 
 /// Starts recording a `.tlog` at `path` (creating its directory).
@@ -653,23 +654,26 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         progress.set(2.0);
     }
     progress.finish();
+    // The main flight's verdict before the flights are consumed into the report's logs.
+    let ok = flights[0].1.report.succeeded();
+    let final_phase = flights[0].1.report.phase.name();
     let mut logs = Vec::new();
     let mut log_failure = None;
-    for (label, f) in &mut flights {
+    for (label, f) in flights {
         let metrics = tracking_metrics(&f.records, &f.settings, Some((6.0, 20.0)));
         print_summary(
             &format!("{label} (RMS over 6-20 s of tracking)"),
             &f.report,
             metrics.as_ref(),
         );
-        match std::mem::replace(&mut f.log_written, Ok(())) {
+        match f.log_written {
             Ok(()) => println!("   log: {}", f.log.display()),
             Err(e) => {
                 println!("   log: NOT WRITTEN ({})", crate::Chain(&e));
                 log_failure.get_or_insert(e);
             }
         }
-        logs.push(demo_report_log(label, &f.records, &f.sidecar));
+        logs.push(demo_report_log(&label, &f.records, &f.sidecar));
     }
     let opts = crate::report::ReportOptions {
         title: "fxtrack demo flight (SITL, paper trajectory and disturbance)".into(),
@@ -682,12 +686,8 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         summary.figures.len(),
         report_dir.join("index.html").display()
     );
-    let ok = flights[0].1.report.succeeded();
     if !ok {
-        eprintln!(
-            "fxtrack demo: the flight did not complete (final phase {})",
-            flights[0].1.report.phase.name()
-        );
+        eprintln!("fxtrack demo: the flight did not complete (final phase {final_phase})");
     }
     if let Some(e) = log_failure {
         return Err(e);
