@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::flightlog::record::LogRecord;
-use crate::link::messages::{LinkId, Outbound, Transmit};
+use crate::link::messages::{LinkId, Outbound, Severity, Transmit};
 use crate::link::signing::SigningConfig;
 use crate::link::{Endpoint, Incoming, Link, LinkConfig, LinkError};
 use crate::params::Settings;
@@ -384,6 +384,13 @@ fn log_event(ev: &PilotEvent) {
             tracing::info!("{} -> {}: {reason}", from.name(), to.name())
         }
         PilotEvent::Mode(m) => tracing::info!("vehicle mode: {m}"),
+        PilotEvent::Notice { severity, text } => match severity {
+            Severity::Emergency | Severity::Alert | Severity::Critical | Severity::Error => {
+                tracing::error!("{text}")
+            }
+            Severity::Warning => tracing::warn!("{text}"),
+            _ => tracing::info!("{text}"),
+        },
         PilotEvent::VehicleLost => tracing::warn!("vehicle heartbeat lost"),
         PilotEvent::VehicleRediscovered => tracing::warn!("vehicle is back; not re-engaging"),
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),

@@ -168,6 +168,15 @@ impl Trajectory {
         }
     }
 
+    /// The period of a periodic trajectory, s (`None`: not periodic, or a file's).
+    pub fn period(&self) -> Option<f64> {
+        match self {
+            Trajectory::Circle { period, .. } | Trajectory::Figure8 { period, .. } => Some(*period),
+            Trajectory::Hover { .. } => Some(1.0),
+            _ => None,
+        }
+    }
+
     /// Checks the parameters of built-in trajectories.
     pub fn validate(&self) -> Result<(), TrajectoryError> {
         let positive = |name, value: f64| {

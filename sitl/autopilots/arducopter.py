@@ -198,7 +198,7 @@ def fly_own(ap: ArduCopter, ref: Reference, duration: float, rate: float = 50.0)
 def fly_fxtrack(ap: ArduCopter, fxtrack: Path, ref: Reference, duration: float, args: list[str]) -> int:
     """``fxtrack fly`` on SERIAL1; its flight log becomes ``flight.csv``. Returns its exit code."""
     cfg = ap.run_dir / "fxtrack.toml"
-    fxtrack_config(cfg, f"tcp:127.0.0.1:{ap.opts.port(1)}", ref, duration, arm=False)
+    fxtrack_config(cfg, f"tcpout:127.0.0.1:{ap.opts.port(1)}", ref, duration, arm=False)
     with (ap.run_dir / "fxtrack.log").open("wb") as out:
         rc = subprocess.call(
             [str(fxtrack), "fly", "--config", str(cfg), *args],

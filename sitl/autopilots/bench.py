@@ -38,11 +38,13 @@ class Cell:
 
 
 CELLS = {
-    "gentle": Cell("figure-8 r 2 m T 20 s", Reference("figure8", 2.0, 20.0), 40.0),
-    "fast": Cell("figure-8 r 3 m T 12 s", Reference("figure8", 3.0, 12.0), 40.0),
-    "wind": Cell("figure-8 r 2 m T 20 s, wind 5 m/s turb 1", Reference("figure8", 2.0, 20.0), 40.0, (5.0, 45.0, 1.0)),
-    "circle": Cell("circle r 2 m T 20 s", Reference("circle", 2.0, 20.0), 40.0),
-    "hover": Cell("hover", Reference("hover"), 30.0),
+    # Blend-in times: the shortest that keep the start within 2.4 m/s^3 of jerk (ArduCopter
+    # shapes at 5 m/s^3; a 2 s blend of the fast figure asks for 21.6 m/s^3).
+    "gentle": Cell("figure-8 r 2 m T 20 s", Reference("figure8", 2.0, 20.0, 4.0), 40.0),
+    "fast": Cell("figure-8 r 3 m T 12 s", Reference("figure8", 3.0, 12.0, 6.0), 40.0),
+    "wind": Cell("figure-8 r 2 m T 20 s, wind 5 m/s turb 1", Reference("figure8", 2.0, 20.0, 4.0), 40.0, (5.0, 45.0, 1.0)),
+    "circle": Cell("circle r 2 m T 20 s", Reference("circle", 2.0, 20.0, 4.0), 40.0),
+    "hover": Cell("hover", Reference("hover", blend=2.0), 30.0),
 }
 WINDOW_START = 6.0
 

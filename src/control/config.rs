@@ -338,6 +338,9 @@ pub struct ControllerConfig {
     pub pid: PidGains,
     /// Output limits.
     pub limits: Limits,
+    /// The autopilot's shaping of the command (not a parameter: read from the autopilot at
+    /// connect, [`super::actuation::apply_autopilot_limits`]; ideal until then).
+    pub actuation: super::actuation::Actuation,
     /// Known plant.
     pub model: PlantModel,
     /// Largest accepted step, s; larger `dt` is an error (the caller clamps).
@@ -413,6 +416,7 @@ impl ControllerConfig {
                 enabled: false,
                 ..Limits::flight()
             },
+            actuation: super::actuation::Actuation::ideal(),
             model: PlantModel {
                 vertical: VerticalAxis::ZUp,
                 gravity_in_drift: 9.8,
@@ -634,6 +638,18 @@ impl ControllerConfig {
             l.jerk_max >= 0.0,
             "must be >= 0 (0 = off)",
         )?;
+        for (field, j) in [
+            ("actuation.jerk_h", self.actuation.jerk_h),
+            ("actuation.jerk_v", self.actuation.jerk_v),
+        ] {
+            if j.is_nan() || j <= 0.0 {
+                return Err(ConfigError {
+                    field,
+                    value: j,
+                    reason: "must be > 0 (infinite = no shaping)",
+                });
+            }
+        }
         check(
             "model.gravity",
             self.model.gravity,

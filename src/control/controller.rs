@@ -10,6 +10,7 @@
 //!   returns an error and leaves the controller exactly as it was;
 //! - no allocation, no IO, no clock: identical inputs give bit-identical outputs.
 
+use super::actuation::Shaper;
 use super::config::{ConfigError, ControllerConfig, LawKind};
 use super::feedforward::{drift, error, feedforward, up};
 use super::learner::{AnyLearner, BuildError, LearnError, PendingUpdate};
@@ -94,6 +95,9 @@ enum Law {
 struct State {
     law: Law,
     limiter: Limiter,
+    /// The autopilot's shaping of the command, as the observer is told it (see
+    /// [`super::actuation`]).
+    shaper: Shaper,
     cost_e: f64,
     cost_v: f64,
     /// Cost rate of the previous engaged step, integrated over the next `dt` (left rule).
@@ -143,6 +147,7 @@ impl Controller {
             state: State {
                 law: build_law(&cfg)?,
                 limiter: Limiter::default(),
+                shaper: Shaper::default(),
                 cost_e: 0.0,
                 cost_v: 0.0,
                 last_rate: None,
@@ -315,6 +320,7 @@ impl Controller {
         // was. The critic's filter matrix (the large part) is never copied: the learner
         // proposes a small update and advances M in place on commit.
         let mut limiter = self.state.limiter.clone();
+        let mut shaper = self.state.shaper;
         let (u_raw, sig, mut next) = match &mut self.state.law {
             Law::Adp {
                 observer,
@@ -382,6 +388,8 @@ impl Controller {
         // Limits act on the kinematic acceleration u + f0_v.
         let (a, limited) = limiter.apply(u_raw + f0_v, &up, cfg.model.gravity, dt, &cfg.limits);
         let u = a - f0_v;
+        // What the autopilot will fly of it (ArduCopter shapes its target at its jerk limit).
+        let shaped = shaper.apply(a, &up, &cfg.actuation, dt);
         if let Some(pid) = &mut next
             && limited
         {
@@ -422,9 +430,9 @@ impl Controller {
             None
         };
 
-        // Commit. The observer propagates with the command actually applied (open loop:
-        // the one the vehicle was given).
-        let flown = applied.map_or(u, |a| a - f0_v);
+        // Commit. The observer propagates with the command actually applied: after the
+        // limits and the autopilot's shaping (open loop: the one the vehicle was given).
+        let flown = applied.unwrap_or(shaped) - f0_v;
         match (&mut self.state.law, next) {
             (
                 Law::Adp {
@@ -454,6 +462,7 @@ impl Controller {
             _ => {}
         }
         self.state.limiter = limiter;
+        self.state.shaper = shaper;
         self.state.cost_e = cost_e;
         self.state.cost_v = cost_v;
         self.state.last_rate = last_rate;

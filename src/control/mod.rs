@@ -14,6 +14,7 @@
 //! - [`riccati`]: Lyapunov and Riccati solutions of the nominal error system.
 //! - [`config`], [`types`]: the typed configuration and the signals.
 
+pub mod actuation;
 pub mod basis;
 pub mod config;
 pub mod controller;

@@ -340,6 +340,8 @@ mod tests {
                     tilt_max: nan,
                     jerk_max: nan,
                 },
+                // Not a parameter: the autopilot's, read at connect.
+                actuation: crate::control::actuation::Actuation::ideal(),
                 model: PlantModel::flight(),
                 dt_max: ControllerConfig::paper().dt_max,
             },

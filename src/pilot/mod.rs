@@ -13,6 +13,8 @@
 //! The session ([`Pilot`]) sequences its parts, each a plain value with its own tests:
 //!
 //! - [`clock`]: the flight clock (caller time plus a lead paced by accepted vehicle stamps).
+//! - [`feasible`]: what the reference asks of the vehicle, and the start (blend time,
+//!   playback speed) that keeps it within the vehicle's limits.
 //! - [`plan`]: the flight plan (hold, takeoff climb, blended trajectory, milestones).
 //! - [`telemetry`]: heartbeat and telemetry timers on their grid, STATUSTEXT ids.
 //! - [`outbox`]: the newest-setpoint slot and the bounded queue.
@@ -27,6 +29,7 @@
 //! the stale monitoring a controller error in the same step relies on.
 
 pub mod clock;
+pub mod feasible;
 pub mod outbox;
 pub mod params;
 pub mod plan;
@@ -104,6 +107,13 @@ pub enum PilotEvent {
     VehicleLost,
     /// The vehicle is back (possibly restarted); not re-engaged.
     VehicleRediscovered,
+    /// Something the person flying should read (the console shows it; a STATUSTEXT went out).
+    Notice {
+        /// How serious.
+        severity: Severity,
+        /// The text.
+        text: String,
+    },
     /// A parameter was changed over MAVLink and applied: persist it.
     ParamChanged {
         /// Table index.
@@ -393,6 +403,9 @@ impl Pilot {
                     });
                 }
                 VehicleEvent::PhaseChanged { from, to, reason } => {
+                    if to == Phase::Tracking {
+                        self.fit_start();
+                    }
                     let severity = match to {
                         Phase::Failsafe | Phase::Released => Severity::Warning,
                         Phase::GaveUp => Severity::Error,
@@ -422,6 +435,46 @@ impl Pilot {
                 message: Outbound::Command(c),
             });
         }
+    }
+
+    /// Fits the reference's start to the controller's output limits (after the autopilot's,
+    /// see [`crate::control::actuation`]): a longer blend, or a slower playback when the
+    /// trajectory itself asks for too much, instead of chasing it into saturation. Says so.
+    fn fit_start(&mut self) {
+        let cfg = self.controller.config();
+        let budget = feasible::Budget::of(&cfg.limits, cfg.model.gravity);
+        let configured = self.params.settings().flight.blend_time;
+        let horizon = self.plan.trajectory().period().unwrap_or(feasible::HORIZON);
+        let start = feasible::plan_start(self.plan.trajectory(), configured, &budget, horizon);
+        self.plan.set_speed(start.speed);
+        self.plan.set_blend(start.blend);
+        if start.speed < 1.0 {
+            self.notice(
+                Severity::Warning,
+                format!(
+                    "fxtrack: reference slowed to {:.0}%: over limits",
+                    start.speed * 100.0
+                ),
+            );
+        }
+        if start.blend > configured {
+            self.notice(
+                Severity::Notice,
+                format!("fxtrack: blend-in {:.1} s to fit jerk limit", start.blend),
+            );
+        }
+        if !start.fits {
+            self.notice(
+                Severity::Warning,
+                "fxtrack: reference start exceeds limits".to_string(),
+            );
+        }
+    }
+
+    /// A STATUSTEXT and a console line.
+    fn notice(&mut self, severity: Severity, text: String) {
+        self.status(severity, &text);
+        self.events.push_back(PilotEvent::Notice { severity, text });
     }
 
     /// PX4 climbs to the takeoff altitude in OFFBOARD with fxtrack's setpoints.

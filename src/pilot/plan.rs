@@ -57,6 +57,11 @@ pub struct FlightPlan {
     track: Option<Track>,
     climb: Option<Climb>,
     last_reference: Option<Reference>,
+    /// Playback speed of the trajectory in `(0, 1]` (1: as given; less: slowed to fit what
+    /// the vehicle allows, see [`super::feasible`]).
+    speed: f64,
+    /// Blend time chosen for this flight (`None`: the settings' `blend_time`).
+    blend: Option<f64>,
 }
 
 impl FlightPlan {
@@ -70,7 +75,36 @@ impl FlightPlan {
             track: None,
             climb: None,
             last_reference: None,
+            speed: 1.0,
+            blend: None,
         }
+    }
+
+    /// Blends the trajectory in over `blend` s instead of the settings' `blend_time` (only
+    /// before tracking starts).
+    pub fn set_blend(&mut self, blend: f64) {
+        if self.track.is_none() && blend.is_finite() && blend >= 0.0 {
+            self.blend = Some(blend);
+        }
+    }
+
+    /// The trajectory being flown.
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.trajectory
+    }
+
+    /// Plays the trajectory at `speed` (clamped to `[0.05, 1]`; trajectory time = speed x
+    /// flight time, so velocity scales by `speed`, acceleration by its square). Only before
+    /// tracking starts: a change mid-trajectory would jump the reference.
+    pub fn set_speed(&mut self, speed: f64) {
+        if self.track.is_none() && speed.is_finite() {
+            self.speed = speed.clamp(0.05, 1.0);
+        }
+    }
+
+    /// The playback speed (1 unless slowed).
+    pub fn speed(&self) -> f64 {
+        self.speed
     }
 
     /// The reference in `phase` for the estimate `x` at vehicle time `time_us`; the first
@@ -91,8 +125,19 @@ impl FlightPlan {
                     start_us: time_us,
                 });
                 let tau = seconds_since(track.start_us, time_us);
-                let r = self.trajectory.sample_in(tau, VerticalAxis::ZDown);
-                blended(track.origin, r, tau, flight.blend_time)
+                let s = self.speed;
+                let r = self.trajectory.sample_in(s * tau, VerticalAxis::ZDown);
+                let r = Reference {
+                    p: r.p,
+                    v: r.v * s,
+                    a: r.a * (s * s),
+                };
+                blended(
+                    track.origin,
+                    r,
+                    tau,
+                    self.blend.unwrap_or(flight.blend_time),
+                )
             }
             Phase::Takeoff => {
                 let alt = flight.takeoff_altitude;
@@ -303,5 +348,31 @@ mod tests {
             plan.milestone(Phase::Tracking, &at(Vec3::zeros()), u64::MAX),
             None
         );
+    }
+
+    #[test]
+    fn a_slowed_trajectory_is_the_same_path_played_slower() {
+        let f = crate::params::Settings::flight().flight;
+        let circle = Trajectory::Circle {
+            radius: 2.0,
+            period: 10.0,
+            altitude: 0.0,
+        };
+        let mut full = FlightPlan::new(circle.clone(), None);
+        let mut half = FlightPlan::new(circle, None);
+        half.set_speed(0.5);
+        assert_eq!(half.speed(), 0.5);
+        let x = at(Vec3::zeros());
+        full.reference(Phase::Tracking, true, &x, 0, &f);
+        half.reference(Phase::Tracking, true, &x, 0, &f);
+        // Past the blend: half speed at 2t is full speed at t, velocity halved, accel quartered.
+        let a = full.reference(Phase::Tracking, true, &x, 4_000_000, &f);
+        let b = half.reference(Phase::Tracking, true, &x, 8_000_000, &f);
+        assert!((a.p - b.p).norm() < 1e-12);
+        assert!((a.v * 0.5 - b.v).norm() < 1e-12);
+        assert!((a.a * 0.25 - b.a).norm() < 1e-12);
+        // Once tracking has started the speed is fixed: no jump of the reference.
+        half.set_speed(1.0);
+        assert_eq!(half.speed(), 0.5);
     }
 }
