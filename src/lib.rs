@@ -41,25 +41,28 @@
 //!
 //! ## Module graph
 //!
-//! Each layer imports only from the layers below it; the file graph of `src/` has no cycle
-//! (`tests/module_graph.rs` fails on one and prints it).
+//! Each layer imports only from the layers below it, never from its own layer or above, and
+//! the file graph of `src/` has no cycle (`tests/module_graph.rs` checks both, with the
+//! layers below, and prints the offending line).
 //!
 //! ```text
 //! cli                                       the commands behind the binary
 //! report                                    figures and summaries of logs
 //! service   sim                             tokio shell; offline closed loop
 //! session                                   the shell's books and writer thread
-//! pilot                                     the sans-IO flight session
-//! params::cli > config > params             (parameter table, settings, server, store)
-//! vehicle   supervisor   trajectory
-//! link::transport > link::udp, link::tcp, link::serial, link::inbound, link::outbound
-//!   > flightlog > link::codec, link::frame, link::messages
+//! pilot     config                          the sans-IO flight session; settings files
+//! params    vehicle   supervisor   trajectory
+//! flightlog                                 flight log, .tlog (a tap on the link)
+//! link                                      transport > udp, tcp, serial, inbound, outbound
+//!                                             > tap, codec, frame, messages
 //! control   flight_settings   trajectory_config   atomic_file   sitl
 //! ```
 //!
-//! `a > b` inside a layer: `a` imports `b`, never the other way round (`params::cli` writes
-//! configuration files; `link::transport` records `.tlog` files, which `flightlog::tlog`
-//! parses with the link's framer).
+//! Where a lower layer needs something done by a higher one, it offers a hook instead of an
+//! import: the link exposes [`link::tap::FrameTap`], which the flight log's `.tlog` writer
+//! implements, so `link` never imports `flightlog`; the commented configuration file is
+//! generated in [`params::doc`], so `params` (its `fxtrack params` command included) never
+//! imports `config`.
 
 mod atomic_file;
 pub mod cli;

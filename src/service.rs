@@ -127,9 +127,9 @@ impl Service {
 
     /// Records every frame sent and received on every link into `sink` (a `.tlog`).
     pub fn record_tlog(&self, sink: &crate::flightlog::tlog::TlogSink) {
-        self.vehicle.record_tlog(sink.clone());
+        self.vehicle.attach_tap(std::sync::Arc::new(sink.clone()));
         if let Some(g) = &self.gcs {
-            g.record_tlog(sink.clone());
+            g.attach_tap(std::sync::Arc::new(sink.clone()));
         }
     }
 

@@ -484,6 +484,123 @@ fn the_module_graph_of_src_is_acyclic() {
     }
 }
 
+/// The top-level modules of `src/`, lowest layer first. A module may import from its own
+/// files and from the layers below it, never from its own layer or above. Keep in step with
+/// the picture in `src/lib.rs`.
+const LAYERS: &[&[&str]] = &[
+    &[
+        "lib",
+        "main",
+        "control",
+        "flight_settings",
+        "trajectory_config",
+        "atomic_file",
+        "sitl",
+    ],
+    &["link"],
+    &["flightlog"],
+    &["params", "vehicle", "supervisor", "trajectory"],
+    &["config", "pilot"],
+    &["session"],
+    &["service", "sim"],
+    &["report"],
+    &["cli"],
+];
+
+/// The top-level module of a file of `src/` (`link` for `link/tap.rs`, `lib` for `lib.rs`).
+fn top_module(file: &str) -> &str {
+    let first = file.split('/').next().expect("a path");
+    first.strip_suffix(".rs").unwrap_or(first)
+}
+
+fn layer(module: &str) -> Option<usize> {
+    LAYERS.iter().position(|l| l.contains(&module))
+}
+
+/// Every edge that goes sideways or up the layers, and every module missing from `LAYERS`.
+fn layering_violations(g: &Graph) -> Vec<String> {
+    let mut out = Vec::new();
+    for (from, edges) in g {
+        let m = top_module(from);
+        let Some(lf) = layer(m) else {
+            out.push(format!("src/{from}: module `{m}` is in no layer of LAYERS"));
+            continue;
+        };
+        for e in edges {
+            let to = top_module(&e.to);
+            if to == m {
+                continue;
+            }
+            match layer(to) {
+                Some(lt) if lt < lf => {}
+                Some(_) => out.push(format!(
+                    "src/{from}:{} `{}` -> src/{}: `{m}` must not import `{to}` (same layer or above)",
+                    e.line, e.path, e.to
+                )),
+                None => {} // reported as a file of its own module
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn each_layer_imports_only_from_the_layers_below() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = BTreeMap::new();
+    collect(&root, &root, &mut files);
+    let g = graph(&files);
+    let v = layering_violations(&g);
+    assert!(
+        v.is_empty(),
+        "imports against the layers (invert the dependency or move the item down):\n{}",
+        v.join("\n")
+    );
+}
+
+#[test]
+fn an_upward_import_breaks_the_layering() {
+    // The two inversions this rule keeps in place: the link reaching up into the flight log,
+    // and the parameters into the configuration files.
+    let files = synthetic(&[
+        (
+            "lib.rs",
+            "pub mod link;\npub mod flightlog;\npub mod params;\npub mod config;\n",
+        ),
+        ("link/mod.rs", "pub mod transport;\npub mod tap;\n"),
+        ("link/tap.rs", "pub trait FrameTap {}\n"),
+        (
+            "link/transport.rs",
+            "use crate::link::tap::FrameTap;\nfn f(_: crate::flightlog::tlog::TlogSink) {}\n",
+        ),
+        ("flightlog/mod.rs", "pub mod tlog;\n"),
+        (
+            "flightlog/tlog.rs",
+            "impl crate::link::tap::FrameTap for TlogSink {}\n",
+        ),
+        ("params/mod.rs", "pub mod cli;\n"),
+        ("params/cli.rs", "use crate::config::documented_toml;\n"),
+        ("config.rs", "use crate::params::cli;\n"),
+        ("newcomer.rs", "use crate::link::tap::FrameTap;\n"),
+    ]);
+    let v = layering_violations(&graph(&files));
+    assert_eq!(v.len(), 3, "{v:#?}");
+    let has = |needle: &str| v.iter().any(|l| l.contains(needle));
+    assert!(
+        has(
+            "src/link/transport.rs:2 `crate::flightlog::tlog::TlogSink` -> src/flightlog/tlog.rs: \
+             `link` must not import `flightlog`"
+        ),
+        "{v:#?}"
+    );
+    assert!(has("src/params/cli.rs:1"), "{v:#?}");
+    assert!(has("`params` must not import `config`"), "{v:#?}");
+    assert!(
+        has("src/newcomer.rs: module `newcomer` is in no layer"),
+        "{v:#?}"
+    );
+}
+
 fn synthetic(files: &[(&str, &str)]) -> BTreeMap<String, String> {
     files
         .iter()

@@ -2,9 +2,10 @@
 //! and read: each record is the time it was logged, 8 bytes big-endian microseconds since the
 //! Unix epoch, followed by one raw MAVLink frame (v1 or v2, signed or not).
 //!
-//! * [`create`] starts a writer thread fed through a bounded queue; the [`TlogSink`] the
-//!   links hold only ever `try_send`s, so recording never waits on the disk. A record that
-//!   does not fit in the queue is dropped and counted ([`TlogSummary::dropped`]).
+//! * [`create`] starts a writer thread fed through a bounded queue; the [`TlogSink`], which
+//!   the links hold as their [frame tap](crate::link::tap::FrameTap), only ever `try_send`s,
+//!   so recording never waits on the disk. A record that does not fit in the queue is
+//!   dropped and counted ([`TlogSummary::dropped`]).
 //! * [`parse`] reads a log with the link's own framer ([`crate::link::frame`]): garbage and a
 //!   truncated last record are skipped and counted, never fatal. [`samples`] decodes the
 //!   position estimates and position targets with the link's codec.
@@ -23,6 +24,7 @@ use crate::link::codec::{self, LoggedTarget};
 use crate::link::frame::{self, Scan};
 use crate::link::messages::{Estimate, EstimateSource, Inbound};
 use crate::link::stats::Rejected;
+use crate::link::tap::FrameTap;
 
 /// Records the queue holds before new ones are dropped (several seconds of a busy link).
 pub const QUEUE: usize = 8192;
@@ -80,6 +82,13 @@ impl TlogSink {
     /// Records dropped so far (queue full, or the writer gone after an error).
     pub fn dropped(&self) -> u64 {
         self.counters.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// A link's tap records into the `.tlog` (see [`crate::link::Link::attach_tap`]).
+impl FrameTap for TlogSink {
+    fn frame(&self, bytes: &[u8]) {
+        self.record(bytes);
     }
 }
 

@@ -9,18 +9,16 @@ use crate::link::frame::{self, Frame, Scan};
 use crate::link::messages::{Header, LinkId, Received};
 use crate::link::signing::{Verdict, Verifier};
 use crate::link::stats::LinkStats;
+use crate::link::tap::{self, TapSlot};
 
 /// Per-link receive state: the signature verifier and the unsigned-frame policy.
 pub(crate) struct InboundDecoder {
     link: LinkId,
     verifier: Option<Verifier>,
     accept_unsigned: bool,
-    /// Where every CRC-valid frame is recorded, once a recording is attached.
-    tap: Option<Tap>,
+    /// Where every CRC-valid frame goes, once a tap is attached.
+    tap: Option<TapSlot>,
 }
-
-/// A `.tlog` recorder that can be attached to a link after it opened.
-pub(crate) type Tap = std::sync::Arc<std::sync::OnceLock<crate::flightlog::tlog::TlogSink>>;
 
 impl InboundDecoder {
     pub(crate) fn new(link: LinkId, verifier: Option<Verifier>, accept_unsigned: bool) -> Self {
@@ -32,8 +30,8 @@ impl InboundDecoder {
         }
     }
 
-    /// Records every CRC-valid frame into `tap` once a sink is set there.
-    pub(crate) fn with_tap(mut self, tap: Tap) -> Self {
+    /// Passes every CRC-valid frame to the tap in `tap` once one is attached there.
+    pub(crate) fn with_tap(mut self, tap: TapSlot) -> Self {
         self.tap = Some(tap);
         self
     }
@@ -77,8 +75,8 @@ impl InboundDecoder {
         deliver: &mut impl FnMut(Received),
     ) {
         stats.frames_ok += 1;
-        if let Some(sink) = self.tap.as_ref().and_then(|t| t.get()) {
-            sink.record(f.bytes());
+        if let Some(slot) = &self.tap {
+            tap::record(slot, f.bytes());
         }
         let v1 = f.version() == MavlinkVersion::V1;
         if v1 {

@@ -10,6 +10,7 @@
 //! - [`signing`]: MAVLink 2 signing: the key file, persistent timestamps, verification.
 //! - [`endpoint`]: connection strings in mavlink-crate, pymavlink and MAVSDK spellings.
 //! - [`stats`]: link counters.
+//! - [`tap`]: the hook that sees every raw frame (the `.tlog` writer attaches one).
 //! - [`transport`]: the async [`Link`], which joins the pipelines to one of `udp`, `tcp` or
 //!   `serial` (the sockets and ports, nothing else); `io` holds what they all return.
 
@@ -25,6 +26,7 @@ mod outbound;
 mod serial;
 pub mod signing;
 pub mod stats;
+pub mod tap;
 mod tcp;
 #[cfg(test)]
 mod test_support;

@@ -39,6 +39,7 @@ use crate::link::outbound::OutboundEncoder;
 use crate::link::serial::Serial;
 use crate::link::signing::{self, SigningConfig, Verifier};
 use crate::link::stats::LinkStats;
+use crate::link::tap::{self, FrameTap, TapSlot};
 use crate::link::tcp::Tcp;
 use crate::link::udp::Udp;
 
@@ -79,8 +80,8 @@ pub struct Link {
     encoder: Mutex<OutboundEncoder>,
     stats: Mutex<LinkStats>,
     transport: Transport,
-    /// The `.tlog` recording of every frame sent and received, once attached.
-    tap: crate::link::inbound::Tap,
+    /// The tap that sees every frame sent and received, once attached.
+    tap: TapSlot,
 }
 
 impl std::fmt::Debug for Link {
@@ -111,7 +112,7 @@ impl Link {
             .signing
             .as_ref()
             .map(|s| Verifier::new(Arc::clone(&s.key)));
-        let tap: crate::link::inbound::Tap = Arc::default();
+        let tap: TapSlot = Arc::default();
         let decoder =
             InboundDecoder::new(cfg.link, verifier, cfg.accept_unsigned).with_tap(Arc::clone(&tap));
         let open_err = |source| LinkError::Open {
@@ -177,8 +178,8 @@ impl Link {
         }
         let signed = encoder.signs();
         drop(encoder);
-        if let (SendOutcome::Sent { .. }, Some(sink)) = (outcome, self.tap.get()) {
-            sink.record(frame.as_bytes());
+        if let SendOutcome::Sent { .. } = outcome {
+            tap::record(&self.tap, frame.as_bytes());
         }
         let mut stats = lock(&self.stats);
         match outcome {
@@ -195,10 +196,11 @@ impl Link {
         Ok(outcome)
     }
 
-    /// Records every frame this link sends and receives from now on into `sink` (a `.tlog`).
-    /// A link has at most one recording; later calls are ignored and return `false`.
-    pub fn record_tlog(&self, sink: crate::flightlog::tlog::TlogSink) -> bool {
-        self.tap.set(sink).is_ok()
+    /// Passes every frame this link sends and receives from now on to `tap` (the flight
+    /// log's `.tlog` writer, for one). A link has at most one tap; later calls are ignored
+    /// and return `false`.
+    pub fn attach_tap(&self, tap: Arc<dyn FrameTap>) -> bool {
+        self.tap.set(tap).is_ok()
     }
 
     /// Locks the UDP peer: from now on sends go only to `addr`, and frames from elsewhere
