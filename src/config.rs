@@ -45,6 +45,8 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::control::config::Scheme;
+pub use crate::params::doc::documented_toml;
+use crate::params::doc::sections as param_sections;
 use crate::params::table::{self, PARAMS, ParamKind, TomlValueError};
 use crate::params::{Preset, Settings, SettingsError};
 use crate::trajectory_config::{TrajectoryConfig, TrajectoryKind};
@@ -294,17 +296,6 @@ pub fn load(path: impl AsRef<Path>) -> Result<FileConfig, ConfigError> {
 /// Checks configuration text; `path` names it in errors.
 pub fn parse(text: &str, path: &Path) -> Result<FileConfig, ConfigError> {
     Parser { text, path }.file()
-}
-
-/// Sections that hold parameters, in table order.
-fn param_sections() -> Vec<&'static str> {
-    let mut v: Vec<&'static str> = Vec::new();
-    for def in &PARAMS {
-        if !v.contains(&def.section()) {
-            v.push(def.section());
-        }
-    }
-    v
 }
 
 const OTHER_SECTIONS: [&str; 3] = ["link", "trajectory", "log"];
@@ -801,54 +792,6 @@ fn edit_distance(a: &str, b: &str) -> usize {
         std::mem::swap(&mut prev, &mut cur);
     }
     prev[b.len()]
-}
-
-/// Section comments of the documented output.
-fn section_comment(section: &str) -> &'static str {
-    match section {
-        "controller" => "Control law selection.",
-        "feedforward" => "Feedforward u_f and its gains K = diag(K_p, K_v) (spec \"Feedforward\").",
-        "observer" => "Disturbance observer (eq. 10-11) and the ESO baseline.",
-        "critic" => "Critic-only ADP (eq. 22-30) and the ADP2 baseline.",
-        "pid" => "PX4-style PID cascade, used when controller.law = \"pid\".",
-        "limits" => "Output limits on the kinematic acceleration command (gravity excluded).",
-        "flight" => "Flight session: failsafes, mode entry, timing, rates.",
-        _ => "",
-    }
-}
-
-/// The parameter sections of a configuration file holding `settings`, every key with a
-/// comment giving its meaning, allowed values (with the unit) and parameter id. Used for
-/// `config/default.toml` and `fxtrack params export --format toml`.
-pub fn documented_toml(settings: &Settings) -> String {
-    let mut s = String::new();
-    for section in param_sections() {
-        s.push_str(&format!("\n# {}\n[{section}]\n", section_comment(section)));
-        if section == "controller" {
-            s.push_str(
-                "# Shorthand for law + observer.kind + critic.learner, instead of those keys:\n\
-                 # kf-adp (the flight default), afxdo-adp, fido-adp, eso-adp, adpfrl, adpvlr, adp2,\n\
-                 # afxdo-nolearn, pid.\n\
-                 # scheme = \"afxdo-adp\"\n",
-            );
-        }
-        for def in PARAMS.iter().filter(|d| d.section() == section) {
-            let structural = if def.structural {
-                "; structural: only while fxtrack is not in control"
-            } else {
-                ""
-            };
-            s.push_str(&format!(
-                "# {}.\n# {}: {}{structural}.\n{} = {}\n",
-                def.description,
-                def.id,
-                def.allowed(),
-                def.name(),
-                def.toml_literal((def.read)(settings)),
-            ));
-        }
-    }
-    s
 }
 
 #[cfg(test)]

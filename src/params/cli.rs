@@ -43,7 +43,7 @@ pub enum ParamsCommand {
     /// Print every parameter in a file format.
     Export {
         /// `toml`: a configuration file with every key; `qgc`: a QGroundControl parameter
-        /// file; `markdown`: the README reference (defaults).
+        /// file; `markdown`: the reference table (defaults).
         #[arg(long, value_enum, default_value_t = ExportFormat::Toml)]
         format: ExportFormat,
         /// System id written in the QGroundControl file.
@@ -53,6 +53,8 @@ pub enum ParamsCommand {
         #[arg(long, default_value_t = 191)]
         component_id: u8,
     },
+    /// Print the parameters reference page, `docs/parameters.md` (defaults, ranges, units).
+    Doc,
 }
 
 /// Output formats of `fxtrack params export`.
@@ -62,7 +64,7 @@ pub enum ExportFormat {
     Toml,
     /// QGroundControl's `.params` format (tab-separated, MAVLink type numbers).
     Qgc,
-    /// The README parameter reference.
+    /// The parameter reference table (defaults), as in `docs/parameters.md`.
     Markdown,
 }
 
@@ -203,7 +205,7 @@ pub fn run(
                      preset = \"flight\"",
                     store.path().display()
                 )?;
-                write!(out, "{}", crate::config::documented_toml(&current))?;
+                write!(out, "{}", super::doc::documented_toml(&current))?;
             }
             ExportFormat::Qgc => {
                 writeln!(out, "# Onboard parameters for fxtrack")?;
@@ -221,6 +223,7 @@ pub fn run(
             }
             ExportFormat::Markdown => write!(out, "{}", reference_markdown())?,
         },
+        ParamsCommand::Doc => write!(out, "{}", super::doc::reference_page())?,
     }
     Ok(())
 }
@@ -453,6 +456,14 @@ mod tests {
             &file,
         );
         assert_eq!(md, reference_markdown());
+
+        // The reference page shows the defaults, not the file's overrides.
+        let page = run_ok(ParamsCommand::Doc, &file);
+        assert_eq!(page, super::super::doc::reference_page());
+        assert!(
+            !page.contains("| 12.5 |"),
+            "an override leaked into the page"
+        );
     }
 
     #[test]

@@ -5,7 +5,9 @@
 //! # Layout
 //!
 //! - [`table`]: the declarative table [`PARAMS`] (the single source of defaults) and the
-//!   README reference generated from it.
+//!   markdown reference table generated from it.
+//! - [`doc`]: the documents generated from the table: the commented configuration file and
+//!   the parameters reference page `docs/parameters.md`.
 //! - [`settings`]: [`Settings`] (controller configuration + flight settings), presets and
 //!   whole-snapshot validation.
 //! - [`store`]: the parameter file (overrides over the configuration), written atomically,
@@ -14,10 +16,11 @@
 //!   STATUSTEXT out, time as an argument.
 //! - [`client`]: the parameter-protocol client that pushes values to a running fxtrack
 //!   (`fxtrack tune --push`): a sans-IO core and a thin `mavlink` connection loop.
-//! - [`cli`]: `fxtrack params list|get|set|reset|export` on the parameter file.
+//! - [`cli`]: `fxtrack params list|get|set|reset|export|doc` on the parameter file.
 
 pub mod cli;
 pub mod client;
+pub mod doc;
 pub mod server;
 pub mod settings;
 pub mod store;

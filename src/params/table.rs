@@ -4,7 +4,8 @@
 //! Everything else derives from [`PARAMS`]: the flight defaults ([`super::Settings::flight`]),
 //! per-value checks, the configuration-file keys, the persisted parameter file, the
 //! parameter-protocol server (index = position in the table, so indices are stable while
-//! running) and the README reference ([`reference_markdown`]).
+//! running) and the parameter reference ([`reference_markdown`], and `docs/parameters.md`
+//! from [`super::doc`]).
 //!
 //! Values travel as `f64` through the typed accessors: integers and booleans as whole numbers,
 //! enums as the index of their named value. Two encodings need a note:
@@ -1412,43 +1413,49 @@ pub fn reference_markdown() -> String {
     s.push_str("| ID | Key | Type | Default | Min | Max | Unit | Structural | Description |\n");
     s.push_str("|---|---|---|---|---|---|---|---|---|\n");
     for def in &PARAMS {
-        let ty = match def.kind {
-            ParamKind::Enum(names) => {
-                let opts: Vec<String> = names
-                    .iter()
-                    .enumerate()
-                    .map(|(i, n)| format!("{i} `{n}`"))
-                    .collect();
-                format!("enum: {}", opts.join(", "))
-            }
-            kind => kind.name().to_owned(),
-        };
-        let (min, max) = match def.kind {
-            ParamKind::Real | ParamKind::Int => {
-                let min = match def.off {
-                    Some((off, meaning)) => {
-                        format!("{} ({meaning}), {}", fmt_num(off), fmt_num(def.min))
-                    }
-                    None => fmt_num(def.min),
-                };
-                (min, fmt_num(def.max))
-            }
-            ParamKind::Bool | ParamKind::Enum(_) => (String::new(), String::new()),
-        };
-        s.push_str(&format!(
-            "| `{}` | `{}` | {} | {} | {} | {} | {} | {} | {} |\n",
-            def.id,
-            def.key,
-            ty,
-            def.display(def.default),
-            min,
-            max,
-            def.unit,
-            if def.structural { "yes" } else { "" },
-            def.description.replace('|', "\\|"),
-        ));
+        s.push_str(&markdown_row(def));
     }
     s
+}
+
+/// One row of the markdown reference table (`| ID | Key | Type | Default | Min | Max | Unit |
+/// Structural | Description |`), with its newline.
+pub fn markdown_row(def: &ParamDef) -> String {
+    let ty = match def.kind {
+        ParamKind::Enum(names) => {
+            let opts: Vec<String> = names
+                .iter()
+                .enumerate()
+                .map(|(i, n)| format!("{i} `{n}`"))
+                .collect();
+            format!("enum: {}", opts.join(", "))
+        }
+        kind => kind.name().to_owned(),
+    };
+    let (min, max) = match def.kind {
+        ParamKind::Real | ParamKind::Int => {
+            let min = match def.off {
+                Some((off, meaning)) => {
+                    format!("{} ({meaning}), {}", fmt_num(off), fmt_num(def.min))
+                }
+                None => fmt_num(def.min),
+            };
+            (min, fmt_num(def.max))
+        }
+        ParamKind::Bool | ParamKind::Enum(_) => (String::new(), String::new()),
+    };
+    format!(
+        "| `{}` | `{}` | {} | {} | {} | {} | {} | {} | {} |\n",
+        def.id,
+        def.key,
+        ty,
+        def.display(def.default),
+        min,
+        max,
+        def.unit,
+        if def.structural { "yes" } else { "" },
+        def.description.replace('|', "\\|"),
+    )
 }
 
 #[cfg(test)]
@@ -1622,29 +1629,6 @@ mod tests {
         assert_eq!(
             lookup("fxt_obs_k1").map(|(i, _)| i),
             lookup("observer.k1").map(|(i, _)| i)
-        );
-    }
-
-    /// The README's parameter section is the generated reference, byte for byte. After a
-    /// table change, regenerate it with `FXTRACK_BLESS=1 cargo test readme` (or
-    /// `fxtrack params export --format markdown`).
-    #[test]
-    fn readme_reference_matches_the_table() {
-        const BEGIN: &str = "<!-- BEGIN PARAMS -->\n";
-        const END: &str = "<!-- END PARAMS -->";
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
-        let readme = std::fs::read_to_string(&path).expect("README.md");
-        let start = readme.find(BEGIN).expect("BEGIN marker") + BEGIN.len();
-        let end = readme[start..].find(END).expect("END marker") + start;
-        let generated = reference_markdown();
-        if std::env::var_os("FXTRACK_BLESS").is_some() {
-            let updated = format!("{}{generated}{}", &readme[..start], &readme[end..]);
-            std::fs::write(&path, updated).expect("write README.md");
-            return;
-        }
-        assert!(
-            readme[start..end] == generated,
-            "README.md parameter reference is out of date; run FXTRACK_BLESS=1 cargo test readme"
         );
     }
 
