@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-import bench_all as ba
+from bench import bench_all as ba
 
 DEMO_STDOUT = """fxtrack demo: PX4-flavour SITL stub (pointmass), lockstep, paper disturbance
 == afxdo-adp (RMS over 6-20 s of tracking)

@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-import bench_latency as bench
+from bench import bench_latency as bench
 
 ECHO = Path(__file__).resolve().parents[1] / "tools" / "echo_controller.py"
 

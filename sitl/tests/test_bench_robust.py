@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-import bench_robust as br
+from bench import bench_robust as br
 
 COLS = ["t", "pd_x", "pd_y", "pd_z", "ptrue_x", "ptrue_y", "ptrue_z", "u_x", "u_y", "u_z",
         "phase"]

@@ -19,9 +19,9 @@ import pytest
 from mavclient import SITL_DIR, Stub, mavutil
 
 sys.path.insert(0, str(SITL_DIR))
-import gcs_client as gc  # noqa: E402
+from clients import gcs_client as gc  # noqa: E402
 
-CLIENT = str(SITL_DIR / "gcs_client.py")
+CLIENT = str(SITL_DIR / "clients" / "gcs_client.py")
 
 
 # -- pure helpers ------------------------------------------------------------------------------

@@ -18,13 +18,13 @@ except ImportError as e:  # fail loudly, never skip
         "the baseline tests need numpy: target/sitl-venv/bin/pip install -r "
         "sitl/requirements-bench.txt") from e
 
-import bench_latency as bench
+from bench import bench_latency as bench
 from mavclient import Stub
 from tools.baseline_law import (PAIRS, Baseline, Critic, Gains, basis, care, error_dynamics,
                                 input_matrix, limit, riccati_weights)
 
 SITL = Path(__file__).resolve().parents[1]
-BASELINE = SITL / "baseline_controller.py"
+BASELINE = SITL / "bench" / "baseline_controller.py"
 
 
 def baseline_cmd(*extra: str) -> str:
@@ -191,7 +191,7 @@ def test_flies_fxsitl_through_the_paper_disturbance(tmp_path: Path) -> None:
 def test_a_truncated_datagram_does_not_swallow_the_next_estimate() -> None:
     from pymavlink import mavutil
 
-    import baseline_controller
+    from bench import baseline_controller
     from tools import mavframe as mf
 
     mav = mavutil.mavlink.MAVLink(None)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-import bench_latency as bench
+from bench import bench_latency as bench
 
 SITL = Path(__file__).resolve().parents[1]
 ECHO = f"{sys.executable} {SITL / 'tools' / 'echo_controller.py'}"

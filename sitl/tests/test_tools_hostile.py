@@ -21,7 +21,7 @@ from tools import mavframe as mf
 from tools.hostile_gen import CATEGORIES, VALID, Generator, Options
 
 SITL = Path(__file__).resolve().parents[1]
-HOSTILE = SITL / "hostile.py"
+HOSTILE = SITL / "clients" / "hostile.py"
 
 
 def take(gen: Generator, n: int) -> list[tuple[str, int, bytes]]:

@@ -1,3 +1,3 @@
-"""Shared helpers of the fxtrack bench and test tools (``bench_latency.py``,
-``baseline_controller.py``, ``hostile.py``): raw MAVLink framing, the baseline control law,
+"""Shared helpers of the fxtrack bench and test tools (``bench/bench_latency.py``,
+``bench/baseline_controller.py``, ``clients/hostile.py``): raw MAVLink framing, the baseline control law,
 the hostile frame generator and a minimal echo controller."""

@@ -2,7 +2,7 @@
 //! baseline, the learning update alone (learner step, and the critic's weight law without
 //! the basis), and offline simulation throughput (the paper's 20 s scenario at dt = 1 ms).
 //!
-//! `cargo bench --bench control -- --noplot`; `sitl/bench_all.py` runs it and reads the
+//! `cargo bench --bench control -- --noplot`; `sitl/bench/bench_all.py` runs it and reads the
 //! medians from `target/criterion/<group>/<case>/new/estimates.json`. The same cases are
 //! counted in instructions by `tests/benches/instructions.rs` under callgrind.
 

@@ -13,7 +13,7 @@
 //! instructions --list       every case
 //! ```
 //!
-//! `sitl/bench_all.py` builds it with `cargo bench --bench instructions --no-run` and runs
+//! `sitl/bench/bench_all.py` builds it with `cargo bench --bench instructions --no-run` and runs
 //! it; under plain `cargo bench` (no case) it prints the list and exits.
 
 mod cases;

@@ -462,12 +462,12 @@ impl GcsRoute {
     }
 }
 
-/// Runs `sitl/gcs_client.py --connect udpout:127.0.0.1:PORT ARGS` to completion and
+/// Runs `sitl/clients/gcs_client.py --connect udpout:127.0.0.1:PORT ARGS` to completion and
 /// returns `{"exit": code, "out": its JSON (null if it printed none), "stderr": text}`.
 pub fn run_gcs_client(port: u16, args: &[String]) -> serde_json::Value {
     let root = project_root();
     let out = std::process::Command::new(python())
-        .arg(root.join("sitl/gcs_client.py"))
+        .arg(root.join("sitl/clients/gcs_client.py"))
         .arg("--connect")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .args(args)

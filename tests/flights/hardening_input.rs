@@ -1017,7 +1017,7 @@ mod hostile {
         assert_unharmed(&o);
     }
 
-    /// The team's generator, `sitl/hostile.py` (random bytes, truncated, bad CRC, wrong
+    /// The team's generator, `sitl/clients/hostile.py` (random bytes, truncated, bad CRC, wrong
     /// lengths, unknown ids, bad signatures, MAVLink 1, extreme positions, PARAM_SET,
     /// COMMAND_LONG, setpoints, foreign autopilots, heartbeats and estimates spoofed with the
     /// vehicle's id, floods): its seeded stream is dumped first (`--dump`, the replayable
@@ -1028,7 +1028,7 @@ mod hostile {
         let dir = common::scratch("hostile-py-dump");
         let dump = dir.join("stream.bin");
         let out = std::process::Command::new(common::python())
-            .arg(fxtrack::sitl::project_root().join("sitl/hostile.py"))
+            .arg(fxtrack::sitl::project_root().join("sitl/clients/hostile.py"))
             .args([
                 "--dry-run",
                 "--count",

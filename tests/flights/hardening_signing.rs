@@ -263,7 +263,7 @@ fn signed_param_flight(
     write_key(&wrong_path, &key_bytes(), 0o600);
     let params = dir.join("params.toml");
     let mut child = Command::new(common::python())
-        .arg(project_root().join("sitl/hardening_param_client.py"))
+        .arg(project_root().join("sitl/clients/hardening_param_client.py"))
         .arg("--key")
         .arg(&key_path)
         .arg("--wrong-key")

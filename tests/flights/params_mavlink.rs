@@ -1,5 +1,5 @@
 //! fxtrack as a MAVLink parameter server, end to end: a pymavlink ground station
-//! (`sitl/gcs_client.py`) lists, reads and sets fxtrack's parameters during SITL flights,
+//! (`sitl/clients/gcs_client.py`) lists, reads and sets fxtrack's parameters during SITL flights,
 //! through the vehicle's forwarding (the stub's ground-station port, as on a real drone) and
 //! on fxtrack's own `--gcs` link; a set mid-flight applies at the next step without a jump;
 //! the control loop keeps its latency while lists are served; changes persist across a
@@ -525,7 +525,7 @@ fn latency_stays_within_budget_while_lists_are_served() {
         "lists outside tracking: {first:?}..{last:?} against {start}..{end}"
     );
     // The latency figures above are printed, not asserted: on a shared machine they measure
-    // the neighbours (the bench `sitl/bench_latency.py` is where latency is judged).
+    // the neighbours (the bench `sitl/bench/bench_latency.py` is where latency is judged).
     assert!(lat.count > 0 && lat.p50_us <= lat.p99_us);
 
     // No estimate went unanswered: every accepted estimate while streaming produced a

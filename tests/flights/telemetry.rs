@@ -1,5 +1,5 @@
 //! fxtrack's live telemetry as a ground station sees it: during a SITL flight a pymavlink
-//! client (`sitl/gcs_client.py listen`) on the stub's ground-station port (forwarded by the
+//! client (`sitl/clients/gcs_client.py listen`) on the stub's ground-station port (forwarded by the
 //! vehicle) and on fxtrack's own `--gcs` link decodes DEBUG_VECT `FXT_DHAT`, the
 //! NAMED_VALUE_FLOATs, the phase STATUSTEXTs and fxtrack's HEARTBEAT, and checks rates (in
 //! vehicle time: the lockstep simulator runs many times faster than real time), types and

@@ -1,7 +1,7 @@
 //! `fxtrack tune --push` end to end: a real fxtrack service flies the SITL stub (parked in
 //! an estimate blackout, serving parameters) with its own `--gcs` link; the `fxtrack` binary
 //! tunes two gains on a small problem and pushes them over MAVLink; a pymavlink ground
-//! station (`sitl/gcs_client.py`) reads them back; the library client pushes an
+//! station (`sitl/clients/gcs_client.py`) reads them back; the library client pushes an
 //! out-of-range value, which fxtrack refuses with a STATUSTEXT that the result carries.
 //! Needs Python with pymavlink (target/sitl-venv, built on first use): fails loudly without.
 

@@ -2,7 +2,7 @@
 wrong-key and replayed PARAM_SETs to fxtrack's own ground-station link, each followed by a
 signed PARAM_REQUEST_READ of the value.
 
-    python sitl/hardening_param_client.py --key FILE --wrong-key FILE
+    python sitl/clients/hardening_param_client.py --key FILE --wrong-key FILE
         [--param FXT_TLM_RATE] [--values 5,3,7,2] [--timeout 20]
 
 Binds ``udpin:127.0.0.1:0`` and prints one line ``{"event": "ready", "port": N}``; fxtrack

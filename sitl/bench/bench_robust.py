@@ -1,7 +1,7 @@
 """Robustness matrix: every scheme against the SITL stub over a grid of estimate errors,
 link faults, plant mismatch and wind, scored against the stub's truth (issue 13, item 3).
 
-    python3 sitl/bench_robust.py [--quick] [--models pointmass,rigidbody]
+    python3 sitl/bench/bench_robust.py [--quick] [--models pointmass,rigidbody]
         [--schemes kf-adp,...] [--cells clean,white-mid,...] [--seeds K] [--jobs N]
         [--json FILE] [--out DIR] [--no-build] [--keep-logs] [--render JSON]
         [--config FILE] [--set KEY=VALUE ...]
@@ -104,12 +104,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-SITL = Path(__file__).resolve().parent
-ROOT = SITL.parent
+SITL = Path(__file__).resolve().parents[1]
 if str(SITL) not in sys.path:
     sys.path.insert(0, str(SITL))
 
-import bench_all as ba  # noqa: E402  (same directory, standard library only)
+from bench import common  # noqa: E402  (standard library only; never bench_all)
+from bench.common import ROOT  # noqa: E402
 
 SCHEMES = ["kf-adp", "afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2",
            "afxdo-nolearn", "pid"]
@@ -359,15 +359,15 @@ def fmt_entry(s: dict[str, Any] | None, pid: dict[str, Any] | None, is_pid: bool
               failed_note: bool = True) -> str:
     if s is None:
         return "-"
-    rms = ba.fmt_num(s["rms_mean"])
+    rms = common.fmt_num(s["rms_mean"])
     if s["n"] > 1 or s.get("failed"):
-        rms += f" ({ba.fmt_num(s['rms_worst'])})"
+        rms += f" ({common.fmt_num(s['rms_worst'])})"
     if is_pid:
-        body = f"{rms} / E {ba.fmt_num(s['energy_mean'])} / S {ba.fmt_num(s['smooth_mean'])}"
+        body = f"{rms} / E {common.fmt_num(s['energy_mean'])} / S {common.fmt_num(s['smooth_mean'])}"
     else:
-        e = ba.ratio(s["energy_mean"], pid["energy_mean"]) if pid else None
-        sm = ba.ratio(s["smooth_mean"], pid["smooth_mean"]) if pid else None
-        body = f"{rms} / {ba.fmt_num(e)} / {ba.fmt_num(sm)}"
+        e = common.ratio(s["energy_mean"], pid["energy_mean"]) if pid else None
+        sm = common.ratio(s["smooth_mean"], pid["smooth_mean"]) if pid else None
+        body = f"{rms} / {common.fmt_num(e)} / {common.fmt_num(sm)}"
     if failed_note and s.get("failed"):
         body += f" [{s['failed']} failed]"
     return body
@@ -423,19 +423,19 @@ def evaluate_targets(summary: dict[str, Any], scheme: str = TARGET_SCHEME
                                ("rigidbody", "clean", 0.30 * 1.2)):
         v = rms(model, cell)
         if v is not None:
-            add(f"{model} {cell}: RMS <= {ba.fmt_num(bound)} m", f"{ba.fmt_num(v)} m",
+            add(f"{model} {cell}: RMS <= {common.fmt_num(bound)} m", f"{common.fmt_num(v)} m",
                 v <= bound)
     for model in MODELS:
         for lv in LEVELS:
             w, g = rms(model, f"white-{lv}"), rms(model, f"gm-{lv}")
             if w is not None and g is not None:
                 add(f"{model} gm-{lv}: RMS <= 1.5 x white-{lv}",
-                    f"{ba.fmt_num(g)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(g / w)}x)",
+                    f"{common.fmt_num(g)} m vs {common.fmt_num(w)} m ({common.fmt_num(g / w)}x)",
                     g <= 1.5 * w)
         w, d = rms(model, "white-mid"), rms(model, "delay30")
         if w is not None and d is not None:
             add(f"{model} delay30: RMS <= 1.5 x white-mid",
-                f"{ba.fmt_num(d)} m vs {ba.fmt_num(w)} m ({ba.fmt_num(d / w)}x)",
+                f"{common.fmt_num(d)} m vs {common.fmt_num(w)} m ({common.fmt_num(d / w)}x)",
                 d <= 1.5 * w)
     for model in MODELS:
         for cell in CELLS:
@@ -445,14 +445,14 @@ def evaluate_targets(summary: dict[str, Any], scheme: str = TARGET_SCHEME
                                                                   "pid")
             if s is None or p is None:
                 continue
-            e = ba.ratio(s["energy_mean"], p["energy_mean"])
-            sm = ba.ratio(s["smooth_mean"], p["smooth_mean"])
+            e = common.ratio(s["energy_mean"], p["energy_mean"])
+            sm = common.ratio(s["smooth_mean"], p["smooth_mean"])
             if e is None or sm is None:
                 continue
             ok_e, ok_s = e <= 1.2, sm <= 1.0
             out.append({"target": f"{model} {cell.name}: energy <= 1.2 x pid, "
                                   "smoothness <= pid",
-                        "measured": f"E {ba.fmt_num(e)}x, S {ba.fmt_num(sm)}x",
+                        "measured": f"E {common.fmt_num(e)}x, S {common.fmt_num(sm)}x",
                         "verdict": "met" if ok_e and ok_s else "missed (" + ", ".join(
                             x for x, ok in (("energy", ok_e), ("smoothness", ok_s))
                             if not ok) + ")"})
@@ -620,7 +620,7 @@ def run_matrix(jobs: list[dict[str, Any]], exe: str, out: Path, python: Path | N
         results[i] = r
         with lock:
             done[0] += 1
-            rms = ba.fmt_num(r.get("rms"))
+            rms = common.fmt_num(r.get("rms"))
             note = f" ERROR {r['error']}" if r.get("error") else ""
             if r.get("crosscheck_ok") is False:
                 note += f" (demo RMS {r.get('rms_demo')} differs)"
@@ -628,7 +628,7 @@ def run_matrix(jobs: list[dict[str, Any]], exe: str, out: Path, python: Path | N
                 note += f" (slow start: tracking at {r['tracking_start_s']} s)"
             if r.get("offboard_misses"):
                 note += f" ({r['offboard_misses']} lockstep misses)"
-            ba.log(f"[{done[0]}/{len(jobs)}] {r['model']} {r['cell']} s{r['seed']} "
+            common.log(f"[{done[0]}/{len(jobs)}] {r['model']} {r['cell']} s{r['seed']} "
                    f"{r['scheme']}: rms {rms} m, {r.get('wall_s')} s{note}")
             if on_result is not None:
                 on_result([x for x in results if x is not None])
@@ -639,7 +639,7 @@ def run_matrix(jobs: list[dict[str, Any]], exe: str, out: Path, python: Path | N
 
 
 def build() -> None:
-    r = ba.run(["cargo", "build", "--release"], timeout=3600)
+    r = common.run(["cargo", "build", "--release"], timeout=3600)
     if r.returncode != 0:
         raise RuntimeError("cargo build --release failed:\n" + r.stderr[-3000:])
 
@@ -649,22 +649,22 @@ def bench(models: list[str], cells: list[str], schemes: list[str], seeds: int, j
           jpath: Path | None = None, demo_args: list[str] | None = None) -> dict[str, Any]:
     """Fly the matrix and return its result document (written to ``jpath`` as it goes)."""
     doc: dict[str, Any] = {
-        "bench": "fxtrack bench_robust", "version": 1, "machine": ba.machine_info(quick),
+        "bench": "fxtrack bench_robust", "version": 1, "machine": common.machine_info(quick),
         "plan": {"models": models, "cells": cells, "schemes": schemes, "seeds": seeds,
                  "jobs": jobs, "quick": quick, "window_s": list(WINDOW),
                  "demo_args": list(demo_args or [])},
         "cells": {c.name: {"desc": c.desc, "args": c.args, "noisy": c.noisy}
                   for c in CELLS if c.name in cells}}
     plan = plan_runs(models, cells, schemes, seeds, demo_args)
-    ba.log(f"bench_robust: {len(plan)} flights, {jobs} at a time")
+    common.log(f"bench_robust: {len(plan)} flights, {jobs} at a time")
     t0 = time.time()
 
     def partial(done: list[dict[str, Any]]) -> None:
         if jpath is not None:
             jpath.write_text(json.dumps({**doc, "runs": done}, indent=1) + "\n")
 
-    doc["runs"] = run_matrix(plan, ba.fxtrack_exe(), out, python, jobs, keep_logs, partial)
-    doc["machine"]["load_end"] = ba.loadavg()
+    doc["runs"] = run_matrix(plan, common.fxtrack_exe(), out, python, jobs, keep_logs, partial)
+    doc["machine"]["load_end"] = common.loadavg()
     doc["elapsed_s"] = round(time.time() - t0, 1)
     doc["summary"] = aggregate(doc["runs"])
     doc["targets"] = evaluate_targets(doc["summary"])
@@ -739,12 +739,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not ns.no_build:
             build()
-        python = ba.ensure_venv()
+        python = common.ensure_venv()
     except (RuntimeError, subprocess.SubprocessError, OSError) as e:
         print(f"bench_robust: setup failed: {e}", file=sys.stderr)
         return 1
-    if not Path(ba.fxtrack_exe()).exists():
-        print(f"bench_robust: {ba.fxtrack_exe()} missing (build it or drop --no-build)",
+    if not Path(common.fxtrack_exe()).exists():
+        print(f"bench_robust: {common.fxtrack_exe()} missing (build it or drop --no-build)",
               file=sys.stderr)
         return 1
     doc = bench(models, cells, schemes, ns.seeds, ns.jobs, out, python, ns.quick,

@@ -1,6 +1,6 @@
 """Every fxtrack benchmark in one command, printed as one markdown table.
 
-    python3 sitl/bench_all.py [--quick] [--json FILE] [--out DIR] [--no-build]
+    python3 sitl/bench/bench_all.py [--quick] [--json FILE] [--out DIR] [--no-build]
         [--skip criterion,instructions,latency,offline,sweep,sitl,robust]
         [--latency-duration S]
 
@@ -17,8 +17,8 @@ there. Then, in order:
 - ``instructions``: the same cases under ``valgrind --tool=callgrind``
   (``tests/benches/instructions.rs``), per step as ``(Ir(n2) - Ir(n1)) / (n2 - n1)``:
   exact where wall time on a shared machine is not.
-- ``latency``: ``sitl/bench_latency.py`` (the bench plays a PX4 vehicle over UDP loopback)
-  against ``fxtrack fly``, the numpy baseline ``sitl/baseline_controller.py`` and the
+- ``latency``: ``sitl/bench/bench_latency.py`` (the bench plays a PX4 vehicle over UDP loopback)
+  against ``fxtrack fly``, the numpy baseline ``sitl/bench/baseline_controller.py`` and the
   do-nothing ``sitl/tools/echo_controller.py`` (this machine's floor): p50/p99/max at 50,
   250 and 1000 Hz, with and without 10,000 background messages/s, 60 s windows, growth
   between the first and the last 10 s, CPU per step; fxtrack / baseline ratios.
@@ -31,7 +31,7 @@ there. Then, in order:
   ``fast offline`` rows.
 - ``sitl``: ``fxtrack demo --scheme S --no-compare`` per scheme against the stub (point
   mass and rigid body): RMS over 6-20 s of tracking, energy, J.
-- ``robust``: ``sitl/bench_robust.py``'s robustness matrix (every scheme over estimate
+- ``robust``: ``sitl/bench/bench_robust.py``'s robustness matrix (every scheme over estimate
   noise, colored noise, estimate delay, link latency, slower actuation, mass mismatch, wind
   and gusts, both models; scored on the stub's truth). Its targets (kf-adp) are rows of the
   table; its matrix is printed after the table and kept in the JSON (``robust.table``).
@@ -52,7 +52,6 @@ import csv
 import json
 import math
 import os
-import platform
 import re
 import shlex
 import shutil
@@ -60,12 +59,16 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-SITL = Path(__file__).resolve().parent
-ROOT = SITL.parent
+SITL = Path(__file__).resolve().parents[1]
+if str(SITL) not in sys.path:
+    sys.path.insert(0, str(SITL))
+
+# The helpers bench_robust.py shares, re-exported under their old names.
+from bench.common import (ROOT, ensure_venv, fxtrack_exe, fmt_num, loadavg, log,  # noqa: E402,F401
+                          machine_info, ratio, requirements_stamp, run)
 SCHEMES = ["kf-adp", "afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2", "afxdo-nolearn",
            "pid"]
 SECTIONS = ["criterion", "instructions", "latency", "offline", "sweep", "sitl", "robust"]
@@ -155,27 +158,6 @@ def make_plan(quick: bool, skip: set[str], latency_duration: float | None = None
 # Small helpers (pure; tested on canned data)
 
 
-def loadavg() -> list[float]:
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        return []
-
-
-def fmt_num(v: float | None, digits: int = 3) -> str:
-    """A number with ``digits`` significant digits (whole numbers from 100 on), thousands
-    separated; ``-`` for None."""
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if v == 0:
-        return "0"
-    if abs(v) >= 100:
-        return f"{v:,.0f}"
-    mag = math.floor(math.log10(abs(v)))
-    decimals = max(0, digits - 1 - mag)
-    return f"{v:,.{decimals}f}"
-
-
 def fmt_ns(ns: float | None) -> str:
     if ns is None:
         return "-"
@@ -194,12 +176,6 @@ def fmt_load(load: Any) -> str:
         a1, b1 = a[0], b[0]
         return f"{a1:.1f}" if abs(a1 - b1) < 0.05 else f"{a1:.1f} -> {b1:.1f}"
     return f"{load[0]:.1f}"
-
-
-def ratio(a: float | None, b: float | None) -> float | None:
-    if a is None or b is None or b == 0:
-        return None
-    return a / b
 
 
 def parse_collected(stderr: str) -> int | None:
@@ -569,46 +545,6 @@ def render(res: dict[str, Any]) -> str:
 # Running the benches
 
 
-def log(msg: str) -> None:
-    print(f"# {time.strftime('%H:%M:%S')} {msg}", file=sys.stderr, flush=True)
-
-
-def run(cmd: list[str], timeout: float, **kw: Any) -> subprocess.CompletedProcess[str]:
-    log("$ " + " ".join(shlex.quote(c) for c in cmd))
-    return subprocess.run(cmd, cwd=kw.pop("cwd", ROOT), text=True, capture_output=True,
-                          timeout=timeout, **kw)
-
-
-def machine_info(quick: bool) -> dict[str, Any]:
-    info: dict[str, Any] = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M"),
-                            "quick": quick, "load_start": loadavg(),
-                            "kernel": f"{platform.system()} {platform.release()}"}
-    try:
-        info["nproc"] = int(subprocess.run(["nproc"], capture_output=True, text=True,
-                                           timeout=10).stdout.strip())
-    except (OSError, ValueError, subprocess.SubprocessError):
-        info["nproc"] = os.cpu_count()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu_model"] = line.split(":", 1)[1].strip()
-                break
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                info["mem_gib"] = round(int(line.split()[1]) / 1024 / 1024, 1)
-                break
-    except OSError:
-        pass
-    for key, cmd in (("rustc", ["rustc", "--version"]),
-                     ("commit", ["git", "-C", str(ROOT), "describe", "--always", "--dirty"])):
-        try:
-            info[key] = subprocess.run(cmd, capture_output=True, text=True,
-                                       timeout=10).stdout.strip() or "-"
-        except (OSError, subprocess.SubprocessError):
-            info[key] = "-"
-    return info
-
-
 def build(release: bool = True) -> dict[str, str]:
     """``cargo build --release`` (unless ``release`` is false) and the bench executables
     (``cargo bench --no-run``, which only reports them when they are fresh): name -> path."""
@@ -630,40 +566,6 @@ def build(release: bool = True) -> dict[str, str]:
                 "bench" in msg.get("target", {}).get("kind", []):
             exes[msg["target"]["name"]] = msg["executable"]
     return exes
-
-
-def requirements_stamp() -> str:
-    return "".join((SITL / f).read_text() for f in ("requirements.txt",
-                                                     "requirements-bench.txt"))
-
-
-def ensure_venv() -> Path:
-    """``target/sitl-venv`` as ``src/sitl.rs::ensure_python`` builds it (same stamp)."""
-    if os.environ.get("FXTRACK_PYTHON"):
-        return Path(os.environ["FXTRACK_PYTHON"])
-    venv = ROOT / "target" / "sitl-venv"
-    python = venv / "bin" / "python"
-    stamp = venv / "fxtrack-requirements.txt"
-    want = requirements_stamp()
-
-    def ready() -> bool:
-        if not python.exists() or not stamp.exists() or stamp.read_text() != want:
-            return False
-        return subprocess.run([str(python), "-c", "import pymavlink, pytest, numpy"],
-                              capture_output=True).returncode == 0
-
-    if ready():
-        return python
-    log(f"setting up {venv} (once)")
-    (ROOT / "target").mkdir(exist_ok=True)
-    for cmd in ([os.environ.get("PYTHON3", "python3"), "-m", "venv", "--clear", str(venv)],
-                [str(python), "-m", "pip", "install", "--disable-pip-version-check", "-q",
-                 "-r", str(SITL / "requirements-bench.txt")]):
-        r = run(cmd, timeout=1800)
-        if r.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stderr[-3000:]}")
-    stamp.write_text(want)
-    return python
 
 
 def run_criterion(plan: Plan, out: Path) -> dict[str, Any]:
@@ -714,7 +616,7 @@ def controller_cmd(name: str, python: Path, out: Path) -> str:
         return (f"{shlex.quote(str(ROOT / 'target/release/fxtrack'))} fly --connection "
                 "udpin:127.0.0.1:{port} --trajectory hover --duration {duration} "
                 f"--log-dir {shlex.quote(str(logs))}")
-    script = SITL / ("baseline_controller.py" if name == "baseline"
+    script = SITL / "bench" / ("baseline_controller.py" if name == "baseline"
                      else "tools/echo_controller.py")
     return (f"{shlex.quote(str(python))} {shlex.quote(str(script))} "
             "--connection udpin:127.0.0.1:{port} --duration {duration}")
@@ -731,7 +633,7 @@ def run_latency(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
         # Children inherit the niceness: ``nice -n -10`` lifts bench and controller alike
         # above the other work of a shared machine (opt-in; root for negative values).
         nice = ["nice", "-n", str(plan.latency_nice)] if plan.latency_nice is not None else []
-        cmd = [*nice, str(python), str(SITL / "bench_latency.py"), "--controller-cmd",
+        cmd = [*nice, str(python), str(SITL / "bench" / "bench_latency.py"), "--controller-cmd",
                controller_cmd(name, python, out), "--rate", ",".join(map(str, plan.rates)),
                "--background", ",".join(map(str, plan.backgrounds)), "--duration", str(dur),
                "--json", str(jf), "--log-dir", str(out / "latency" / f"{name}-logs")]
@@ -754,10 +656,6 @@ def run_latency(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
     if failed and all(not blocks[n].get("runs") for n in failed):
         res["error"] = f"no runs from {', '.join(failed)}"
     return res
-
-
-def fxtrack_exe() -> str:
-    return str(ROOT / "target" / "release" / "fxtrack")
 
 
 def run_offline(plan: Plan, out: Path) -> dict[str, Any]:
@@ -818,7 +716,7 @@ def run_sweep(plan: Plan, out: Path) -> dict[str, Any]:
 
 def run_robust(plan: Plan, python: Path, out: Path) -> dict[str, Any]:
     """``bench_robust.py``'s matrix in process (its full plan, or its ``--quick`` one)."""
-    import bench_robust as br  # same directory; imports this module
+    from bench import bench_robust as br  # imports bench.common, never this module
 
     if plan.quick:
         models, cells, schemes = ["pointmass"], list(br.QUICK_CELLS), list(br.QUICK_SCHEMES)

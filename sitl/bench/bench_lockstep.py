@@ -1,6 +1,6 @@
 """Bench: wall time of a 20 s lockstep flight answered at once by a pymavlink companion.
 
-    target/sitl-venv/bin/python sitl/bench_lockstep.py [--model pointmass|rigidbody]
+    target/sitl-venv/bin/python sitl/bench/bench_lockstep.py [--model pointmass|rigidbody]
         [--autopilot px4|ardupilot] [--rate HZ] [--duration S] [--disturbance D]
 
 The companion switches the vehicle to OFFBOARD/GUIDED at 1.5 s and answers every
@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from mavclient import Client, Stub, answer_loop  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """End-to-end latency bench of an offboard controller: estimate out, setpoint back.
 
-    python sitl/bench_latency.py [--controller-cmd "CMD ... udpin:127.0.0.1:{port} ..."]
+    python sitl/bench/bench_latency.py [--controller-cmd "CMD ... udpin:127.0.0.1:{port} ..."]
         [--rate 50,250,1000] [--background 0,10000] [--duration 60] [--json FILE]
         [--warmup-timeout 20] [--grace 0.5] [--wind N,E,D] [--log-dir DIR]
 
@@ -79,7 +79,7 @@ from pathlib import Path
 from typing import Any
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
 from tools import mavframe as mf  # noqa: E402
 
 PX4_HOLD = 0x03040000

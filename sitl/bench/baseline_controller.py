@@ -1,6 +1,6 @@
 """Baseline offboard controller: the fxtrack control loop as a user would write it in Python.
 
-    python sitl/baseline_controller.py --connection udpin:127.0.0.1:PORT [--duration 60]
+    python sitl/bench/baseline_controller.py --connection udpin:127.0.0.1:PORT [--duration 60]
         [--trajectory hover] [--hold 1.2] [--timeout 30] [--sysid 1] [--compid 191]
         [--reply-to-all]
 
@@ -44,7 +44,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 # 6x6 and 21x21 systems: BLAS worker threads would only add wake-ups to every step.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pymavlink import mavutil  # noqa: E402
 
 from tools.baseline_law import Baseline, Gains, np  # noqa: E402

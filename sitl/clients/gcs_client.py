@@ -6,7 +6,7 @@ fxtrack's own ``--gcs`` link or through an autopilot that forwards (PX4 with MAV
 forwarding, ArduPilot, the SITL stub's ground-station port), runs a sequence of actions and
 prints ONE JSON object with the results on stdout.
 
-    python sitl/gcs_client.py --connect udpout:127.0.0.1:14550 \\
+    python sitl/clients/gcs_client.py --connect udpout:127.0.0.1:14550 \\
         --target-system 1 --target-component 191 \\
         list read-id FXT_OBS_K1 set FXT_OBS_K1 12 listen 5
 

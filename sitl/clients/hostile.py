@@ -1,6 +1,6 @@
 """Hostile-traffic generator for fxtrack's hardening tests (loopback only).
 
-    python sitl/hostile.py --target 127.0.0.1:PORT [--count 100000] [--duration 10]
+    python sitl/clients/hostile.py --target 127.0.0.1:PORT [--count 100000] [--duration 10]
         [--seed 1] [--sockets 3] [--categories a,b,...] [--vehicle-sysid 1]
         [--target-compid 191] [--dump FILE] [--dry-run]
 
@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tools.hostile_gen import CATEGORIES, Generator, Options  # noqa: E402
 
 _LEN = struct.Struct("<BI")
