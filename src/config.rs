@@ -11,7 +11,7 @@
 //! scheme = "afxdo-adp"               # shorthand for law + observer.kind + critic.learner
 //!
 //! [observer]
-//! k1 = 10.0                          # any key of the parameter table, see the README
+//! k1 = 10.0                          # any key of the parameter table, see docs/parameters.md
 //!
 //! [flight]
 //! stale_timeout = 0.2

@@ -25,8 +25,8 @@
 //!
 //! - Observer: the Kalman disturbance observer flies by default (see
 //!   `control::observer::KalmanObserver` for why); the AFXDO gains stay tuned for
-//!   `--scheme afxdo-adp`. Tuned for 30-250 Hz estimate rates (see the README's tuning
-//!   notes): at 50 Hz the exact-sign law chatters by (k2 + lambda2) dt per step, so `k2` is
+//!   `--scheme afxdo-adp`. Tuned for 30-250 Hz estimate rates (see `docs/control-law.md`):
+//!   at 50 Hz the exact-sign law chatters by (k2 + lambda2) dt per step, so `k2` is
 //!   halved to 5 (still above the paper disturbance's rate of change, 3.5 m/s^3), a thin
 //!   boundary layer (`eps` 0.003) removes most of the remaining chatter, and the gains are
 //!   bounded tightly (`lambda_max` 0.01): in discrete time lambda1 h~ opens a dead zone of
@@ -1397,9 +1397,9 @@ pub static PARAMS: [ParamDef; 79] = [
     ),
 ];
 
-/// The README parameter reference: a markdown table with one row per parameter, in index
-/// order. The README's section between `<!-- BEGIN PARAMS -->` and `<!-- END PARAMS -->` is
-/// exactly this text (a test keeps them equal).
+/// The parameter reference: a markdown table with one row per parameter, in index order
+/// (`fxtrack params export --format markdown`; `docs/parameters.md` has the same rows, one
+/// table per section, see [`super::doc::reference_page`]).
 pub fn reference_markdown() -> String {
     let mut s = String::new();
     s.push_str(&format!(

@@ -86,7 +86,7 @@ fn noisy_against_pid(model: &str) -> (f64, f64) {
 
 #[test]
 fn noisy_estimates_pointmass_default_tracks_within_8_cm() {
-    // Bench figure about 0.04 m (README, robustness matrix); afxdo-adp gives 0.28 m here.
+    // Bench figure about 0.04 m (docs/robustness.md); afxdo-adp gives 0.28 m here.
     let (default, pid) = noisy_against_pid("pointmass");
     assert!(default <= 0.08, "default RMS {default}");
     assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
