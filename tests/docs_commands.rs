@@ -481,6 +481,50 @@ fn every_command_in_the_readme_and_docs_works() {
     );
 }
 
+/// The relative links and images of a markdown text (`[x](path)`, `![x](path)`), without
+/// their `#anchor`; web links and pure anchors are left out.
+fn local_links(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut rest = text;
+    while let Some(i) = rest.find("](") {
+        rest = &rest[i + 2..];
+        let Some(end) = rest.find(')') else { break };
+        let target = rest[..end].split('#').next().unwrap_or_default();
+        if !target.is_empty() && !target.contains("://") && !target.starts_with("mailto:") {
+            out.push(target.to_owned());
+        }
+        rest = &rest[end..];
+    }
+    out
+}
+
+#[test]
+fn every_link_and_image_of_the_docs_exists() {
+    let root = project_root();
+    let mut missing = Vec::new();
+    for (name, text) in documents(&root) {
+        let dir = root.join(&name).parent().expect("a file").to_path_buf();
+        for link in local_links(&text) {
+            // The real-autopilot page is written apart from these pages; checked once it exists.
+            if link.ends_with("real-autopilots.md") && !dir.join(&link).exists() {
+                continue;
+            }
+            if !dir.join(&link).exists() {
+                missing.push(format!("{name}: {link}"));
+            }
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "links to files that do not exist:\n{}",
+        missing.join("\n")
+    );
+    assert_eq!(
+        local_links("see [a](docs/a.md#x), ![b](images/b.png), [w](https://x.org/y), [c](#top)"),
+        ["docs/a.md", "images/b.png"]
+    );
+}
+
 #[test]
 fn a_missing_subcommand_or_flag_fails_the_check() {
     let doc = "\
