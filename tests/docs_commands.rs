@@ -7,8 +7,9 @@
 //!   well under a second (`sim`, and `params list|get|export|doc`) are also run, in a scratch
 //!   directory, and must exit 0. Options a `demo` passes to the stub (`--stub-arg=--X`) are
 //!   checked against the stub's `--help`.
-//! - Python scripts and `python -m fxsitl` are run with `--help` (in the project's SITL
-//!   environment), and every `--flag` the document gives them must appear in that help.
+//! - Python scripts and modules of `sitl/` (`python -m fxsitl`, run from `sitl/`) are run with
+//!   `--help` in the project's SITL environment, and every `--flag` the document gives them
+//!   must appear in that help.
 //!
 //! The two Quickstart commands (`cargo run --release -- demo`, `cargo test --release`) are
 //! left to CI, which runs them anyway. Shell variables set in a block (`PY=...`) are expanded
@@ -37,8 +38,8 @@ enum Kind {
     Fxtrack(Vec<String>),
     /// A Python script of `sitl/` (path relative to the root) and its arguments.
     Script(String, Vec<String>),
-    /// `python -m fxsitl` (run from `sitl/`) and its arguments.
-    Stub(Vec<String>),
+    /// `python -m MODULE` of a package of `sitl/` (run from `sitl/`) and its arguments.
+    Module(String, Vec<String>),
     /// A Quickstart command, or a command of another tool: not checked here.
     Skip,
 }
@@ -169,8 +170,8 @@ fn is_python(word: &str) -> bool {
     base == "python" || base == "python3"
 }
 
-/// What `words` is, given the directory the previous `cd` of the same line moved to.
-fn classify(words: &[String]) -> Kind {
+/// What `words` is (`root`: the repository, to tell modules of `sitl/` from other tools).
+fn classify(words: &[String], root: &Path) -> Kind {
     let w: Vec<&str> = words.iter().map(String::as_str).collect();
     match w.as_slice() {
         ["cargo", "run", "--release"] | ["cargo", "test", "--release"] => Kind::Skip,
@@ -181,8 +182,17 @@ fn classify(words: &[String]) -> Kind {
         [exe, rest @ ..] if *exe == "fxtrack" || exe.ends_with("target/release/fxtrack") => {
             Kind::Fxtrack(rest.iter().map(|s| (*s).to_owned()).collect())
         }
-        [py, "-m", "fxsitl", rest @ ..] if is_python(py) => {
-            Kind::Stub(rest.iter().map(|s| (*s).to_owned()).collect())
+        [py, "-m", module, rest @ ..]
+            if is_python(py)
+                && module
+                    .split('.')
+                    .next()
+                    .is_some_and(|top| !top.is_empty() && root.join("sitl").join(top).is_dir()) =>
+        {
+            Kind::Module(
+                (*module).to_owned(),
+                rest.iter().map(|s| (*s).to_owned()).collect(),
+            )
         }
         [py, script, rest @ ..]
             if is_python(py) && script.starts_with("sitl/") && script.ends_with(".py") =>
@@ -267,8 +277,13 @@ fn python_help(
         .entry(key.to_owned())
         .or_insert_with(|| {
             let mut cmd = Command::new(python);
-            if key == "fxsitl" {
-                cmd.args(["-m", "fxsitl", "--help"])
+            if !key.ends_with(".py") {
+                // A module of sitl/: its file or its package's __main__.py must exist.
+                let base = root.join("sitl").join(key.replace('.', "/"));
+                if !base.with_extension("py").is_file() && !base.join("__main__.py").is_file() {
+                    return Err(format!("module {key} does not exist in sitl/"));
+                }
+                cmd.args(["-m", key, "--help"])
                     .current_dir(root.join("sitl"));
             } else {
                 if !root.join(key).is_file() {
@@ -335,7 +350,7 @@ fn check(docs: &[DocCommand], root: &Path, run: bool) -> (Vec<String>, usize) {
         .join(format!("docs-commands-{}", std::process::id()));
     for c in docs {
         let shown = c.words.join(" ");
-        match classify(&c.words) {
+        match classify(&c.words, root) {
             Kind::Skip => {}
             Kind::Fxtrack(args) => {
                 checked += 1;
@@ -402,14 +417,14 @@ fn check(docs: &[DocCommand], root: &Path, run: bool) -> (Vec<String>, usize) {
                     );
                 }
             }
-            Kind::Stub(args) => {
+            Kind::Module(module, args) => {
                 checked += 1;
                 if let Some(p) = py(&mut problems) {
                     check_python(
                         &mut helps,
                         &p,
                         root,
-                        "fxsitl",
+                        &module,
                         &args,
                         &c.at,
                         &shown,
@@ -464,7 +479,7 @@ fn every_command_in_the_readme_and_docs_works() {
     // A reader that finds nothing would pass vacuously.
     let readme = commands
         .iter()
-        .filter(|c| c.at.starts_with("README.md:") && classify(&c.words) != Kind::Skip)
+        .filter(|c| c.at.starts_with("README.md:") && classify(&c.words, &root) != Kind::Skip)
         .count();
     assert!(
         readme >= 10,
@@ -579,14 +594,20 @@ $PY sitl/clients/gcs_client.py --connect udpin:127.0.0.1:14550 list\n\
 python3 sitl/bench/bench_robust.py --quick --no-such-option\n\
 python3 sitl/bench/no_such_script.py --help\n\
 cd sitl && ../target/sitl-venv/bin/python -m fxsitl --autopilot px4 --nope\n\
+cd sitl && python3 -m fxsitl.nothing_here --help\n\
+python3 -m venv target/some-venv\n\
 cargo run --release -- demo --stub-arg=--pos-noise=0.02 --stub-arg=--not-a-stub-option=1\n\
 ```\n";
     let commands = commands_in("Y.md", doc);
     let root = project_root();
     let (problems, checked) = check(&commands, &root, false);
-    assert_eq!(checked, 5, "{commands:#?}");
+    assert_eq!(checked, 6, "{commands:#?}");
     let joined = problems.join("\n");
-    assert_eq!(problems.len(), 4, "{joined}");
+    assert_eq!(problems.len(), 5, "{joined}");
+    assert!(
+        joined.contains("module fxsitl.nothing_here does not exist"),
+        "{joined}"
+    );
     assert!(
         joined.contains("bench_robust.py has no option --no-such-option"),
         "{joined}"
