@@ -140,9 +140,17 @@ class Px4:
                 raise TimeoutError("PX4 refused to arm for 120 s (see statustext.log)")
             self.command(400, 1)
             time.sleep(2.0)
-        self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         lpn = lambda: self.rec.state.lpn  # noqa: E731
-        wait_for("the takeoff climb", lambda: -lpn().z > TAKEOFF_ALT - 0.3, 60)
+        start = -lpn().z
+        deadline = time.monotonic() + 60
+        # NAV_TAKEOFF again while the vehicle has not started climbing (a command sent in
+        # the same second as the arming can be dropped).
+        while -lpn().z < TAKEOFF_ALT - 0.3:
+            if time.monotonic() > deadline:
+                raise TimeoutError("timed out after 60 s waiting for the takeoff climb")
+            if -lpn().z < start + 0.2:
+                self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            time.sleep(3.0)
         time.sleep(5.0)
 
     def close(self) -> None:
