@@ -10,9 +10,13 @@ What is modelled (ArduCopter 4.5-like):
     disarm on touchdown). RTL and the others are refused (FAILED).
   * GUIDED: SET_POSITION_TARGET_LOCAL_NED used only in GUIDED; a group (position, velocity,
     acceleration) counts only if all three of its bits are clear. Acceleration-only targets are
-    integrated into a reference trajectory which the position controller keeps stabilising
-    (horizontal position/velocity stabilisation off with GUID_OPTIONS bits 4 (16) / 5 (32));
-    vertical always stabilised. GUID_TIMEOUT without a new velocity/acceleration setpoint:
+    shaped as AC_PosControl::input_accel_NE_m / input_accel_U_m do (the desired acceleration
+    moves towards the command at most PSC_JERK_XY (2-D vector) / PSC_JERK_Z m/s^3, once per
+    400 Hz loop) and the desired path is integrated from the shaped acceleration; the position
+    controller keeps stabilising that path (horizontal position/velocity stabilisation off
+    with GUID_OPTIONS bits 4 (16) / 5 (32)); vertical always stabilised. The horizontal output
+    is limited to the lean angle ANGLE_MAX (30 deg) and, on the point mass, lags by the
+    attitude controller's input shaping ATC_INPUT_TC (0.15 s). GUID_TIMEOUT without a new velocity/acceleration setpoint:
     brake and hold, no mode change. On the ground setpoints do nothing: arm (force 2989 or
     21196), then NAV_TAKEOFF param7 = altitude (m) climbs there and holds.
   * Auto-disarm DISARM_DELAY s after being armed on the ground (also after a landing).
@@ -27,9 +31,9 @@ from .autopilot import (ACCEPTED, DENIED, FAILED, MODE_FLAG_ARMED, MODE_FLAG_CUS
                         SEV_INFO, SEV_WARNING, STATE_ACTIVE, STATE_STANDBY,
                         TEMPORARILY_REJECTED, TYPE_QUADROTOR, LAND_DETECT_S, Autopilot, Estimate,
                         StartState, Target)
-from .dynamics import ActuatorCommand, Vec3
+from .dynamics import G, MOTORS_ACCEL, ActuatorCommand, AttitudeResponse, Vec3
 from .params import C_CAST, INT16, INT32, REAL32, ParamSpec, ParamTable
-from .poscontrol import ARDUPILOT_GAINS, Limits, Targets
+from .poscontrol import ARDUPILOT_GAINS, AccelShaper, Limits, Targets
 
 AUTOPILOT_ARDUPILOTMEGA = 3
 
@@ -47,6 +51,12 @@ REF_LEASH_POS = 2.0       # m, largest reference-to-vehicle position error kept
 REF_LEASH_VEL = 2.0       # m/s
 OPT_NO_POS_XY = 16        # GUID_OPTIONS bit 4: do not stabilise position XY
 OPT_NO_VEL_XY = 32        # GUID_OPTIONS bit 5: do not stabilise velocity XY
+
+#: ArduCopter's defaults of the parameters the shaping reads (AC_PosControl.h
+#: POSCONTROL_JERK_NE_MSSS / POSCONTROL_JERK_U_MSSS, both 5 m/s^3; ANGLE_MAX 3000 cdeg;
+#: ATC_INPUT_TC 0.15 s), used while the stub's parameter table does not serve them.
+SHAPING_DEFAULTS: dict[str, float] = {"PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0,
+                                      "ANGLE_MAX": 3000.0, "ATC_INPUT_TC": 0.15}
 
 
 def ardupilot_params() -> ParamTable:
@@ -90,6 +100,35 @@ class ArduCopter(Autopilot):
         self.ref_p: Vec3 | None = None
         self.ref_v: Vec3 | None = None
         self.ignored_noted = False
+        #: The acceleration-only path's shaper (None until an acceleration setpoint is flown).
+        self.shaper: AccelShaper | None = None
+        #: The attitude response (ATC_INPUT_TC); on only where the airframe model has no
+        #: attitude loops of its own (the point mass: ``build_autopilot`` sets this).
+        self.attitude = AttitudeResponse(0.0)
+        self.attitude_enabled = False
+
+    def param(self, name: str) -> float:
+        """A parameter's value: from the table when it serves ``name``, else ArduCopter's
+        default (``SHAPING_DEFAULTS``)."""
+        if self.params.spec(name) is not None:
+            return float(self.params[name])
+        return SHAPING_DEFAULTS[name]
+
+    def attitude_tc(self) -> float:
+        """ATC_INPUT_TC, s: the attitude response the point mass flies with."""
+        return self.param("ATC_INPUT_TC")
+
+    def shaped_accel(self) -> Vec3 | None:
+        """The jerk-limited desired acceleration of the acceleration-only path (NED m/s^2),
+        PSCN/PSCE/PSCD.DA* in ArduCopter's log; None when that path is not flying."""
+        return self.shaper.acc if self.shaper is not None and self.ref_p is not None else None
+
+    def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
+        """The base command, then the attitude response lag (point mass)."""
+        self.attitude.tc = self.attitude_tc() if self.attitude_enabled else 0.0
+        cmd = self.attitude.apply(super().control(now, est, dt), dt)
+        self.last_cmd = cmd
+        return cmd
 
     def start_mode(self) -> str:
         return "LOITER" if self.start.airborne else "STABILIZE"
@@ -246,16 +285,19 @@ class ArduCopter(Autopilot):
         if not tgt.accel_only:
             tg = Targets(pos=tgt.pos, vel=tgt.vel, acc=tgt.acc)
             return self.fly(tg, est, dt, GUIDED_LIMITS, yaw=yaw, yaw_rate=rate)
-        a = tgt.accel_or_zero()
-        if self.ref_p is None or self.ref_v is None:
+        cmd = tgt.accel_or_zero()
+        if self.ref_p is None or self.ref_v is None or self.shaper is None:
+            # init_NE/U_controller: the path starts at the vehicle, the desired acceleration
+            # at what the vehicle was last asked to fly.
+            last = self.last_cmd.accel if self.last_cmd.motors == MOTORS_ACCEL else (0.0, 0.0, 0.0)
             self.ref_p, self.ref_v = est.pos, est.vel
-        v0 = self.ref_v
-        v1 = (v0[0] + a[0] * dt, v0[1] + a[1] * dt, v0[2] + a[2] * dt)
-        rp0 = self.ref_p
-        p1 = (rp0[0] + 0.5 * (v0[0] + v1[0]) * dt, rp0[1] + 0.5 * (v0[1] + v1[1]) * dt,
-              rp0[2] + 0.5 * (v0[2] + v1[2]) * dt)
-        self.ref_p = _leash(p1, est.pos, REF_LEASH_POS)
-        self.ref_v = _leash(v1, est.vel, REF_LEASH_VEL)
+            self.shaper = AccelShaper(est.pos, est.vel, last)
+        sh = self.shaper
+        sh.pos, sh.vel = self.ref_p, self.ref_v
+        sh.advance(cmd, self.param("PSC_JERK_XY"), self.param("PSC_JERK_Z"), dt)
+        a = sh.acc
+        self.ref_p = _leash(sh.pos, est.pos, REF_LEASH_POS)
+        self.ref_v = _leash(sh.vel, est.vel, REF_LEASH_VEL)
         opts = int(self.params["GUID_OPTIONS"])
         stab_vel = not opts & OPT_NO_VEL_XY
         stab_pos = stab_vel and not opts & OPT_NO_POS_XY
@@ -267,4 +309,11 @@ class ArduCopter(Autopilot):
         if not stab_vel:
             self.ref_v = (est.vel[0], est.vel[1], rv[2])
         tg = Targets(pos=pos, vel=vel, acc=a)
-        return self.fly(tg, est, dt, GUIDED_LIMITS, yaw=yaw, yaw_rate=rate)
+        return self.fly(tg, est, dt, self._guided_limits(), yaw=yaw, yaw_rate=rate)
+
+    def _guided_limits(self) -> Limits:
+        """GUIDED's limits with the horizontal acceleration at the lean angle ANGLE_MAX
+        (AC_PosControl: accel_max = g tan(lean_angle_max))."""
+        angle = math.radians(min(max(self.param("ANGLE_MAX"), 1000.0), 8000.0) / 100.0)
+        return Limits(xy_vel_max=GUIDED_LIMITS.xy_vel_max, up_vel_max=GUIDED_LIMITS.up_vel_max,
+                      down_vel_max=GUIDED_LIMITS.down_vel_max, acc_xy_max=G * math.tan(angle))

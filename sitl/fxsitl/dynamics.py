@@ -120,6 +120,40 @@ class ActuatorCommand:
     yaw_rate: float = 0.0
 
 
+@dataclass
+class AttitudeResponse:
+    """The lag of the flight stack's attitude loop between the acceleration it asks for and
+    the tilt that produces it: a first-order response with time constant ``tc`` s on the
+    horizontal components of an ``accel`` command (vertical thrust passes unchanged).
+
+    ArduCopter: the attitude controller's input shaping ``ATC_INPUT_TC`` (0.15 s default;
+    measured on ArduCopter SITL: the achieved acceleration PSCN.AN follows the shaped target
+    PSCN.DAN with a single lag of 0.15 s, 10-14 % RMS residual). PX4: its attitude and rate
+    loops (about 0.15 s measured on SIH, together with the airframe's own lag). Used by the
+    personalities on the point mass only; the rigid body has its own attitude loops.
+    ``tc`` <= 0: no lag. Pure; the state resets to the command whenever the motors are not
+    flying an acceleration.
+    """
+
+    tc: float = 0.0
+    state: tuple[float, float] | None = None
+
+    def apply(self, cmd: ActuatorCommand, dt: float) -> ActuatorCommand:
+        """The command after the lag over the next ``dt`` s (exact discretisation)."""
+        if self.tc <= 0.0 or cmd.motors != MOTORS_ACCEL:
+            self.state = None
+            return cmd
+        ax, ay, az = cmd.accel
+        if self.state is None:
+            self.state = (ax, ay)
+        else:
+            k = 1.0 - math.exp(-max(dt, 0.0) / self.tc)
+            sx, sy = self.state
+            self.state = (sx + k * (ax - sx), sy + k * (ay - sy))
+        return ActuatorCommand(cmd.motors, (self.state[0], self.state[1], az), cmd.yaw,
+                               cmd.yaw_rate)
+
+
 @dataclass(frozen=True)
 class ThrustLimits:
     """Thrust and tilt limits of PX4's position controller output, normalised thrust units.

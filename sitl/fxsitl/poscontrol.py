@@ -217,3 +217,64 @@ class BrakeHold:
         return Targets(pos=(px, py, pz), vel=(vx, vy, vz),
                        acc=(None if px is not None else ax, None if py is not None else ay,
                             None if pz is not None else az))
+
+
+# --------------------------------------------------------------------------------------------
+# ArduCopter's kinematic input shaping (AP_Math/control.cpp, AC_PosControl.cpp)
+# --------------------------------------------------------------------------------------------
+
+#: ArduCopter's main loop rate (SCHED_LOOP_RATE default), Hz: the shaping runs once per loop.
+ARDUCOPTER_LOOP_HZ = 400.0
+
+
+def shape_accel_xy(cmd: tuple[float, float], accel: tuple[float, float], jerk_max: float,
+                   dt: float) -> tuple[float, float]:
+    """ArduPilot's ``shape_accel_xy``: move the 2-D acceleration target ``accel`` towards
+    ``cmd`` with the vector change limited to ``jerk_max * dt`` (m/s^3, s). Pure."""
+    dx, dy = cmd[0] - accel[0], cmd[1] - accel[1]
+    n = math.hypot(dx, dy)
+    lim = jerk_max * dt
+    if jerk_max > 0.0 and n > lim:
+        dx, dy = dx * lim / n, dy * lim / n
+    return (accel[0] + dx, accel[1] + dy)
+
+
+def shape_accel(cmd: float, accel: float, jerk_max: float, dt: float) -> float:
+    """ArduPilot's 1-D ``shape_accel``: ``accel`` towards ``cmd`` by at most ``jerk_max * dt``."""
+    if jerk_max <= 0.0:
+        return cmd
+    lim = jerk_max * dt
+    return accel + max(-lim, min(lim, cmd - accel))
+
+
+@dataclass
+class AccelShaper:
+    """The acceleration-only path of ArduCopter's position controller in GUIDED.
+
+    ``AC_PosControl::input_accel_NE_m`` / ``input_accel_U_m``, called once per 400 Hz loop:
+    first ``update_pos_vel_accel`` advances the desired path (``pos``, ``vel``) with the
+    current desired acceleration, then ``shape_accel_xy`` / ``shape_accel`` move the desired
+    acceleration ``acc`` towards the command with the jerk limits ``PSC_JERK_XY`` (2-D vector)
+    and ``PSC_JERK_Z``. ``advance`` runs the loops that fit into one stub control period.
+    """
+
+    pos: Vec3
+    vel: Vec3
+    acc: Vec3
+    loop_hz: float = ARDUCOPTER_LOOP_HZ
+
+    def advance(self, cmd: Vec3, jerk_xy: float, jerk_z: float, dt: float) -> None:
+        """Run ``round(dt * loop_hz)`` (at least one) loops over ``dt`` s with ``cmd`` held."""
+        n = max(1, int(round(dt * self.loop_hz)))
+        h = dt / n
+        (px, py, pz), (vx, vy, vz), (ax, ay, az) = self.pos, self.vel, self.acc
+        for _ in range(n):
+            px += vx * h + 0.5 * ax * h * h
+            py += vy * h + 0.5 * ay * h * h
+            pz += vz * h + 0.5 * az * h * h
+            vx += ax * h
+            vy += ay * h
+            vz += az * h
+            ax, ay = shape_accel_xy((cmd[0], cmd[1]), (ax, ay), jerk_xy, h)
+            az = shape_accel(cmd[2], az, jerk_z, h)
+        self.pos, self.vel, self.acc = (px, py, pz), (vx, vy, vz), (ax, ay, az)

@@ -9,6 +9,7 @@ What is modelled (PX4 v1.14-like):
     (4/2) climbs to MIS_TAKEOFF_ALT (parameter, default 2.5 m; latched when the mode is
     entered, NAV_TAKEOFF's param7 is ignored) at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
+    On the point mass the horizontal acceleration lags by ATTITUDE_TC (the attitude loops).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -28,7 +29,7 @@ from .autopilot import (ACCEPTED, DENIED, MODE_FLAG_ARMED, MODE_FLAG_AUTO, MODE_
                         SEV_INFO, SEV_WARNING, STATE_ACTIVE, STATE_STANDBY,
                         TEMPORARILY_REJECTED, TYPE_QUADROTOR, LAND_DETECT_S, Autopilot, Estimate,
                         StartState)
-from .dynamics import ActuatorCommand
+from .dynamics import ActuatorCommand, AttitudeResponse
 from .params import BYTEWISE, INT32, REAL32, ParamSpec, ParamTable
 from .poscontrol import Limits, PosVelGains, Targets
 
@@ -47,6 +48,11 @@ TAKEOFF_ALT = 2.5      # MIS_TAKEOFF_ALT, m above the ground
 TAKEOFF_SPEED = 1.5    # MPC_TKO_SPEED, m/s
 TAKEOFF_ACCEPT = 0.15  # m: altitude reached
 LAND_SPEED = 0.7       # MPC_LAND_SPEED, m/s
+#: s: the lag the personality adds on the point mass for PX4's attitude and rate loops, so
+#: that with the point mass's own 0.05 s (``--lag``) an acceleration setpoint is answered
+#: about 0.15 s late, as measured on PX4 SITL with SIH (issue 22). The tilt limit is the
+#: point mass's MPC_TILTMAX_AIR (``--tilt-max``).
+ATTITUDE_TC = 0.10
 
 OBL_ACTIONS = {0: "POSCTL", 4: "LAND", 5: "HOLD"}
 
@@ -124,6 +130,22 @@ class Px4(Autopilot):
         super().__init__(start, params, gains_from(params), reject_offboard)
         self.takeoff_xy: tuple[float, float] | None = None
         self.takeoff_alt = TAKEOFF_ALT
+        #: The attitude and rate loops' lag, on only where the airframe model has none of its
+        #: own (the point mass: ``build_autopilot`` sets this).
+        self.attitude = AttitudeResponse(0.0)
+        self.attitude_enabled = False
+
+    def attitude_tc(self) -> float:
+        """The attitude response's time constant, s: ``ATTITUDE_TC`` (PX4 SIH answers an
+        acceleration setpoint about 0.15 s late; the point mass adds its own 0.05 s)."""
+        return ATTITUDE_TC
+
+    def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
+        """The base command, then the attitude response lag (point mass)."""
+        self.attitude.tc = self.attitude_tc() if self.attitude_enabled else 0.0
+        cmd = self.attitude.apply(super().control(now, est, dt), dt)
+        self.last_cmd = cmd
+        return cmd
 
     def start_mode(self) -> str:
         return "HOLD" if self.start.airborne else "POSCTL"

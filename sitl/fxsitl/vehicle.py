@@ -139,9 +139,15 @@ def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
 
 
 def build_autopilot(cfg: Config) -> Autopilot:
+    """The personality of ``cfg``; on the point mass (no attitude loops of its own) with the
+    personality's attitude response lag switched on."""
+    ap: ArduCopter | Px4
     if cfg.autopilot == "ardupilot":
-        return ArduCopter(cfg.start, cfg.reject_offboard)
-    return Px4(cfg.start, cfg.reject_offboard)
+        ap = ArduCopter(cfg.start, cfg.reject_offboard)
+    else:
+        ap = Px4(cfg.start, cfg.reject_offboard)
+    ap.attitude_enabled = cfg.model == "pointmass"
+    return ap
 
 
 @dataclass
