@@ -16,7 +16,8 @@ What is modelled (ArduCopter 4.5-like):
     controller keeps stabilising that path (horizontal position/velocity stabilisation off
     with GUID_OPTIONS bits 4 (16) / 5 (32)); vertical always stabilised. The horizontal output
     is limited to the lean angle ANGLE_MAX (30 deg) and, on the point mass, lags by the
-    attitude controller's input shaping ATC_INPUT_TC (0.15 s). GUID_TIMEOUT without a new velocity/acceleration setpoint:
+    attitude controller's input shaping ATC_INPUT_TC (0.15 s) (only on this path: the stub's
+    own brake/hold and position modes fly without that lag, as their loops were tuned). GUID_TIMEOUT without a new velocity/acceleration setpoint:
     brake and hold, no mode change. On the ground setpoints do nothing: arm (force 2989 or
     21196), then NAV_TAKEOFF param7 = altitude (m) climbs there and holds.
   * Auto-disarm DISARM_DELAY s after being armed on the ground (also after a landing).
@@ -106,6 +107,8 @@ class ArduCopter(Autopilot):
         #: attitude loops of its own (the point mass: ``build_autopilot`` sets this).
         self.attitude = AttitudeResponse(0.0)
         self.attitude_enabled = False
+        #: Whether this control step flies an acceleration-only setpoint (set by ``_guided``).
+        self.accel_path = False
 
     def param(self, name: str) -> float:
         """A parameter's value: from the table when it serves ``name``, else ArduCopter's
@@ -124,9 +127,14 @@ class ArduCopter(Autopilot):
         return self.shaper.acc if self.shaper is not None and self.ref_p is not None else None
 
     def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
-        """The base command, then the attitude response lag (point mass)."""
-        self.attitude.tc = self.attitude_tc() if self.attitude_enabled else 0.0
-        cmd = self.attitude.apply(super().control(now, est, dt), dt)
+        """The base command, then the attitude response lag (point mass, while flying an
+        acceleration-only setpoint: the stub's own hold and position modes were tuned
+        without it and keep flying without it)."""
+        self.accel_path = False
+        base = super().control(now, est, dt)
+        on = self.attitude_enabled and self.accel_path
+        self.attitude.tc = self.attitude_tc() if on else 0.0
+        cmd = self.attitude.apply(base, dt)
         self.last_cmd = cmd
         return cmd
 
@@ -293,6 +301,7 @@ class ArduCopter(Autopilot):
             self.ref_p, self.ref_v = est.pos, est.vel
             self.shaper = AccelShaper(est.pos, est.vel, last)
         sh = self.shaper
+        self.accel_path = True
         sh.pos, sh.vel = self.ref_p, self.ref_v
         sh.advance(cmd, self.param("PSC_JERK_XY"), self.param("PSC_JERK_Z"), dt)
         a = sh.acc

@@ -9,7 +9,8 @@ What is modelled (PX4 v1.14-like):
     (4/2) climbs to MIS_TAKEOFF_ALT (parameter, default 2.5 m; latched when the mode is
     entered, NAV_TAKEOFF's param7 is ignored) at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
-    On the point mass the horizontal acceleration lags by ATTITUDE_TC (the attitude loops).
+    On the point mass the horizontal acceleration of an acceleration-only setpoint lags by
+    ATTITUDE_TC (the attitude loops; the stub's own modes fly without it).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -28,7 +29,7 @@ from .autopilot import (ACCEPTED, DENIED, MODE_FLAG_ARMED, MODE_FLAG_AUTO, MODE_
                         MODE_FLAG_GUIDED, MODE_FLAG_MANUAL, MODE_FLAG_STABILIZE, SEV_CRITICAL,
                         SEV_INFO, SEV_WARNING, STATE_ACTIVE, STATE_STANDBY,
                         TEMPORARILY_REJECTED, TYPE_QUADROTOR, LAND_DETECT_S, Autopilot, Estimate,
-                        StartState)
+                        StartState, Target)
 from .dynamics import ActuatorCommand, AttitudeResponse
 from .params import BYTEWISE, INT32, REAL32, ParamSpec, ParamTable
 from .poscontrol import Limits, PosVelGains, Targets
@@ -134,6 +135,8 @@ class Px4(Autopilot):
         #: own (the point mass: ``build_autopilot`` sets this).
         self.attitude = AttitudeResponse(0.0)
         self.attitude_enabled = False
+        #: Whether this control step flies an acceleration-only setpoint (set by ``track``).
+        self.accel_path = False
 
     def attitude_tc(self) -> float:
         """The attitude response's time constant, s: ``ATTITUDE_TC`` (PX4 SIH answers an
@@ -141,11 +144,21 @@ class Px4(Autopilot):
         return ATTITUDE_TC
 
     def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
-        """The base command, then the attitude response lag (point mass)."""
-        self.attitude.tc = self.attitude_tc() if self.attitude_enabled else 0.0
-        cmd = self.attitude.apply(super().control(now, est, dt), dt)
+        """The base command, then the attitude response lag (point mass, while flying an
+        acceleration-only setpoint: the stub's own modes were tuned without it)."""
+        self.accel_path = False
+        base = super().control(now, est, dt)
+        on = self.attitude_enabled and self.accel_path
+        self.attitude.tc = self.attitude_tc() if on else 0.0
+        cmd = self.attitude.apply(base, dt)
         self.last_cmd = cmd
         return cmd
+
+    def track(self, target: Target, est: Estimate, dt: float) -> ActuatorCommand:
+        """Follow an external setpoint (see ``Autopilot.track``), noting an acceleration-only
+        one for the attitude response."""
+        self.accel_path = target.accel_only
+        return super().track(target, est, dt)
 
     def start_mode(self) -> str:
         return "HOLD" if self.start.airborne else "POSCTL"
