@@ -2,6 +2,7 @@
 //! commands, each returning a typed error the binary reports.
 
 mod flight;
+mod identify;
 mod overrides;
 mod replay;
 mod sim;
@@ -52,6 +53,10 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Read and change the persisted parameters offline.
     Params(ParamsArgs),
+    /// Fit the vehicle's actuation (command -> applied acceleration: delay, lag, rate limit,
+    /// gain per axis) and the estimate noise from a flight log (CSV or .tlog); print the fit
+    /// and write the identified FXT_* parameters with `--out`.
+    Identify(identify::IdentifyArgs),
 }
 
 /// `fxtrack report`.
@@ -252,6 +257,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Report(args) => report(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Params(args) => params(&args),
+        Command::Identify(args) => identify::run(&args),
     }
 }
 

@@ -5,6 +5,7 @@
 //! default) while the plant integrates at the fine step `dt`. With every realism model off
 //! it computes exactly what it did before they existed (tests/sim_golden.rs).
 
+pub mod identify;
 pub mod metrics;
 pub mod plant;
 pub mod realism;
