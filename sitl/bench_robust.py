@@ -1,7 +1,7 @@
 """Robustness matrix: every scheme against the SITL stub over a grid of estimate errors,
 link faults, plant mismatch and wind, scored against the stub's truth (issue 13, item 3).
 
-    python3 sitl/bench_robust.py [--quick] [--models pointmass,rigidbody]
+    python3 sitl/bench_robust.py [--quick] [--models pointmass,rigidbody,ap-pointmass]
         [--schemes kf-adp,...] [--cells clean,white-mid,...] [--seeds K] [--jobs N]
         [--json FILE] [--out DIR] [--no-build] [--keep-logs] [--render JSON]
         [--config FILE] [--set KEY=VALUE ...]
@@ -14,6 +14,8 @@ does, then flies, for every model x cell x scheme x seed, one lockstep demo flig
         --stub-arg=--seed=N --stub-arg=--OPT=VALUE ...
 
 (the demo's own stub options: PX4, paper trajectory, paper disturbance, lockstep, 20 s;
+model ``ap-pointmass``, opt-in: the point mass with the stub's ArduCopter personality,
+``--autopilot ardupilot``, which shapes the acceleration setpoints as ArduCopter does;
 the cell's options are appended, so they win; ``--config FILE`` and ``--set KEY=VALUE``
 go to every demo, e.g. to fly the output of ``fxtrack tune``). Runs are independent (own ``--out``, ephemeral
 ports) and ``--jobs N`` flies N at once.
@@ -114,8 +116,16 @@ import bench_all as ba  # noqa: E402  (same directory, standard library only)
 SCHEMES = ["kf-adp", "afxdo-adp", "fido-adp", "eso-adp", "adpfrl", "adpvlr", "adp2",
            "afxdo-nolearn", "pid"]
 MODELS = ["pointmass", "rigidbody"]
+#: Opt-in models (``--models``): the point mass flown by the stub's ArduCopter personality
+#: (demo ``--autopilot ardupilot``: acceleration setpoints shaped with PSC_JERK_XY/Z = 5 m/s^3
+#: at 400 Hz, ANGLE_MAX, ATC_INPUT_TC lag; GUID_OPTIONS as the stub's default, 0: horizontal
+#: position and velocity stabilised around the integrated path, as ArduCopter does). Its cells
+#: are the point mass's.
+EXTRA_MODELS = {"ap-pointmass": ("pointmass", "ardupilot")}
+ALL_MODELS = MODELS + list(EXTRA_MODELS)
 WINDOW = (6.0, 20.0)
-DEFAULT_MASS = {"pointmass": 2.6, "rigidbody": 1.3}  # nominal 2.0 and 1.0, +30 %
+DEFAULT_MASS = {"pointmass": 2.6, "rigidbody": 1.3,  # nominal 2.0 and 1.0, +30 %
+                "ap-pointmass": 2.6}
 W = ["--pos-noise=0.02", "--vel-noise=0.05"]
 QUICK_CELLS = ["clean", "white-mid", "gm-mid", "delay30"]
 QUICK_SCHEMES = ["kf-adp", "afxdo-adp", "pid"]
@@ -135,7 +145,7 @@ class Cell:
 
 
 def _both(args: list[str]) -> dict[str, list[str]]:
-    return {m: list(args) for m in MODELS}
+    return {m: list(args) for m in ALL_MODELS}
 
 
 def _white(p: float, v: float) -> list[str]:
@@ -161,9 +171,10 @@ def make_cells() -> list[Cell]:
     cells.append(Cell("link", "W + link 10 ms, jitter 10 ms",
                       _both(W + ["--latency-ms=10", "--jitter-ms=10"]), True))
     lag = ["--lag=0.15"]
-    cells.append(Cell("lag", "actuation lag 0.15 s", {"pointmass": lag}, False))
-    cells.append(Cell("lag-w", "W + actuation lag 0.15 s", {"pointmass": W + lag}, True))
-    mass = {m: [f"--mass={DEFAULT_MASS[m]}"] for m in MODELS}
+    pm = ["pointmass", "ap-pointmass"]
+    cells.append(Cell("lag", "actuation lag 0.15 s", {m: lag for m in pm}, False))
+    cells.append(Cell("lag-w", "W + actuation lag 0.15 s", {m: W + lag for m in pm}, True))
+    mass = {m: [f"--mass={DEFAULT_MASS[m]}"] for m in ALL_MODELS}
     cells.append(Cell("mass", "mass +30 %", mass, False))
     cells.append(Cell("mass-w", "W + mass +30 %", {m: W + a for m, a in mass.items()}, True))
     wind = ["--wind=3,2,0"]
@@ -507,7 +518,7 @@ def merge_docs(docs: list[dict[str, Any]]) -> dict[str, Any]:
         got = {x for pl in plans for x in pl.get(key) or []}
         return [x for x in order if x in got]
 
-    plan = {"models": union("models", MODELS), "schemes": union("schemes", SCHEMES),
+    plan = {"models": union("models", ALL_MODELS), "schemes": union("schemes", SCHEMES),
             "cells": union("cells", [c.name for c in CELLS]),
             "seeds": max(int(pl.get("seeds") or 1) for pl in plans),
             "jobs": plans[0].get("jobs", 1), "quick": any(pl.get("quick") for pl in plans)}
@@ -551,7 +562,10 @@ def plan_runs(models: list[str], cells: list[str], schemes: list[str], seeds: in
 
 
 def demo_cmd(exe: str, job: dict[str, Any], out: Path) -> list[str]:
-    return [exe, "demo", "--scheme", job["scheme"], "--no-compare", "--model", job["model"],
+    """The demo flight of ``job`` (an ``EXTRA_MODELS`` name: its airframe and autopilot)."""
+    model, autopilot = EXTRA_MODELS.get(job["model"], (job["model"], "px4"))
+    return [exe, "demo", "--scheme", job["scheme"], "--no-compare", "--model", model,
+            "--autopilot", autopilot,
             "--out", str(out)] + list(job.get("demo_args", [])) + [
                 f"--stub-arg={a}" for a in job["stub_args"]]
 
@@ -680,7 +694,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true",
                    help=f"point mass, cells {','.join(QUICK_CELLS)}, schemes "
                         f"{','.join(QUICK_SCHEMES)}")
-    p.add_argument("--models", default=None, help=f"comma list of {','.join(MODELS)}")
+    p.add_argument("--models", default=None,
+                   help=f"comma list of {','.join(ALL_MODELS)} (default {','.join(MODELS)})")
     p.add_argument("--schemes", default=None, help=f"comma list of {','.join(SCHEMES)}")
     p.add_argument("--cells", default=None,
                    help=f"comma list of {','.join(c.name for c in CELLS)}")
@@ -708,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
         print(render(doc))
         return 0
     try:
-        models = parse_list(ns.models, MODELS, "models") if ns.models else (
+        models = parse_list(ns.models, ALL_MODELS, "models") if ns.models else (
             ["pointmass"] if ns.quick else list(MODELS))
         schemes = parse_list(ns.schemes, SCHEMES, "schemes") if ns.schemes else (
             list(QUICK_SCHEMES) if ns.quick else list(SCHEMES))

@@ -192,14 +192,17 @@ def test_grid_covers_the_issue() -> None:
     names = [c.name for c in br.CELLS]
     assert len(names) == len(set(names))
     c = br.CELL_BY_NAME
-    assert c["clean"].args == {"pointmass": [], "rigidbody": []} and not c["clean"].noisy
+    assert c["clean"].args == {"pointmass": [], "rigidbody": [], "ap-pointmass": []}
+    assert not c["clean"].noisy
     assert c["white-lo"].args["pointmass"] == ["--pos-noise=0.005", "--vel-noise=0.02"]
     assert c["gm-hi"].args["rigidbody"] == ["--pos-gm=0.05,0.5", "--vel-gm=0.1,0.5"]
     assert c["delay30"].args["pointmass"] == br.W + ["--est-delay=0.03"]
     assert c["delay50"].args["pointmass"][-1] == "--est-delay=0.05"
     assert c["link"].args["rigidbody"] == br.W + ["--latency-ms=10", "--jitter-ms=10"]
-    assert list(c["lag"].args) == ["pointmass"] and list(c["lag-w"].args) == ["pointmass"]
-    assert c["mass"].args == {"pointmass": ["--mass=2.6"], "rigidbody": ["--mass=1.3"]}
+    pm = ["pointmass", "ap-pointmass"]
+    assert list(c["lag"].args) == pm and list(c["lag-w"].args) == pm
+    assert c["mass"].args == {"pointmass": ["--mass=2.6"], "rigidbody": ["--mass=1.3"],
+                              "ap-pointmass": ["--mass=2.6"]}
     assert c["wind"].args["pointmass"] == ["--wind=3,2,0"]
     assert c["gust-w"].args["rigidbody"] == br.W + ["--wind=3,0,0", "--gust=1.0"]
     assert all(x.noisy for x in br.CELLS if x.name.endswith("-w"))
@@ -208,9 +211,15 @@ def test_grid_covers_the_issue() -> None:
     assert {j["seed"] for j in full} == {1, 2}
     j = next(x for x in full if x["cell"] == "wind" and x["model"] == "rigidbody")
     cmd = br.demo_cmd("fx", j, Path("/o"))
-    assert cmd[:9] == ["fx", "demo", "--scheme", j["scheme"], "--no-compare", "--model",
-                       "rigidbody", "--out", "/o"]
-    assert cmd[9:] == ["--stub-arg=--seed=1", "--stub-arg=--wind=3,2,0"]
+    assert cmd[:11] == ["fx", "demo", "--scheme", j["scheme"], "--no-compare", "--model",
+                        "rigidbody", "--autopilot", "px4", "--out", "/o"]
+    assert cmd[11:] == ["--stub-arg=--seed=1", "--stub-arg=--wind=3,2,0"]
+    # The opt-in ArduPilot model: the point mass's cells, flown by the ArduCopter personality.
+    ap = br.plan_runs(["ap-pointmass"], names, ["pid"], 1)
+    assert len(ap) == len(names)
+    j = next(x for x in ap if x["cell"] == "lag")
+    assert br.demo_cmd("fx", j, Path("/o"))[5:9] == ["--model", "pointmass", "--autopilot",
+                                                     "ardupilot"]
     assert set(br.SCHEMES) >= set(br.QUICK_SCHEMES) and "kf-adp" in br.SCHEMES
 
 
