@@ -118,7 +118,13 @@ class ArduCopter(Autopilot):
         return SHAPING_DEFAULTS[name]
 
     def attitude_tc(self) -> float:
-        """ATC_INPUT_TC, s: the attitude response the point mass flies with."""
+        """The lag the personality adds on the point mass, s: ATC_INPUT_TC. Measured on
+        ArduCopter SITL, the achieved acceleration follows the shaped target with a single
+        lag of 0.15 s, so ``vehicle.build_plant`` takes the point mass's default 0.05 s out
+        of its lag for this personality (``--lag`` beyond the default still adds). Closed
+        loop on the figure-8 r 2 m T 20 s, fxtrack's default with FXT_LIM_JERK=4: 0.050 m on
+        ArduCopter, 0.058 m on the stub with this single 0.15 s lag, 0.52 m with 0.10 + 0.05 s
+        and divergence with 0.15 + 0.05 s: the closed loop is that sensitive to the lag."""
         return self.param("ATC_INPUT_TC")
 
     def shaped_accel(self) -> Vec3 | None:

@@ -132,7 +132,12 @@ def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
                          wind=wind)
     limits = ThrustLimits(hover=1.0 / cfg.max_thrust, max=1.0, min=0.12,
                           tilt_max=math.radians(cfg.tilt_max_deg))
-    pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=cfg.lag,
+    lag = cfg.lag
+    if cfg.autopilot == "ardupilot":
+        # ArduCopter answers with a single lag of ATC_INPUT_TC (0.15 s measured), which the
+        # personality applies; the point mass's default lag is part of it, more still adds.
+        lag = max(cfg.lag - PointMassParams().lag, 0.0)
+    pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=lag,
                          limits=limits)
     return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne, wind=wind,
                      wind_drag=cfg.wind_drag)

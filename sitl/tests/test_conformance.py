@@ -12,7 +12,7 @@ warm-up, as the RMS of the error over the RMS of the real signal:
 * ``target``: ArduCopter's jerk-limited desired acceleration (dataflash PSCN/PSCE ``DA*``)
   against the stub's ``ArduCopter.shaped_accel()``; horizontal (x, y together) and vertical.
 * ``applied``: the achieved horizontal acceleration (PSCN/PSCE ``A*``) against the point
-  mass's applied acceleration (the personality's attitude response plus the point mass lag).
+  mass's applied acceleration (the personality's attitude response, ATC_INPUT_TC).
   The vertical achieved acceleration is not compared: the vertical commands of these flights
   are tiny (RMS 0.004-0.035 m/s^2) and ArduCopter's logged AD is dominated by its
   altitude loop's noise (RMS of TAD - AD about 0.9 of TAD).
@@ -65,7 +65,9 @@ class Trace:
 
 #: The recorded traces. Measured on the traces below (the stub at this commit): target
 #: horizontal 0.5 % (c) and 1.0 % (a), vertical 1.4 % (a; c's vertical target is 1 mm/s^2 RMS
-#: and passes on the absolute bound); applied horizontal 9.0 % (c) and 13.6 % (a).
+#: and passes on the absolute bound); applied horizontal 9.4 % (c) and 14.5 % (a). The
+#: applied error is mostly the attitude response's shape: a single 0.15 s lag fits
+#: ArduCopter's PSCN.AN to 10-14 % at best (no delay, no second pole does better).
 TRACES = [
     # ArduCopter SITL, fxtrack flight default (oscillating, commanded jerk up to 17 m/s^3).
     Trace("real-ardupilot/trace-a.csv", "ardupilot", {"GUID_OPTIONS": 48}),
