@@ -10,7 +10,7 @@ What is modelled (PX4 v1.14-like):
     entered, NAV_TAKEOFF's param7 is ignored) at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
     On the point mass the horizontal acceleration of an acceleration-only setpoint lags by
-    ATTITUDE_TC (the attitude loops; the stub's own modes fly without it).
+    ATTITUDE_TC = 0.15 s (the attitude loops; the stub's own modes fly without it).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -49,11 +49,12 @@ TAKEOFF_ALT = 2.5      # MIS_TAKEOFF_ALT, m above the ground
 TAKEOFF_SPEED = 1.5    # MPC_TKO_SPEED, m/s
 TAKEOFF_ACCEPT = 0.15  # m: altitude reached
 LAND_SPEED = 0.7       # MPC_LAND_SPEED, m/s
-#: s: the lag the personality adds on the point mass for PX4's attitude and rate loops, so
-#: that with the point mass's own 0.05 s (``--lag``) an acceleration setpoint is answered
-#: about 0.15 s late, as measured on PX4 SITL with SIH (issue 22). The tilt limit is the
-#: point mass's MPC_TILTMAX_AIR (``--tilt-max``).
-ATTITUDE_TC = 0.10
+#: s: the lag with which the personality answers an acceleration setpoint on the point mass
+#: (PX4's attitude and rate loops), about what PX4 SITL with SIH is measured to (issue 22);
+#: a single first-order lag as ArduPilot's (``vehicle.build_plant`` takes the point mass's
+#: default 0.05 s out of its own lag for both personalities; ``--lag`` beyond it still adds).
+#: The tilt limit is the point mass's MPC_TILTMAX_AIR (``--tilt-max``).
+ATTITUDE_TC = 0.15
 
 OBL_ACTIONS = {0: "POSCTL", 4: "LAND", 5: "HOLD"}
 
@@ -140,7 +141,7 @@ class Px4(Autopilot):
 
     def attitude_tc(self) -> float:
         """The attitude response's time constant, s: ``ATTITUDE_TC`` (PX4 SIH answers an
-        acceleration setpoint about 0.15 s late; the point mass adds its own 0.05 s)."""
+        acceleration setpoint about 0.15 s late)."""
         return ATTITUDE_TC
 
     def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:

@@ -132,11 +132,11 @@ def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
                          wind=wind)
     limits = ThrustLimits(hover=1.0 / cfg.max_thrust, max=1.0, min=0.12,
                           tilt_max=math.radians(cfg.tilt_max_deg))
-    lag = cfg.lag
-    if cfg.autopilot == "ardupilot":
-        # ArduCopter answers with a single lag of ATC_INPUT_TC (0.15 s measured), which the
-        # personality applies; the point mass's default lag is part of it, more still adds.
-        lag = max(cfg.lag - PointMassParams().lag, 0.0)
+    # Both personalities answer an acceleration setpoint with a single attitude lag
+    # (ArduCopter's ATC_INPUT_TC, PX4's ATTITUDE_TC: 0.15 s, as measured on their SITL); the
+    # point mass's default lag is part of it, more (``--lag``) still adds. The stub's own
+    # modes fly without the attitude lag, and so without the default 0.05 s.
+    lag = max(cfg.lag - PointMassParams().lag, 0.0)
     pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=lag,
                          limits=limits)
     return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne, wind=wind,

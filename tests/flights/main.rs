@@ -15,6 +15,7 @@ mod hardening_input;
 mod hardening_link;
 mod hardening_longrun;
 mod hardening_signing;
+mod identify_stub;
 mod interop;
 mod params_mavlink;
 mod sim_vs_sitl;

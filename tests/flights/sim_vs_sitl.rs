@@ -1,7 +1,7 @@
 //! `fxtrack sim` against the SITL stub (issue 15, item 3): the offline simulator, given the
-//! stub's scenario (point mass with its 0.05 s actuation lag, paper trajectory blended in
-//! from the start point like the pilot does, paper force at the stub's clock, flight preset,
-//! 50 Hz estimates), must predict the true RMS position error over 6-20 s of a lockstep
+//! stub's scenario (point mass with the PX4 personality's 0.15 s actuation lag, issue 22;
+//! paper trajectory blended in from the start point like the pilot does, paper force at the
+//! stub's clock, flight preset, 50 Hz estimates), must predict the true RMS position error over 6-20 s of a lockstep
 //! flight.
 //!
 //! Tolerances, stated: noise-free |sim - SITL| <= 3 % of the SITL figure + 2 mm (what
@@ -61,7 +61,7 @@ fn sim(o: &Outcome, scheme: Scheme, noise: (f64, f64), seed: u64) -> f64 {
     spec.seed = seed;
     spec.realism = Realism {
         rate: Some(50.0),
-        lag: 0.05,
+        lag: 0.15,
         pos_noise: noise.0,
         vel_noise: noise.1,
         ..Realism::default()
