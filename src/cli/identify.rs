@@ -18,7 +18,7 @@ use super::CliError;
 use crate::flightlog::LogRecord;
 use crate::params::store::ParamStore;
 use crate::params::table::{self, PARAMS};
-use crate::sim::identify::{self, AxisFit, Fit, Options, Series};
+use crate::sim::identify::{self, AxisFit, Fit, Options, Sample, Series};
 
 /// `fxtrack identify`.
 #[derive(Debug, clap::Args)]
@@ -29,7 +29,8 @@ pub struct IdentifyArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// SITL truth CSV to merge into a CSV log: the applied acceleration is then measured
-    /// from the true position.
+    /// from the true position, less the true disturbance. (A log that already holds the
+    /// truth columns, as `demo` writes, is used the same way without it.)
     #[arg(long)]
     pub truth: Option<PathBuf>,
     /// Use the log from this time on (s, the log's `t`).
@@ -47,13 +48,8 @@ pub struct IdentifyArgs {
 const FLOWN: &[&str] = &["tracking", "sim"];
 
 /// The samples of the longest run of consecutive records in a flown phase with a finite
-/// command, within `[from, to]`: (time s, command, position, velocity, true position).
-#[allow(clippy::type_complexity)]
-fn samples(
-    records: &[LogRecord],
-    from: Option<f64>,
-    to: Option<f64>,
-) -> Vec<(f64, [f64; 3], [f64; 3], [f64; 3], Option<[f64; 3]>)> {
+/// command, within `[from, to]`.
+fn samples(records: &[LogRecord], from: Option<f64>, to: Option<f64>) -> Vec<Sample> {
     let vehicle_clock = records.iter().all(|r| r.vehicle_time.is_some());
     let usable = |r: &LogRecord| {
         FLOWN.contains(&r.phase.as_str())
@@ -94,6 +90,7 @@ fn samples(
                 arr(&r.state.p),
                 arr(&r.state.v),
                 r.p_true.as_ref().map(arr),
+                r.delta_true.as_ref().map(arr),
             )
         })
         .collect()
@@ -183,11 +180,16 @@ fn row(name: &str, f: &AxisFit, two: bool) -> String {
 /// The report printed for a fit.
 pub fn report(log: &Path, fit: &Fit, span: f64) -> String {
     let mut s = format!(
-        "{}: {} samples at {:.1} Hz ({span:.1} s); applied acceleration = {}\n",
+        "{}: {} samples at {:.1} Hz ({span:.1} s); applied acceleration = {}{}\n",
         log.display(),
         fit.samples,
         1.0 / fit.dt,
-        fit.source
+        fit.source,
+        if fit.disturbance_removed {
+            " less the true disturbance"
+        } else {
+            ""
+        }
     );
     s.push_str(
         "axis  delay s   lag s   J, K J m/s^3 (bind)        gain   bias m/s^2  rms m/s^2  \

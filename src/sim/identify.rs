@@ -65,17 +65,18 @@ pub struct Series {
     /// True position where known (SITL truth), m: then the applied acceleration is measured
     /// from it instead of from the estimate's velocity.
     pub p_true: Option<Vec<[f64; 3]>>,
+    /// The true disturbance acceleration where known (SITL truth), m/s^2: subtracted from
+    /// the measured acceleration, which is then the vehicle's response alone.
+    pub disturbance: Option<Vec<[f64; 3]>>,
 }
 
 impl Series {
-    /// Resamples irregular samples `(time s, command, position, velocity, true position)`
-    /// onto a uniform grid of the median sample period: positions and velocities linearly
-    /// interpolated, the command held (the last sample at or before each grid time).
-    /// Samples must be in increasing time.
-    #[allow(clippy::type_complexity)]
-    pub fn resample(
-        samples: &[(f64, [f64; 3], [f64; 3], [f64; 3], Option<[f64; 3]>)],
-    ) -> Result<Series, IdentifyError> {
+    /// Resamples irregular samples `(time s, command, position, velocity, true position,
+    /// true disturbance)`
+    /// onto a uniform grid of the median sample period: positions, velocities and the
+    /// disturbance linearly interpolated, the command held (the last sample at or before
+    /// each grid time). Samples must be in increasing time.
+    pub fn resample(samples: &[Sample]) -> Result<Series, IdentifyError> {
         if samples.len() < 2 {
             return Err(IdentifyError::TooShort {
                 samples: samples.len(),
@@ -91,8 +92,9 @@ impl Series {
         let t0 = samples[0].0;
         let n = ((samples[samples.len() - 1].0 - t0) / dt).floor() as usize + 1;
         let with_truth = samples.iter().all(|s| s.4.is_some());
+        let with_dist = samples.iter().all(|s| s.5.is_some());
         let (mut u, mut p, mut v) = (Vec::new(), Vec::new(), Vec::new());
-        let mut pt = Vec::new();
+        let (mut pt, mut dist) = (Vec::new(), Vec::new());
         let mut j = 0;
         for k in 0..n {
             let t = t0 + k as f64 * dt;
@@ -113,6 +115,9 @@ impl Series {
             if let (Some(x), Some(y)) = (a.4, b.4) {
                 pt.push(lerp(x, y));
             }
+            if let (Some(x), Some(y)) = (a.5, b.5) {
+                dist.push(lerp(x, y));
+            }
         }
         Ok(Series {
             dt,
@@ -120,9 +125,21 @@ impl Series {
             p,
             v,
             p_true: with_truth.then_some(pt),
+            disturbance: with_dist.then_some(dist),
         })
     }
 }
+
+/// One logged sample: time s, command m/s^2, position m, velocity m/s, true position m and
+/// true disturbance m/s^2 where known.
+pub type Sample = (
+    f64,
+    [f64; 3],
+    [f64; 3],
+    [f64; 3],
+    Option<[f64; 3]>,
+    Option<[f64; 3]>,
+);
 
 /// Fewest samples a fit needs.
 pub const MIN_SAMPLES: usize = 100;
@@ -259,6 +276,8 @@ pub struct Fit {
     pub vel_sd: f64,
     /// Where the applied acceleration came from.
     pub source: AccelSource,
+    /// Whether a known disturbance was taken out of it.
+    pub disturbance_removed: bool,
     /// Samples and their period, s.
     pub samples: usize,
     /// Sample period, s.
@@ -283,6 +302,7 @@ pub fn identify(series: &Series, opts: &Options) -> Result<Fit, IdentifyError> {
     let finite = |x: &[[f64; 3]]| x.iter().flatten().all(|c| c.is_finite());
     if !(finite(&series.u) && finite(&series.p) && finite(&series.v))
         || series.p_true.as_deref().is_some_and(|p| !finite(p))
+        || series.disturbance.as_deref().is_some_and(|p| !finite(p))
     {
         return Err(IdentifyError::NotFinite);
     }
@@ -297,7 +317,16 @@ pub fn identify(series: &Series, opts: &Options) -> Result<Fit, IdentifyError> {
     let measured: Vec<Vec<f64>> = (0..3)
         .map(|i| {
             let x: Vec<f64> = measured_from.iter().map(|s| s[i]).collect();
-            d.apply_n(&x, order)
+            let mut m = d.apply_n(&x, order);
+            if let Some(dist) = &series.disturbance {
+                // The known disturbance, smoothed as the measurement is, taken out.
+                let w: Vec<f64> = dist.iter().map(|s| s[i]).collect();
+                let known = d.apply_n(&integrate(&w, series.dt, order), order);
+                for (a, b) in m.iter_mut().zip(known) {
+                    *a -= b;
+                }
+            }
+            m
         })
         .collect();
     let command: Vec<Vec<f64>> = (0..3)
@@ -334,9 +363,27 @@ pub fn identify(series: &Series, opts: &Options) -> Result<Fit, IdentifyError> {
         pos_sd,
         vel_sd,
         source,
+        disturbance_removed: series.disturbance.is_some(),
         samples: n,
         dt: series.dt,
     })
+}
+
+/// `x` integrated `order` times (trapezoidal), from 0 at the first sample.
+fn integrate(x: &[f64], dt: f64, order: usize) -> Vec<f64> {
+    let mut y = x.to_vec();
+    for _ in 0..order {
+        let mut acc = 0.0;
+        let mut out = Vec::with_capacity(y.len());
+        for k in 0..y.len() {
+            if k > 0 {
+                acc += 0.5 * (y[k - 1] + y[k]) * dt;
+            }
+            out.push(acc);
+        }
+        y = out;
+    }
+    y
 }
 
 /// The noise of the estimate: (position m, velocity m/s), RMS over the axes.
@@ -803,6 +850,7 @@ mod tests {
             p: ps,
             v: vs,
             p_true: None,
+            disturbance: None,
         }
     }
 
@@ -887,10 +935,25 @@ mod tests {
             vel_sd: 0.0,
         };
         let mut s = flight(&truth, 30.0, 11);
-        s.p_true = Some(s.p.clone());
+        // A known disturbance a_d = A sin(w t) on x and y, from rest: its displacement is
+        // A t / w - A sin(w t) / w^2. Without it the fit would absorb it.
+        let (amp, w) = (0.8, 0.7);
+        let mut pt = s.p.clone();
+        let mut dist = Vec::new();
+        for (k, p) in pt.iter_mut().enumerate() {
+            let t = k as f64 * s.dt;
+            let disp = amp * t / w - amp * (w * t).sin() / (w * w);
+            p[0] += disp;
+            p[1] += disp;
+            let a = amp * (w * t).sin();
+            dist.push([a, a, 0.0]);
+        }
+        s.p_true = Some(pt);
+        s.disturbance = Some(dist);
         s.v = vec![[0.0; 3]; s.u.len()];
         let fit = identify(&s, &Options::default()).expect("fit");
         assert_eq!(fit.source, AccelSource::TruePosition);
+        assert!(fit.disturbance_removed);
         let hz = fit.horizontal;
         assert!((hz.delay - 0.04).abs() <= 0.02, "{hz:?}");
         assert!((hz.lag - 0.2).abs() <= 0.03, "{hz:?}");
@@ -903,7 +966,7 @@ mod tests {
         let samples: Vec<_> = (0..200)
             .map(|k| {
                 let t = k as f64 * 0.02 + if k % 2 == 1 { 0.003 } else { 0.0 };
-                (t, [k as f64; 3], [t; 3], [2.0 * t; 3], None)
+                (t, [k as f64; 3], [t; 3], [2.0 * t; 3], None, None)
             })
             .collect();
         let s = Series::resample(&samples).expect("resample");
@@ -925,6 +988,7 @@ mod tests {
             p: vec![[0.0; 3]; 500],
             v: vec![[0.0; 3]; 500],
             p_true: None,
+            disturbance: None,
         };
         assert_eq!(
             identify(&s, &Options::default()),
