@@ -21,6 +21,7 @@
 pub mod cli;
 pub mod client;
 pub mod doc;
+pub mod profile;
 pub mod server;
 pub mod settings;
 pub mod store;
