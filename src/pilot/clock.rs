@@ -1,26 +1,42 @@
 //! The flight clock: the time every sequencing timer of a session runs on (prestream,
 //! retries, heartbeats, staleness), kept as a lead over the caller's clock.
 //!
-//! Between two estimates it advances by the larger of the caller's elapsed time and the
-//! vehicle's (stamps, capped at 1 s per step), so it never runs slower than real time (a
-//! silent vehicle still times out) and keeps pace with a simulator running faster than real
-//! time in lockstep, where a "1 s prestream" must be 1 s of vehicle time. Only stamps the
-//! supervisor accepted move it: a glitched stamp, or another system's clock behind the same
-//! address, would leap it forward and trip the staleness failsafe. So a stamp is first
-//! *proposed* ([`FlightClock::propose`], nothing changes) and *committed* once accepted.
+//! It is the later of the caller's clock and the vehicle's clock as its stamps map onto the
+//! flight clock, so it never runs slower than real time (a silent vehicle still times out)
+//! and keeps pace with a simulator running faster than real time in lockstep, where a "1 s
+//! prestream" must be 1 s of vehicle time. The vehicle's stamps are mapped through an
+//! *anchor* (a stamp and its flight time), not step by step: adding each step's
+//! `max(vehicle time, caller time)` would turn arrival jitter into speed (an estimate that
+//! arrives 3 ms early adds 3 ms, one that arrives 3 ms late takes nothing back), and on
+//! ArduCopter SITL's 50 Hz estimates over TCP (jitter sd 3 ms) that ran the clock 7 % fast:
+//! fxtrack's 1 Hz heartbeat went out every 0.934 s. With the anchor the lead stays within the
+//! jitter. The anchor follows the vehicle when it falls behind (a paused simulator) by more
+//! than [`ANCHOR_SLACK`], so the vehicle leads again soon after it resumes.
+//!
+//! Only stamps the supervisor accepted move it: a glitched stamp, or another system's clock
+//! behind the same address, would leap it forward and trip the staleness failsafe. So a
+//! stamp is first *proposed* ([`FlightClock::propose`], nothing changes) and *committed*
+//! once accepted; one stamp adds at most 1 s.
 
 use std::time::Duration;
 
 /// The largest step one vehicle stamp may add to the flight clock.
 const MAX_STEP: Duration = Duration::from_secs(1);
 
-/// The flight clock's state: its lead over the caller's clock and the last accepted stamp.
+/// How far the vehicle's mapped clock may fall behind the flight clock before the anchor
+/// follows it: far more than any arrival jitter (milliseconds), far less than a pause.
+pub const ANCHOR_SLACK: Duration = Duration::from_millis(250);
+
+/// The flight clock's state: its lead over the caller's clock, the anchor mapping vehicle
+/// stamps onto it, and the newest accepted stamp.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FlightClock {
     /// How far the flight clock is ahead of the caller's clock.
     lead: Duration,
-    /// Caller time and vehicle stamp (us) of the last accepted estimate.
-    last_stamp: Option<(Duration, u64)>,
+    /// A vehicle stamp (us) and its flight time: stamp `s` maps to `flight + (s - stamp)`.
+    anchor: Option<(Duration, u64)>,
+    /// The newest accepted stamp, us.
+    newest: u64,
 }
 
 /// A proposed reading of the flight clock for a vehicle stamp, see [`FlightClock::propose`].
@@ -53,16 +69,15 @@ impl FlightClock {
     }
 
     /// The clock as the vehicle stamp `time_us`, received at caller time `local`, would pace
-    /// it (the vehicle's time since its last accepted stamp, capped at 1 s, beyond the caller
-    /// time elapsed). Nothing changes until [`FlightClock::commit`].
+    /// it: the later of the caller's clock and the stamp's mapped flight time, at most 1 s
+    /// beyond the current lead. Nothing changes until [`FlightClock::commit`].
     pub fn propose(&self, local: Duration, time_us: u64) -> Stamped {
-        let lead = match self.last_stamp {
-            Some((at, stamp)) if time_us > stamp => {
-                let vehicle = Duration::from_micros(time_us - stamp).min(MAX_STEP);
-                let elapsed = local.saturating_sub(at);
-                self.lead + vehicle.saturating_sub(elapsed)
+        let lead = match self.mapped(time_us) {
+            Some(vehicle) => {
+                let wanted = vehicle.saturating_sub(local).min(self.lead + MAX_STEP);
+                self.lead.max(wanted)
             }
-            _ => self.lead,
+            None => self.lead,
         };
         Stamped {
             local,
@@ -71,12 +86,31 @@ impl FlightClock {
         }
     }
 
-    /// Accepts a proposed stamp: the lead moves, and the stamp becomes the reference for the
-    /// next one unless it is not newer than the current reference.
+    /// The flight time the anchor maps `time_us` to; `None` before the first stamp and for
+    /// stamps not newer than the anchor's.
+    fn mapped(&self, time_us: u64) -> Option<Duration> {
+        let (flight, stamp) = self.anchor?;
+        (time_us > stamp).then(|| flight + Duration::from_micros(time_us - stamp))
+    }
+
+    /// Accepts a proposed stamp: the lead moves, and a stamp newer than every accepted one
+    /// re-anchors the mapping at its mapped time, kept within [`ANCHOR_SLACK`] behind the
+    /// flight clock and never ahead of it (a capped leap is not carried into later stamps).
     pub fn commit(&mut self, s: Stamped) {
         self.lead = s.lead;
-        if self.last_stamp.is_none_or(|(_, stamp)| s.time_us > stamp) {
-            self.last_stamp = Some((s.local, s.time_us));
+        let now = s.now();
+        match self.anchor {
+            None => {
+                self.anchor = Some((now, s.time_us));
+                self.newest = s.time_us;
+            }
+            Some(_) if s.time_us > self.newest => {
+                let mapped = self.mapped(s.time_us).unwrap_or(now);
+                let at = mapped.max(now.saturating_sub(ANCHOR_SLACK)).min(now);
+                self.anchor = Some((at, s.time_us));
+                self.newest = s.time_us;
+            }
+            Some(_) => {}
         }
     }
 }
@@ -148,5 +182,53 @@ mod tests {
         // The reference is still (0 ms, 2 s): 50 ms of vehicle time beyond it in 60 ms.
         assert_eq!(c.propose(ms(60), 2_050_000).now(), ms(60));
         assert_eq!(c.propose(ms(20), 2_050_000).now(), ms(50));
+    }
+
+    /// Arrival jitter of ArduCopter SITL's 50 Hz estimates over TCP (recorded: mean 20 ms,
+    /// sd 3 ms, 12-29 ms): a fixed pseudo-random pattern of -8..+8 ms around the stamps.
+    fn jittered_arrivals(seconds: u64) -> impl Iterator<Item = (Duration, u64)> {
+        let mut seed: u32 = 0x2545_f491;
+        (0..seconds * 50).map(move |i| {
+            seed = seed.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            let jitter = i64::from((seed >> 16) % 17) - 8;
+            let stamp_ms = 40_000 + i * 20;
+            let arrival_ms = (i * 20) as i64 + 10 + jitter;
+            (Duration::from_millis(arrival_ms as u64), stamp_ms * 1000)
+        })
+    }
+
+    #[test]
+    fn arrival_jitter_does_not_speed_the_clock_up() {
+        let mut c = FlightClock::default();
+        for (local, stamp) in jittered_arrivals(60) {
+            c.commit(c.propose(local, stamp));
+        }
+        // Stepwise max(vehicle, caller) made this about 4 s after a minute (7 %).
+        let lead = c.now(Duration::ZERO);
+        assert!(
+            lead <= Duration::from_millis(16),
+            "lead {lead:?} after 60 s"
+        );
+    }
+
+    #[test]
+    fn after_a_pause_the_vehicle_leads_again_within_the_slack() {
+        let mut c = FlightClock::default();
+        c.commit(c.propose(ms(0), 1_000_000));
+        // The simulator pauses for 10 s of caller time, then runs at 5x real time.
+        let mut local = ms(10_000);
+        let mut stamp = 1_020_000;
+        c.commit(c.propose(local, stamp));
+        for _ in 0..100 {
+            local += ms(4);
+            stamp += 20_000;
+            c.commit(c.propose(local, stamp));
+        }
+        // 400 ms of caller time, 2 s of vehicle time: all but the slack is lead.
+        let lead = c.now(local) - local;
+        assert!(
+            lead >= ms(1600) - ANCHOR_SLACK && lead <= ms(1600),
+            "lead {lead:?}"
+        );
     }
 }
