@@ -80,6 +80,8 @@ pub struct Service {
     log_sink: Option<Box<dyn RecordSink>>,
     /// The autopilot's (system, component), once identified.
     vehicle_id: Option<(u8, u8)>,
+    /// Where the vehicle link connects or listens (for [`Service::waiting_line`]).
+    vehicle_endpoint: Endpoint,
 }
 
 impl Service {
@@ -122,6 +124,7 @@ impl Service {
             params_store: cfg.params_store,
             log_sink: None,
             vehicle_id: None,
+            vehicle_endpoint: cfg.vehicle.clone(),
         })
     }
 
@@ -142,6 +145,12 @@ impl Service {
     /// The vehicle link's local address (for tests binding port 0).
     pub fn vehicle_addr(&self) -> Option<SocketAddr> {
         self.vehicle.local_addr()
+    }
+
+    /// What to tell the user once the links are open: where fxtrack listens, sends or is
+    /// connected, and that it waits for the vehicle ([`crate::session::wait_notices::waiting_line`]).
+    pub fn waiting_line(&self) -> String {
+        crate::session::wait_notices::waiting_line(&self.vehicle_endpoint, self.vehicle_addr())
     }
 
     /// The ground-station link's local address.

@@ -411,10 +411,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         if let Some((sink, _)) = &tlog {
             service.record_tlog(sink);
         }
-        tracing::info!(
-            "listening on {:?}; waiting for the vehicle (Ctrl-C stops)",
-            service.vehicle_addr()
-        );
+        tracing::info!("{}", service.waiting_line());
         let shutdown = async {
             let _ = tokio::signal::ctrl_c().await;
         };

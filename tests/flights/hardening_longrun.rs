@@ -333,8 +333,8 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
     let log = Arc::clone(&lines);
     let reader = std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(rest) = line.split("listening on Some(").nth(1)
-                && let Some(addr) = rest.split(')').next()
+            if let Some(rest) = line.split("listening on udp ").nth(1)
+                && let Some(addr) = rest.split(';').next()
                 && let Some(port) = addr.rsplit(':').next().and_then(|p| p.parse::<u16>().ok())
             {
                 let _ = port_tx.send(port);
