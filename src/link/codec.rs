@@ -3,7 +3,8 @@
 //! names generated MAVLink types.
 //!
 //! Decoding widens `f32` to `f64`, turns `time_boot_ms` into microseconds, copies parameter
-//! ids as their exact 16 bytes, and rotates ODOMETRY velocities into NED (see [`decode`]).
+//! ids as their exact 16 bytes, and rotates body-frame ODOMETRY velocities into NED (see
+//! [`decode`]).
 //! Encoding sets every field of every message explicitly: the generated `Default`s are traps
 //! (a default HEARTBEAT claims to be armed, a default type mask ignores only x, an enum
 //! defaults to its first variant).
@@ -12,7 +13,7 @@ use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, DEBUG_VECT_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd,
     MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity, MavState, MavType,
     NAMED_VALUE_FLOAT_DATA, ODOMETRY_DATA, PARAM_VALUE_DATA, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, TIMESYNC_DATA,
 };
 use mavlink::error::ParserError;
 use mavlink::types::CharArray;
@@ -23,7 +24,7 @@ use crate::control::types::Vec3;
 use crate::link::messages::{
     AccelSetpoint, AutopilotKind, CommandAck, CommandLong, CommandResult, DebugVect, Estimate,
     EstimateSource, Heartbeat, Inbound, NamedValue, Outbound, ParamId, ParamRequest, ParamType,
-    ParamValue, SetupSigning, Severity, StatusText, Target,
+    ParamValue, SetupSigning, Severity, StatusText, Target, Timesync,
 };
 use crate::link::signing::{self, SigningKey};
 
@@ -289,10 +290,13 @@ pub fn decode_logged_target(
 /// * LOCAL_POSITION_NED: `time_us = time_boot_ms * 1000`, position and velocity as sent.
 /// * ODOMETRY: `time_us = time_usec`. The position is taken as given when `frame_id` is
 ///   LOCAL_NED or LOCAL_FRD (anything else is [`DecodeError::UnsupportedFrame`]). The
-///   velocity is in `child_frame_id`: for BODY_FRD, BODY_NED and BODY_OFFSET_NED (PX4 sends
-///   BODY_FRD) it is rotated into the local frame by the attitude `q = (w, x, y, z)`
-///   (normalised; a NaN or zero quaternion gives a NaN velocity, which the supervisor
-///   rejects); for LOCAL_NED and LOCAL_FRD it is kept; other frames are unsupported.
+///   velocity is in `child_frame_id`, read from every message because releases differ (the
+///   PX4 SIH build flown in 2026-12 sends LOCAL_NED; older PX4 releases sent BODY_FRD): for
+///   BODY_FRD, BODY_NED and BODY_OFFSET_NED it is rotated into the local frame by the
+///   attitude `q = (w, x, y, z)` (normalised; a NaN or zero quaternion gives a NaN velocity,
+///   which the supervisor rejects); for LOCAL_NED and LOCAL_FRD it is kept; other frames are
+///   unsupported.
+/// * TIMESYNC: `tc1`, `ts1` and the target (0/0 when the sender omitted the extension).
 /// * PARAM_REQUEST_READ: `param_index >= 0` reads by index, any negative index by id (PX4's
 ///   rule; the spec's marker is -1).
 /// * Anything fxtrack does not act on becomes [`Inbound::Other`].
@@ -363,6 +367,11 @@ pub fn decode(msg: &MavMessage) -> Result<Inbound, DecodeError> {
                 chunk_seq: d.chunk_seq,
             })
         }
+        MavMessage::TIMESYNC(d) => Inbound::Timesync(Timesync {
+            tc1: d.tc1,
+            ts1: d.ts1,
+            target: target(d.target_system, d.target_component),
+        }),
         MavMessage::SETUP_SIGNING(d) => Inbound::SetupSigning(SetupSigning {
             target: target(d.target_system, d.target_component),
             secret_key: d.secret_key,
@@ -596,6 +605,7 @@ fn setpoint(s: &AccelSetpoint) -> Result<SET_POSITION_TARGET_LOCAL_NED_DATA, Enc
 ///   yaw), position, velocity and yaw rate 0; non-finite accelerations or yaw are refused.
 /// * STATUSTEXT: truncated to 50 bytes on a character boundary (no terminator at exactly 50).
 /// * NAMED_VALUE_FLOAT / DEBUG_VECT: names longer than 10 bytes or non-ASCII are refused.
+/// * TIMESYNC: `tc1`, `ts1` and the target as given.
 pub fn encode(msg: &Outbound) -> Result<MavMessage, EncodeError> {
     Ok(match msg {
         Outbound::Heartbeat(h) => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -657,6 +667,12 @@ pub fn encode(msg: &Outbound) -> Result<MavMessage, EncodeError> {
             y: value[1],
             z: value[2],
             name: name10(name)?,
+        }),
+        Outbound::Timesync(t) => MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: t.tc1,
+            ts1: t.ts1,
+            target_system: t.target.system,
+            target_component: t.target.component,
         }),
     })
 }
@@ -1248,5 +1264,33 @@ mod tests {
             decode_payload(MavlinkVersion::V2, 9_999, &[0]),
             Err(DecodeError::UnknownMessage(9_999))
         );
+    }
+
+    #[test]
+    fn timesync_request_decodes_and_the_answer_encodes() {
+        // A request from PX4 (system 1, component 1): tc1 = 0, its time in ts1.
+        let req = MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1: 1_234_567_890_123,
+            target_system: 0,
+            target_component: 0,
+        });
+        let Inbound::Timesync(t) = round_trip(&req) else {
+            panic!("not a timesync");
+        };
+        assert!(t.is_request());
+        assert_eq!(t.ts1, 1_234_567_890_123);
+        assert_eq!(t.target, super::target(0, 0));
+        let answer = t.answer(42_000_000_000, super::target(1, 1));
+        let MavMessage::TIMESYNC(d) = encode(&Outbound::Timesync(answer)).expect("encodes") else {
+            panic!("not a timesync");
+        };
+        assert_eq!(
+            (d.tc1, d.ts1, d.target_system, d.target_component),
+            (42_000_000_000, 1_234_567_890_123, 1, 1),
+            "tc1 = our time, ts1 echoed, addressed to the requester"
+        );
+        // The answer is not a request, even at time 0.
+        assert!(!t.answer(0, super::target(1, 1)).is_request());
     }
 }

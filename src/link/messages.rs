@@ -83,7 +83,8 @@ pub struct Heartbeat {
 pub enum EstimateSource {
     /// LOCAL_POSITION_NED (32).
     LocalPositionNed,
-    /// ODOMETRY (331), velocity rotated from body FRD into NED by the codec.
+    /// ODOMETRY (331); the codec reads its frame fields and rotates a body-frame velocity
+    /// (older PX4 releases) into NED, and keeps a LOCAL_NED one (PX4 SIH, 2026-12).
     Odometry,
 }
 
@@ -370,6 +371,38 @@ impl StatusText {
     }
 }
 
+/// A TIMESYNC (111), received or sent. A request has `tc1 == 0` and the requester's time in
+/// `ts1`; the answer carries the responder's time in `tc1`, echoes `ts1`, and is addressed
+/// to the requester (`target`, MAVLink 2 extension fields; 0/0 from senders without them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timesync {
+    /// Responder's timestamp, ns (0 in a request).
+    pub tc1: i64,
+    /// Requester's timestamp, ns (echoed in the answer).
+    pub ts1: i64,
+    /// Addressee: in a request 0 (broadcast) or a specific system/component; in an answer
+    /// the requester.
+    pub target: Target,
+}
+
+impl Timesync {
+    /// Whether this is a request (MAVLink: `tc1 == 0`).
+    pub fn is_request(&self) -> bool {
+        self.tc1 == 0
+    }
+
+    /// The answer to this request from a responder whose clock reads `now_ns`, addressed to
+    /// the requester `(system, component)`.
+    pub fn answer(&self, now_ns: i64, requester: Target) -> Timesync {
+        Timesync {
+            // 0 would read as another request.
+            tc1: now_ns.max(1),
+            ts1: self.ts1,
+            target: requester,
+        }
+    }
+}
+
 /// A SETUP_SIGNING (256) request. Its `Debug` never prints the key.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub struct SetupSigning {
@@ -410,6 +443,8 @@ pub enum Inbound {
     StatusText(StatusText),
     /// SETUP_SIGNING.
     SetupSigning(SetupSigning),
+    /// TIMESYNC.
+    Timesync(Timesync),
     /// A valid message fxtrack does not act on; only its id is kept.
     Other {
         /// MAVLink message id.
@@ -488,6 +523,8 @@ pub enum Outbound {
     NamedValue(NamedValue),
     /// A DEBUG_VECT (250).
     DebugVect(DebugVect),
+    /// A TIMESYNC (111) answer.
+    Timesync(Timesync),
 }
 
 /// A message to send and where to send it.
