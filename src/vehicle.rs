@@ -97,6 +97,16 @@ impl Autopilot {
         }
     }
 
+    /// The autopilot's own name of a requested mode, for status texts ("OFFBOARD" on PX4,
+    /// "GUIDED" on ArduPilot, never "offboard" in GUIDED).
+    pub fn request_name(self, mode: ModeRequest) -> String {
+        let (main, sub) = self.mode_params(mode);
+        match self {
+            Autopilot::Px4 => self.mode_name((main as u32) << 16 | (sub as u32) << 24),
+            Autopilot::ArduPilot => self.mode_name(main as u32),
+        }
+    }
+
     /// A readable name of `custom_mode`, for logs and status texts.
     pub fn mode_name(self, custom_mode: u32) -> String {
         match self {
@@ -330,6 +340,12 @@ impl VehicleMachine {
         self.settings = settings;
     }
 
+    /// The identified autopilot's own name of `mode`, for status texts.
+    fn request_name(&self, mode: ModeRequest) -> String {
+        self.autopilot
+            .map_or_else(|| format!("{mode:?}"), |ap| ap.request_name(mode))
+    }
+
     fn set_phase(&mut self, now: Duration, to: Phase, reason: impl Into<String>) {
         if to == self.phase {
             return;
@@ -448,27 +464,33 @@ impl VehicleMachine {
                     self.set_phase(
                         now,
                         Phase::Released,
-                        "vehicle is disarmed and arming is not enabled",
+                        "disarmed, and arming not enabled (--arm)",
                     );
                 } else {
-                    self.set_phase(now, Phase::Tracking, "offboard control engaged");
+                    let engaged =
+                        format!("{} control engaged", ap.request_name(ModeRequest::Offboard));
+                    self.set_phase(now, Phase::Tracking, engaged);
                 }
             }
             Phase::Arming | Phase::Takeoff | Phase::Tracking | Phase::Ending if self.entered => {
                 let ending_ok =
                     self.phase == Phase::Ending && self.ending_mode_reached(hb.custom_mode);
                 if ending_ok {
+                    let name = ap.mode_name(hb.custom_mode);
                     self.set_phase(
                         now,
                         Phase::Done,
-                        "end of trajectory: vehicle holding or landing",
+                        format!("end of trajectory: vehicle in {name}"),
                     );
                 } else if !offboard {
                     let name = ap.mode_name(hb.custom_mode);
                     self.set_phase(
                         now,
                         Phase::Released,
-                        format!("vehicle left offboard control (now {name}); not taking it back"),
+                        format!(
+                            "left {} for {name}; released",
+                            ap.request_name(ModeRequest::Offboard)
+                        ),
                     );
                 } else if self.phase == Phase::Arming && self.armed {
                     self.pending = None;
@@ -483,7 +505,12 @@ impl VehicleMachine {
                     } else if self.landed_at_start == Some(true) {
                         self.set_phase(now, Phase::Takeoff, "armed; climbing to takeoff altitude");
                     } else {
-                        self.set_phase(now, Phase::Tracking, "armed; offboard control engaged");
+                        let engaged = ap.request_name(ModeRequest::Offboard);
+                        self.set_phase(
+                            now,
+                            Phase::Tracking,
+                            format!("armed; {engaged} control engaged"),
+                        );
                     }
                 } else if was_armed && !self.armed && self.phase != Phase::Arming {
                     self.set_phase(now, Phase::Released, "vehicle disarmed");
@@ -583,7 +610,7 @@ impl VehicleMachine {
             self.set_phase(
                 now,
                 Phase::Ending,
-                format!("end of trajectory; requesting {mode:?}"),
+                format!("end of trajectory; requesting {}", self.request_name(mode)),
             );
             self.request_mode(now, mode);
         }
@@ -649,7 +676,10 @@ impl VehicleMachine {
             self.set_phase(
                 now,
                 Phase::RequestMode,
-                "hold setpoints streamed; requesting offboard",
+                format!(
+                    "setpoints streamed; requesting {}",
+                    self.request_name(ModeRequest::Offboard)
+                ),
             );
             self.request_mode(now, ModeRequest::Offboard);
         }
@@ -675,7 +705,7 @@ impl VehicleMachine {
                     now,
                     Phase::GaveUp,
                     format!(
-                        "command {command} not confirmed after {} attempts",
+                        "command {command} unconfirmed after {} attempts",
                         self.settings.retry_attempts
                     ),
                 );

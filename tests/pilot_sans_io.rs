@@ -94,21 +94,12 @@ fn takeover_releases_and_never_requests_again() {
         "{} setpoints after the takeover",
         after.len()
     );
-    // The pilot is told why, whole: the text is longer than one STATUSTEXT and arrives as
-    // MAVLink 2 chunks that a ground station joins.
+    // The pilot is told why, in one STATUSTEXT naming the autopilot's own modes.
     let texts = texts(&v);
-    let id = texts
-        .iter()
-        .rev()
-        .find(|t| t.id != 0)
-        .map(|t| t.id)
-        .expect("a chunked text");
-    let chunks: Vec<&StatusText> = texts.into_iter().filter(|t| t.id == id).collect();
-    assert_eq!(chunks.len(), 2, "{chunks:?}");
-    let whole: String = chunks.iter().map(|t| t.text.as_str()).collect();
+    let last = texts.last().expect("a text");
     assert_eq!(
-        whole,
-        "fxtrack: vehicle left offboard control (now POSCTL); not taking it back"
+        (last.id, last.text.as_str()),
+        (0, "fxtrack: left OFFBOARD for POSCTL; released")
     );
 }
 

@@ -88,6 +88,33 @@ pub enum EstimateSource {
     Odometry,
 }
 
+/// Which estimate source to fly on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EstimateChoice {
+    /// LOCAL_POSITION_NED if it arrives, else ODOMETRY if only that arrives.
+    #[default]
+    Auto,
+    /// Only LOCAL_POSITION_NED.
+    LocalPositionNed,
+    /// Only ODOMETRY.
+    Odometry,
+}
+
+impl EstimateChoice {
+    /// The configuration spellings: `auto`, `local_position_ned`, `odometry`.
+    pub const NAMES: [&'static str; 3] = ["auto", "local_position_ned", "odometry"];
+
+    /// Parses a configuration value.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "auto" => Some(Self::Auto),
+            "local_position_ned" => Some(Self::LocalPositionNed),
+            "odometry" => Some(Self::Odometry),
+            _ => None,
+        }
+    }
+}
+
 /// A state estimate in the vehicle's local NED frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
@@ -319,56 +346,81 @@ impl StatusText {
     }
 
     /// `text` as the STATUSTEXT frames that carry it whole, as MAVLink 2 chunks it: a text of
-    /// at most 50 bytes is one frame with id 0; a longer one is split on character
-    /// boundaries into 50-byte chunks sharing the non-zero `id`, with `chunk_seq` counting up,
-    /// and ends with a chunk shorter than 50 bytes (an empty one if need be) so the receiver
-    /// sees its NUL terminator. At most [`STATUSTEXT_MAX_CHUNKS`] chunks; a text too long for
-    /// them is cut and ends in `...`. Receivers that ignore the extension (MAVLink 1, old
-    /// ground stations) show each chunk as its own line, so nothing is lost either way.
+    /// at most 50 bytes is one frame with id 0; a longer one is split into chunks sharing the
+    /// non-zero `id`, with `chunk_seq` counting up from 0.
+    ///
+    /// Splits fall after the last space that fits (a word longer than half a chunk is cut on
+    /// a character boundary), so a ground station that ignores the extension (MAVLink 1,
+    /// older MAVProxy) shows whole words on each line instead of "requesting offbo" / "ard".
+    /// Every chunk but the last is padded with spaces to the full 50 bytes: MAVLink reads a
+    /// NUL in a chunk as "this was the last one", so a short chunk would end the text for a
+    /// ground station that joins them. The last chunk is shorter than 50 bytes (an empty one
+    /// follows a full one) so its NUL ends the text. At most [`STATUSTEXT_MAX_CHUNKS`]
+    /// chunks; a text too long for them is cut at a word and ends in `...`.
     pub fn chunks(severity: Severity, text: &str, id: u16) -> Vec<StatusText> {
         if text.len() <= STATUSTEXT_CHUNK {
             return vec![Self::single(severity, text)];
         }
         let id = id.max(1);
-        let capacity = STATUSTEXT_CHUNK * STATUSTEXT_MAX_CHUNKS - 1;
-        let cut: String;
-        let mut rest = text;
-        if rest.len() > capacity {
-            let mut end = capacity - 3;
-            while !rest.is_char_boundary(end) {
-                end -= 1;
-            }
-            cut = format!("{}...", &rest[..end]);
-            rest = &cut;
-        }
+        let chunk = |text: String, seq: usize| Self {
+            severity,
+            text,
+            id,
+            // At most STATUSTEXT_MAX_CHUNKS (4) chunks.
+            chunk_seq: seq as u8,
+        };
         let mut out = Vec::with_capacity(STATUSTEXT_MAX_CHUNKS);
+        let mut rest = text;
         loop {
-            let mut end = rest.len().min(STATUSTEXT_CHUNK);
-            while !rest.is_char_boundary(end) {
-                end -= 1;
-            }
-            out.push(Self {
-                severity,
-                text: rest[..end].to_owned(),
-                id,
-                chunk_seq: out.len() as u8,
-            });
-            let last_len = end;
-            rest = &rest[end..];
-            if rest.is_empty() {
-                if last_len == STATUSTEXT_CHUNK {
-                    // A full last chunk has no terminator: close the text with an empty one.
-                    out.push(Self {
-                        severity,
-                        text: String::new(),
-                        id,
-                        chunk_seq: out.len() as u8,
-                    });
-                }
+            let seq = out.len();
+            if seq + 1 == STATUSTEXT_MAX_CHUNKS && rest.len() >= STATUSTEXT_CHUNK {
+                // The last chunk allowed: cut, marked, and short enough to carry its NUL.
+                let end = word_cut(rest, STATUSTEXT_CHUNK - 4);
+                out.push(chunk(format!("{}...", rest[..end].trim_end()), seq));
                 return out;
             }
+            if rest.len() < STATUSTEXT_CHUNK {
+                out.push(chunk(rest.to_owned(), seq));
+                return out;
+            }
+            if rest.len() == STATUSTEXT_CHUNK {
+                // A full last chunk has no terminator: close the text with an empty one.
+                out.push(chunk(rest.to_owned(), seq));
+                out.push(chunk(String::new(), seq + 1));
+                return out;
+            }
+            let end = word_cut(rest, STATUSTEXT_CHUNK);
+            let mut text = rest[..end].to_owned();
+            while text.len() < STATUSTEXT_CHUNK {
+                text.push(' ');
+            }
+            out.push(chunk(text, seq));
+            rest = &rest[end..];
         }
     }
+}
+
+/// Where to cut `text` (longer than `max` bytes) for a piece of at most `max` bytes: after
+/// the last space that fits, or at `max` when a space follows it; on a character boundary
+/// at most `max` when the piece would otherwise be shorter than half of `max` (a very long
+/// word).
+fn word_cut(text: &str, max: usize) -> usize {
+    if text.as_bytes().get(max) == Some(&b' ') {
+        return max;
+    }
+    match text[..floor_boundary(text, max)].rfind(' ') {
+        Some(space) if space + 1 >= max / 2 => space + 1,
+        _ => floor_boundary(text, max),
+    }
+}
+
+/// The largest character boundary of `text` at most `max`.
+fn floor_boundary(text: &str, max: usize) -> usize {
+    let mut end = max.min(text.len());
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    end
 }
 
 /// A TIMESYNC (111), received or sent. A request has `tc1 == 0` and the requester's time in
@@ -590,16 +642,80 @@ mod tests {
 
     #[test]
     fn chunks_split_on_char_boundaries_and_cap_the_length() {
-        let text = "€".repeat(30); // 90 bytes, 3 per char: 48 + 42
+        let text = "€".repeat(30); // 90 bytes, 3 per char: 48 + 42, the first padded to 50
         let c = StatusText::chunks(Severity::Info, &text, 1);
-        assert_eq!(texts(&c).concat(), text);
-        assert_eq!(c.iter().map(|c| c.text.len()).collect::<Vec<_>>(), [48, 42]);
+        assert_eq!(texts(&c).concat().replace(' ', ""), text);
+        assert_eq!(c.iter().map(|c| c.text.len()).collect::<Vec<_>>(), [50, 42]);
+        assert_eq!(c[0].text.trim_end(), "€".repeat(16));
         let huge = "z".repeat(1000);
         let c = StatusText::chunks(Severity::Info, &huge, 1);
         assert_eq!(c.len(), STATUSTEXT_MAX_CHUNKS);
         let all = texts(&c).concat();
         assert!(all.ends_with("...") && all.len() < STATUSTEXT_CHUNK * STATUSTEXT_MAX_CHUNKS);
         assert!(c.last().is_some_and(|l| l.text.len() < STATUSTEXT_CHUNK));
+    }
+
+    /// Checks what a ground station needs of `text`'s chunks: each fits one frame; a single
+    /// frame has id 0; chunks share a non-zero id with consecutive `chunk_seq` from 0; every
+    /// chunk but the last is a full 50 bytes (no NUL, which would end the text) and the last
+    /// is shorter (its NUL ends it); joined, the words are the text's (a cut text ends in
+    /// `...`); no word is split across two chunks unless it is longer than half a chunk.
+    pub(crate) fn assert_chunked_well(text: &str, c: &[StatusText]) {
+        assert!(c.iter().all(|c| c.text.len() <= STATUSTEXT_CHUNK), "{c:?}");
+        if c.len() == 1 {
+            assert_eq!((c[0].id, c[0].chunk_seq, c[0].text.as_str()), (0, 0, text));
+            return;
+        }
+        let id = c[0].id;
+        assert_ne!(id, 0, "{c:?}");
+        for (i, k) in c.iter().enumerate() {
+            assert_eq!((k.id, usize::from(k.chunk_seq)), (id, i), "{c:?}");
+            let last = i + 1 == c.len();
+            assert_eq!(
+                k.text.len() == STATUSTEXT_CHUNK,
+                !last,
+                "chunk {i} of {}: {:?}",
+                c.len(),
+                k.text
+            );
+        }
+        let joined = c.iter().map(|k| k.text.as_str()).collect::<String>();
+        let words = |t: &str| t.split_whitespace().map(str::to_owned).collect::<Vec<_>>();
+        let (got, want) = (words(&joined), words(text));
+        if joined.ends_with("...") && !text.ends_with("...") {
+            assert!(got.len() <= want.len(), "{joined:?}");
+        } else {
+            assert_eq!(got, want, "{joined:?}");
+        }
+        for w in text
+            .split_whitespace()
+            .filter(|w| w.len() < STATUSTEXT_CHUNK / 2)
+        {
+            let whole = c.iter().any(|k| k.text.split_whitespace().any(|x| x == w))
+                || joined.ends_with("...");
+            assert!(whole, "word {w:?} split across chunks: {c:?}");
+        }
+    }
+
+    #[test]
+    fn long_texts_split_between_words_and_every_chunk_but_the_last_is_full() {
+        let text = "fxtrack: hold setpoints streamed; requesting offboard";
+        let c = StatusText::chunks(Severity::Info, text, 5);
+        assert_chunked_well(text, &c);
+        assert_eq!(
+            c[0].text.trim_end(),
+            "fxtrack: hold setpoints streamed; requesting"
+        );
+        assert_eq!(c[1].text, "offboard");
+        let param = "fxtrack: FXT_OBS_LAM_MAX rejected: 5000 > max 1000 (the observer gain \
+                     bound, see the README) and more words to run past one hundred bytes";
+        assert_chunked_well(param, &StatusText::chunks(Severity::Warning, param, 9));
+        let many = "word ".repeat(60);
+        assert_chunked_well(&many, &StatusText::chunks(Severity::Info, &many, 2));
+        for n in 45..=110 {
+            let t: String = (0..n).map(|i| if i % 7 == 6 { ' ' } else { 'a' }).collect();
+            assert_chunked_well(&t, &StatusText::chunks(Severity::Info, &t, 3));
+        }
     }
 
     #[test]
