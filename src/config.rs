@@ -45,6 +45,7 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::control::config::Scheme;
+use crate::link::messages::EstimateChoice;
 use crate::params::table::{self, PARAMS, ParamKind, TomlValueError};
 use crate::params::{Preset, Settings, SettingsError};
 use crate::trajectory_config::{TrajectoryConfig, TrajectoryKind};
@@ -85,6 +86,15 @@ pub struct LinkConfig {
     /// With signing on, accept unsigned telemetry (estimates, heartbeats) from the vehicle;
     /// commands and parameter changes must always be signed (default false).
     pub accept_unsigned_telemetry: bool,
+    /// Budget of the vehicle link for everything but setpoints, heartbeats and TIMESYNC
+    /// answers, messages/s, sent one at a time (default 40: 25 ms apart, what PX4's
+    /// forwarding to a ground station passes); 0 = unpaced.
+    pub vehicle_budget: u32,
+    /// The same for fxtrack's own ground-station link (default 500, 8 back to back).
+    pub gcs_budget: u32,
+    /// Which estimate stream flies the vehicle: `auto` (default: LOCAL_POSITION_NED, or
+    /// ODOMETRY if only that arrives within 1 s), `local_position_ned` or `odometry`.
+    pub estimate: EstimateChoice,
 }
 
 impl Default for LinkConfig {
@@ -96,6 +106,9 @@ impl Default for LinkConfig {
             component_id: 191,
             signing_key: None,
             accept_unsigned_telemetry: false,
+            vehicle_budget: 40,
+            gcs_budget: 500,
+            estimate: EstimateChoice::Auto,
         }
     }
 }
@@ -678,13 +691,16 @@ impl Parser<'_> {
     }
 
     fn link(&self, table: &DeTable<'_>) -> Result<LinkConfig, ConfigError> {
-        const KEYS: [&str; 6] = [
+        const KEYS: [&str; 9] = [
             "vehicle",
             "gcs",
             "system_id",
             "component_id",
             "signing_key",
             "accept_unsigned_telemetry",
+            "vehicle_budget",
+            "gcs_budget",
+            "estimate",
         ];
         let mut link = LinkConfig::default();
         for (k, v) in in_file_order(table) {
@@ -698,6 +714,19 @@ impl Parser<'_> {
                 "signing_key" => link.signing_key = Some(PathBuf::from(self.string(&key, v)?)),
                 "accept_unsigned_telemetry" => {
                     link.accept_unsigned_telemetry = self.boolean(&key, v)?;
+                }
+                "vehicle_budget" => link.vehicle_budget = self.integer(&key, v, 0, 100_000)? as u32,
+                "gcs_budget" => link.gcs_budget = self.integer(&key, v, 0, 100_000)? as u32,
+                "estimate" => {
+                    let s = self.string(&key, v)?;
+                    link.estimate = EstimateChoice::from_name(s).ok_or_else(|| {
+                        ConfigError::from(ConfigErrorKind::InvalidValue {
+                            at: self.at(v.span()),
+                            key: key.clone(),
+                            value: s.to_owned(),
+                            allowed: names(EstimateChoice::NAMES),
+                        })
+                    })?;
                 }
                 _ => return Err(self.unknown(k, key, name, &KEYS, "link")),
             }
@@ -1068,7 +1097,8 @@ mod tests {
             "params_file = \"state/p.toml\"\n\
              [link]\nvehicle = \"udpout:127.0.0.1:14580\"\ngcs = \"udpin:0.0.0.0:14550\"\n\
              system_id = 1\ncomponent_id = 192\nsigning_key = \"key.bin\"\n\
-             accept_unsigned_telemetry = true\n\
+             accept_unsigned_telemetry = true\nvehicle_budget = 25\ngcs_budget = 0\n\
+             estimate = \"odometry\"\n\
              [trajectory]\nkind = \"csv\"\nfile = \"t.csv\"\nduration = 30\n\
              [log]\ndir = \"/var/log/fxtrack\"\n",
             Path::new("x.toml"),
@@ -1083,6 +1113,9 @@ mod tests {
                 component_id: 192,
                 signing_key: Some(PathBuf::from("key.bin")),
                 accept_unsigned_telemetry: true,
+                vehicle_budget: 25,
+                gcs_budget: 0,
+                estimate: EstimateChoice::Odometry,
             }
         );
         assert_eq!(cfg.trajectory.kind, TrajectoryKind::Csv);

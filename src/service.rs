@@ -115,10 +115,12 @@ impl Service {
         };
         let mut pilot_cfg = cfg.pilot;
         pilot_cfg.component_id = cfg.component_id;
+        let mut pilot = Pilot::new(pilot_cfg)?;
+        pilot.set_has_gcs(gcs.is_some());
         Ok(Self {
             vehicle,
             gcs,
-            pilot: Pilot::new(pilot_cfg)?,
+            pilot,
             linger: cfg.linger,
             pending_events: Vec::new(),
             params_store: cfg.params_store,
@@ -126,6 +128,17 @@ impl Service {
             vehicle_id: None,
             vehicle_endpoint: cfg.vehicle.clone(),
         })
+    }
+
+    /// The budget of paced traffic (everything but setpoints, heartbeats and TIMESYNC
+    /// answers) on `link`, `None` for unpaced; see [`crate::pilot::outbox`].
+    pub fn set_link_budget(&mut self, link: LinkId, budget: Option<crate::pilot::LinkBudget>) {
+        self.pilot.set_link_budget(link, budget);
+    }
+
+    /// Which estimate stream flies the vehicle; see [`crate::pilot::estimates`].
+    pub fn set_estimate_choice(&mut self, choice: crate::pilot::estimates::EstimateChoice) {
+        self.pilot.set_estimate_choice(choice);
     }
 
     /// Records every frame sent and received on every link into `sink` (a `.tlog`).
@@ -200,6 +213,10 @@ impl Service {
             phases,
             autopilot: self.pilot.autopilot().map(|a| format!("{a:?}")),
             vehicle_mode: self.pilot.vehicle_mode(),
+            estimate_source: self
+                .pilot
+                .estimate_source()
+                .map(|(source, why)| format!("{source} ({why})")),
             counts: self.pilot.counts(),
             latency: latency.summary(),
             vehicle_link: LinkSummary::new(&self.vehicle.stats(), self.vehicle_id),
@@ -396,5 +413,8 @@ fn log_event(ev: &PilotEvent) {
         PilotEvent::VehicleLost => tracing::warn!("vehicle heartbeat lost"),
         PilotEvent::VehicleRediscovered => tracing::warn!("vehicle is back; not re-engaging"),
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),
+        PilotEvent::EstimateSource { source, reason } => {
+            tracing::info!("estimates from {source} ({reason})")
+        }
     }
 }

@@ -19,6 +19,7 @@ use crate::link::parse_endpoint;
 use crate::link::signing::SigningConfig;
 use crate::params::Settings;
 use crate::params::store::ParamStore;
+use crate::params::table::fmt_num;
 use crate::pilot::PilotConfig;
 use crate::report::LabelledLog;
 use crate::service::{FlightReport, Service, ServiceConfig};
@@ -197,29 +198,59 @@ pub fn tracking_metrics(
     m.finish()
 }
 
+/// The `[link]` settings the service takes after it opened: the links' budgets of paced
+/// traffic and the estimate source.
+fn link_settings(service: &mut Service, link: &crate::config::LinkConfig) {
+    use crate::link::messages::LinkId;
+    use crate::pilot::LinkBudget;
+    let budget = |rate: u32, burst| LinkBudget::new(f64::from(rate), burst);
+    service.set_link_budget(
+        LinkId::Vehicle,
+        budget(link.vehicle_budget, LinkBudget::VEHICLE.burst),
+    );
+    service.set_link_budget(LinkId::Gcs, budget(link.gcs_budget, LinkBudget::GCS.burst));
+    service.set_estimate_choice(link.estimate);
+}
+
+/// The summary's settle line, saying what it measures: per axis x/y/z, the time after
+/// tracking began from which the error stays inside its band for the rest of the run
+/// (`never`: not settled, or only in the last seconds).
+fn settle_line(m: &Metrics) -> String {
+    let settle = |s: &[Option<f64>; 3]| {
+        s.iter()
+            .map(|v| v.map_or("never".into(), |t| format!("{t:.2}")))
+            .collect::<Vec<_>>()
+            .join("/")
+    };
+    let o = MetricOptions::default();
+    format!(
+        "settle x/y/z, s after tracking began, from when |error| stays within the band to the \
+         end (never: not settled, or only in the last {} s): position < {} m {}, velocity < \
+         {} m/s {}, disturbance estimate {}",
+        fmt_num(o.tail),
+        fmt_num(o.pos_band),
+        settle(&m.settle_pos),
+        fmt_num(o.vel_band),
+        settle(&m.settle_vel),
+        settle(&m.settle_delta)
+    )
+}
+
 fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) {
     println!("== {label}");
     println!("   phases: {}", report.phase_line());
     if let Some((_, p, why)) = report.phases.last() {
         println!("   final: {} ({why})", p.name());
     }
+    if let Some(source) = &report.estimate_source {
+        println!("   estimates from {source}");
+    }
     if let Some(m) = metrics {
-        let settle = |s: &[Option<f64>; 3]| {
-            s.iter()
-                .map(|v| v.map_or("never".into(), |t| format!("{t:.2}")))
-                .collect::<Vec<_>>()
-                .join("/")
-        };
         println!(
             "   tracking: RMS position {:.4} m, RMS velocity {:.4} m/s over {:.1} s",
             m.rms_pos, m.rms_vel, m.duration
         );
-        println!(
-            "   settle pos (s) {}, vel {}, disturbance {}",
-            settle(&m.settle_pos),
-            settle(&m.settle_vel),
-            settle(&m.settle_delta)
-        );
+        println!("   {}", settle_line(m));
         println!(
             "   cost J = {:.3} (J_e {:.3}, J_v {:.3}), energy {:.1}",
             m.j, m.j_e, m.j_v, m.energy
@@ -405,6 +436,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     let rt = runtime()?;
     let report = rt.block_on(async {
         let mut service = Service::open(cfg).await?;
+        link_settings(&mut service, &file.link);
         // The log is written on the service's writer thread; a full disk does not end the
         // flight: the lost records are counted and reported at the end.
         service.log_to(Box::new(writer));
@@ -700,6 +732,28 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
 mod tests {
     use super::*;
     use crate::flightlog::testutil::{TempDir, synthetic_log};
+
+    #[test]
+    fn the_settle_line_says_what_settle_means_per_axis() {
+        let mut records = synthetic_log(400, 0.01, 2.0, 1);
+        records.iter_mut().for_each(|r| r.phase = "tracking".into());
+        let m = tracking_metrics(&records, &Settings::flight(), None).expect("metrics");
+        let m = Metrics {
+            settle_pos: [None, None, Some(37.56)],
+            ..m
+        };
+        let line = settle_line(&m);
+        for part in [
+            "settle x/y/z",
+            "after tracking began",
+            "|error| stays within the band to the end",
+            "never: not settled",
+            "position < 0.1 m never/never/37.56",
+            "velocity < 0.1 m/s",
+        ] {
+            assert!(line.contains(part), "{part:?} missing from: {line}");
+        }
+    }
 
     #[test]
     fn demo_report_runs_table_shows_the_sidecars_fields() {

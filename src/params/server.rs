@@ -46,8 +46,14 @@
 //! - Pacing: at most [`Pacing::burst`] messages at once, then one per [`Pacing::interval`]
 //!   (default 4, then one per 2 ms: a full list of 79 takes about 0.15 s at 500 messages/s,
 //!   about 19 kB/s of 37-byte PARAM_VALUE frames (25 kB/s signed), which UDP or a
-//!   921600-baud companion link carries easily; use about 10 ms on a 57600-baud radio). Replies to READ and SET go before announcements, warnings and list
-//!   items.
+//!   921600-baud companion link carries easily; use about 10 ms on a 57600-baud radio).
+//!   That is the server's own limit, for a direct link. A link that needs slower traffic
+//!   gets it from the caller's per-link budget ([`ParamServer::poll_transmit_on`]; the
+//!   session spaces the vehicle link's messages 25 ms apart, because PX4 forwards only
+//!   about one message per loop to the ground station and drops the rest of a burst).
+//!   Replies to READ and SET go before announcements, warnings and list items; a READ
+//!   repeated after its answer went out (a ground station's retry when the answer was lost
+//!   on the way) is answered again.
 //! - Bounded state: pending reads and announcements are sets over the table (a repeated
 //!   request is sent once), lists are one cursor per link, warnings a queue of
 //!   [`STATUS_QUEUE`] (further warnings are dropped and counted). Handling a request never
@@ -564,13 +570,40 @@ impl ParamServer {
 
     /// The next message to send at `now`, if one is queued and pacing allows it.
     pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
+        self.poll_transmit_on(now, |_| true)
+    }
+
+    /// [`ParamServer::poll_transmit`] for the links `allows` admits now (`None`: a message
+    /// for every link): the caller's per-link budget. The first waiting message, in the
+    /// usual order, whose link is admitted goes; the others keep their place.
+    pub fn poll_transmit_on(
+        &mut self,
+        now: Duration,
+        allows: impl Fn(Option<LinkId>) -> bool,
+    ) -> Option<Transmit> {
         self.refill(now);
         if self.tokens == 0 {
             return None;
         }
-        let t = self.next_message()?;
+        let t = self.next_message(&allows)?;
         self.tokens -= 1;
         Some(t)
+    }
+
+    /// The links the waiting messages are for (`None`: every link), each once per kind of
+    /// work: the caller's budget decides when they can go.
+    pub fn waiting_links(&self) -> impl Iterator<Item = Option<LinkId>> + '_ {
+        let reads = LINKS
+            .into_iter()
+            .filter(|l| !self.reads[slot(*l)].is_empty())
+            .map(Some);
+        let announce = (!self.announce.is_empty()).then_some(None);
+        let status = self.status.iter().map(|(l, _)| Some(*l));
+        let lists = LINKS
+            .into_iter()
+            .filter(|l| self.lists[slot(*l)].is_some())
+            .map(Some);
+        reads.chain(announce).chain(status).chain(lists)
     }
 
     /// Adds one token per elapsed interval, up to the burst.
@@ -597,8 +630,11 @@ impl ParamServer {
         }
     }
 
-    fn next_message(&mut self) -> Option<Transmit> {
+    fn next_message(&mut self, allows: &impl Fn(Option<LinkId>) -> bool) -> Option<Transmit> {
         for link in LINKS {
+            if !allows(Some(link)) {
+                continue;
+            }
             if let Some(i) = self.reads[slot(link)].pop_first() {
                 return Some(Transmit {
                     link: Some(link),
@@ -606,13 +642,21 @@ impl ParamServer {
                 });
             }
         }
-        if let Some(i) = self.announce.pop_first() {
+        if allows(None)
+            && let Some(i) = self.announce.pop_first()
+        {
             return Some(Transmit {
                 link: None,
                 message: Outbound::ParamValue(self.param_value(i)),
             });
         }
-        if let Some((link, text)) = self.status.pop_front() {
+        // Chunks of one text stay in order: only the oldest warning of each link may go.
+        if let Some(k) = LINKS
+            .into_iter()
+            .filter(|l| allows(Some(*l)))
+            .find_map(|l| self.status.iter().position(|(sl, _)| *sl == l))
+            && let Some((link, text)) = self.status.remove(k)
+        {
             return Some(Transmit {
                 link: Some(link),
                 message: Outbound::StatusText(text),
@@ -620,6 +664,9 @@ impl ParamServer {
         }
         for k in 0..LINKS.len() {
             let s = (self.next_list_slot + k) % LINKS.len();
+            if !allows(Some(LINKS[s])) {
+                continue;
+            }
             let Some(mut c) = self.lists[s] else {
                 continue;
             };
@@ -705,7 +752,8 @@ mod tests {
             .collect()
     }
 
-    /// The warnings sent, chunked ones joined as a ground station joins them.
+    /// The warnings sent, chunked ones joined as a ground station joins them (the padding
+    /// of a chunk cut between words folded back into one space).
     fn texts(out: &[(Duration, Transmit)]) -> Vec<String> {
         let mut texts: Vec<(u16, String)> = vec![];
         for (_, t) in out {
@@ -717,7 +765,15 @@ mod tests {
                 }
             }
         }
-        texts.into_iter().map(|(_, t)| t).collect()
+        texts
+            .into_iter()
+            .map(|(_, t)| {
+                t.split(' ')
+                    .filter(|w| !w.is_empty())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            })
+            .collect()
     }
 
     fn set(value: f32, ty: ParamType, name: &str) -> ParamRequest {
@@ -1279,6 +1335,70 @@ mod tests {
         assert!(
             matches!(t.message, Outbound::ParamValue(v) if v.id.as_str() == Some("FXT_OBS_K1"))
         );
+    }
+
+    #[test]
+    fn a_closed_link_waits_and_the_open_one_goes_on() {
+        let mut s = server();
+        s.handle_request(LinkId::Vehicle, &ParamRequest::List { target: US }, false);
+        s.handle_request(LinkId::Gcs, &ParamRequest::List { target: US }, false);
+        s.handle_request(
+            LinkId::Vehicle,
+            &ParamRequest::ReadById {
+                target: US,
+                id: id("FXT_OBS_K1"),
+            },
+            false,
+        );
+        let mut links: Vec<_> = s.waiting_links().collect();
+        links.sort_by_key(|l| format!("{l:?}"));
+        links.dedup();
+        assert_eq!(
+            links,
+            [Some(LinkId::Gcs), Some(LinkId::Vehicle)],
+            "reads and lists by link"
+        );
+        // Only the ground-station link has budget: its list goes, the vehicle's read and
+        // list wait in place.
+        let gcs_only = |l: Option<LinkId>| l == Some(LinkId::Gcs);
+        for k in 0..10u64 {
+            let t = s
+                .poll_transmit_on(Duration::from_millis(2 * k), gcs_only)
+                .expect("gcs list item");
+            assert_eq!(t.link, Some(LinkId::Gcs));
+        }
+        let t = s
+            .poll_transmit_on(Duration::from_millis(40), |_| true)
+            .expect("the read");
+        assert_eq!(t.link, Some(LinkId::Vehicle));
+        assert!(matches!(t.message, Outbound::ParamValue(v) if v.id == id("FXT_OBS_K1")));
+        // A message for every link waits while one of them is closed.
+        s.announce(0);
+        let vehicle_only = |l: Option<LinkId>| l == Some(LinkId::Vehicle);
+        let t = s
+            .poll_transmit_on(Duration::from_millis(50), vehicle_only)
+            .expect("vehicle list");
+        assert_eq!(t.link, Some(LinkId::Vehicle), "not the announcement");
+    }
+
+    #[test]
+    fn a_read_repeated_after_its_answer_is_answered_again() {
+        let mut s = server();
+        let read = ParamRequest::ReadByIndex {
+            target: US,
+            index: 3,
+        };
+        s.handle_request(LinkId::Vehicle, &read, false);
+        s.handle_request(LinkId::Vehicle, &read, false);
+        assert_eq!(
+            values(&drain(&mut s, Duration::ZERO)).len(),
+            1,
+            "pending once"
+        );
+        s.handle_request(LinkId::Vehicle, &read, false);
+        let again = values(&drain(&mut s, Duration::from_secs(1)));
+        assert_eq!(again.len(), 1, "the retry is answered");
+        assert_eq!(again[0].1.index, 3);
     }
 
     #[test]

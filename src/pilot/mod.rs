@@ -15,7 +15,10 @@
 //! - [`clock`]: the flight clock (caller time plus a lead paced by accepted vehicle stamps).
 //! - [`plan`]: the flight plan (hold, takeoff climb, blended trajectory, milestones).
 //! - [`telemetry`]: heartbeat and telemetry timers on their grid, STATUSTEXT ids.
-//! - [`outbox`]: the newest-setpoint slot and the bounded queue.
+//! - [`outbox`]: the newest-setpoint slot, the immediate messages, the bounded queue, the
+//!   telemetry slots and the per-link budgets that pace everything but setpoints.
+//! - [`estimates`]: which estimate stream (LOCAL_POSITION_NED or ODOMETRY) flies the
+//!   vehicle; one per flight.
 //! - [`params`]: which parameter requests reach the parameter server.
 //! - [`policy`]: who a received frame speaks for (vehicle peer lock, first contact, the
 //!   identified vehicle's ids) and which ground station is answered.
@@ -27,6 +30,7 @@
 //! the stale monitoring a controller error in the same step relies on.
 
 pub mod clock;
+pub mod estimates;
 pub mod outbox;
 pub mod params;
 pub mod plan;
@@ -41,7 +45,7 @@ use crate::control::{Controller, ControllerError};
 use crate::flightlog::record::LogRecord;
 use crate::link::messages::{
     AccelSetpoint, AutopilotKind, Estimate, Inbound, LinkId, Outbound, ParamRequest, Received,
-    Severity, Target, Transmit,
+    Severity, Target, Timesync, Transmit,
 };
 use crate::params::server::SetOutcome;
 use crate::params::{PARAMS, Settings};
@@ -50,6 +54,8 @@ use crate::trajectory::Trajectory;
 use crate::vehicle::{Autopilot, Phase, VehicleEvent, VehicleMachine};
 
 use clock::FlightClock;
+use estimates::{EstimateChoice, EstimateSelector};
+pub use outbox::LinkBudget;
 use outbox::Outbox;
 use params::{ParamRouting, Refusal};
 pub(crate) use plan::blended;
@@ -104,6 +110,13 @@ pub enum PilotEvent {
     VehicleLost,
     /// The vehicle is back (possibly restarted); not re-engaged.
     VehicleRediscovered,
+    /// The estimate source of the flight was chosen (the other one is ignored from now on).
+    EstimateSource {
+        /// The MAVLink message name.
+        source: &'static str,
+        /// Why.
+        reason: &'static str,
+    },
     /// A parameter was changed over MAVLink and applied: persist it.
     ParamChanged {
         /// Table index.
@@ -134,6 +147,12 @@ pub struct PilotCounts {
     pub unsigned_dropped: u64,
     /// Parameter requests ignored: from an untrusted peer on the vehicle link.
     pub untrusted_param_requests: u64,
+    /// Estimates of the source not chosen for the flight (or before the choice), ignored.
+    pub other_source_estimates: u64,
+    /// TIMESYNC requests answered.
+    pub timesync_answers: u64,
+    /// Telemetry values replaced by a newer one before their link's budget let them go.
+    pub telemetry_replaced: u64,
     /// Supervisor counters.
     pub supervisor: SupervisorCounts,
 }
@@ -149,10 +168,13 @@ pub struct Pilot {
     clock: FlightClock,
     telemetry: Telemetry,
     outbox: Outbox,
+    estimates: EstimateSelector,
     records: VecDeque<LogRecord>,
     events: VecDeque<PilotEvent>,
     /// fxtrack's system id; 0 until adopted from the vehicle.
     system_id: u8,
+    /// fxtrack's component id.
+    component_id: u8,
     /// Vehicle time of the first accepted estimate, us (log time 0).
     t0_us: Option<u64>,
     counts: PilotCounts,
@@ -188,9 +210,11 @@ impl Pilot {
             clock: FlightClock::default(),
             telemetry: Telemetry::default(),
             outbox: Outbox::default(),
+            estimates: EstimateSelector::default(),
             records: VecDeque::new(),
             events: VecDeque::new(),
             system_id: cfg.system_id,
+            component_id: cfg.component_id,
             t0_us: None,
             counts: PilotCounts::default(),
         })
@@ -218,6 +242,8 @@ impl Pilot {
             setpoints: out.setpoints,
             setpoints_superseded: out.superseded,
             queue_overflow: out.overflow,
+            telemetry_replaced: out.telemetry_replaced,
+            other_source_estimates: self.estimates.ignored(),
             supervisor: self.supervisor.counts(),
             ..self.counts
         }
@@ -236,6 +262,32 @@ impl Pilot {
     /// The vehicle's mode name.
     pub fn vehicle_mode(&self) -> Option<String> {
         self.vehicle.mode_name()
+    }
+
+    /// Which estimate source to fly on (default [`EstimateChoice::Auto`]); set before the
+    /// first estimate.
+    pub fn set_estimate_choice(&mut self, choice: EstimateChoice) {
+        self.estimates = EstimateSelector::new(choice);
+    }
+
+    /// The estimate source chosen for the flight and why, once chosen.
+    pub fn estimate_source(&self) -> Option<(&'static str, &'static str)> {
+        self.estimates
+            .chosen()
+            .map(|c| (estimates::source_name(c.source), c.reason))
+    }
+
+    /// The budget of paced traffic on `link` (`None`: unpaced); defaults
+    /// [`LinkBudget::VEHICLE`] and [`LinkBudget::GCS`].
+    pub fn set_link_budget(&mut self, link: LinkId, budget: Option<LinkBudget>) {
+        self.outbox.pacers_mut().set_budget(link, budget);
+    }
+
+    /// Whether the service has fxtrack's own ground-station link: messages for every link
+    /// then wait for both links' budgets, and telemetry keeps a slot per link. Without one
+    /// (the default) only the vehicle link is paced.
+    pub fn set_has_gcs(&mut self, has: bool) {
+        self.outbox.pacers_mut().set_has_gcs(has);
     }
 
     fn status(&mut self, severity: Severity, text: &str) {
@@ -280,9 +332,37 @@ impl Pilot {
                 self.vehicle.handle_ack(now, ack)
             }
             Inbound::Param(req) => self.on_param(rx, source, req),
+            Inbound::Timesync(ts) => self.on_timesync(now, rx, ts),
             _ => {}
         }
         self.after_event(now);
+    }
+
+    /// A TIMESYNC: a request (`tc1 == 0`) for fxtrack's component (or everyone) is answered
+    /// on its link at once with the flight clock in ns as `tc1` and the request's `ts1`,
+    /// addressed to the requester, as MAVLink's time synchronisation specifies. Answers
+    /// (to someone else's requests) are ignored.
+    fn on_timesync(&mut self, now: Duration, rx: &Received, ts: &Timesync) {
+        let own = match self.system_id {
+            0 => PROVISIONAL_SYSTEM_ID,
+            id => id,
+        };
+        if !ts.is_request() || !ts.target.includes(own, self.component_id) {
+            return;
+        }
+        let Ok(system) = u8::try_from(rx.header.system_id) else {
+            return;
+        };
+        let now_ns = i64::try_from(now.as_nanos()).unwrap_or(i64::MAX);
+        let requester = Target {
+            system,
+            component: rx.header.component_id,
+        };
+        self.counts.timesync_answers += 1;
+        self.outbox.push_immediate(Transmit {
+            link: Some(rx.link),
+            message: Outbound::Timesync(ts.answer(now_ns, requester)),
+        });
     }
 
     /// Whether fxtrack's engaged controller flies the vehicle in `phase` (tracking, or a PX4
@@ -433,6 +513,18 @@ impl Pilot {
     /// it was accepted, in which case everything it caused is settled already (at its own
     /// flight time); a rejected estimate leaves that to the caller.
     fn on_estimate(&mut self, local: Duration, est: &Estimate) -> bool {
+        // One source per flight: the other stream neither flies the vehicle nor paces the
+        // clock.
+        if !self.estimates.admit(self.clock.now(local), est.source) {
+            return false;
+        }
+        if let Some(c) = self.estimates.poll_chosen() {
+            let source = estimates::source_name(c.source);
+            self.events.push_back(PilotEvent::EstimateSource {
+                source,
+                reason: c.reason,
+            });
+        }
         // The clock as this stamp would pace it; kept only if the supervisor accepts the
         // estimate, so a glitched stamp cannot leap the flight clock.
         let stamped = self.clock.propose(local, est.time_us);
@@ -523,11 +615,21 @@ impl Pilot {
         }
     }
 
-    /// The next message to send at `now`: the newest setpoint first, then commands, texts
-    /// and telemetry, then the (paced) parameter values.
+    /// The next message to send at `now`: the newest setpoint first, then heartbeats and
+    /// TIMESYNC answers, then, within each link's budget, commands and texts, the parameter
+    /// server's messages, and telemetry last.
     pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
         let now = self.clock.now(now);
-        self.outbox.pop().or_else(|| self.params.poll_transmit(now))
+        if let Some(t) = self.outbox.pop(now) {
+            return Some(t);
+        }
+        if let Some(t) = self
+            .params
+            .poll_transmit_paced(now, self.outbox.pacers_mut())
+        {
+            return Some(t);
+        }
+        self.outbox.pop_telemetry(now)
     }
 
     /// When `handle_timeout` is next due, in the caller's clock.
@@ -537,7 +639,8 @@ impl Pilot {
         for d in [
             self.vehicle.poll_timeout(),
             self.supervisor.poll_timeout(),
-            self.params.poll_timeout(),
+            self.params.poll_timeout(self.outbox.pacers()),
+            self.outbox.deadline(),
         ]
         .into_iter()
         .flatten()

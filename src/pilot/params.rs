@@ -19,6 +19,7 @@ use crate::link::messages::{AutopilotKind, Header, LinkId, ParamRequest, Transmi
 use crate::params::Settings;
 use crate::params::server::{IntEncoding, ParamServer, SetOutcome};
 
+use super::outbox::Pacers;
 use super::policy::Source;
 
 /// Why a request was not served.
@@ -85,14 +86,30 @@ impl ParamRouting {
         }
     }
 
-    /// The next paced parameter message at flight time `now`.
+    /// The next paced parameter message at flight time `now`, ignoring the links' budgets.
     pub fn poll_transmit(&mut self, now: Duration) -> Option<Transmit> {
         self.server.poll_transmit(now)
     }
 
-    /// When the next parameter message is due, flight time.
-    pub fn poll_timeout(&self) -> Option<Duration> {
-        self.server.poll_timeout()
+    /// The next parameter message at flight time `now` that the links' budgets admit; it is
+    /// charged to them.
+    pub fn poll_transmit_paced(&mut self, now: Duration, pacers: &mut Pacers) -> Option<Transmit> {
+        let open = pacers.open(now);
+        let t = self.server.poll_transmit_on(now, |l| open.allows(l))?;
+        pacers.charge(t.link, now);
+        Some(t)
+    }
+
+    /// When the next parameter message is due, flight time: the server's own pacing and the
+    /// budget of a link it has something for.
+    pub fn poll_timeout(&self, pacers: &Pacers) -> Option<Duration> {
+        let server = self.server.poll_timeout()?;
+        let link = self
+            .server
+            .waiting_links()
+            .map(|l| pacers.ready_at(l))
+            .min()?;
+        Some(server.max(link))
     }
 }
 

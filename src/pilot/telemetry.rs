@@ -76,7 +76,7 @@ impl Telemetry {
             // it has heard someone, so waiting for its HEARTBEAT first would wait forever.
             // MAVSDK and MAVROS heartbeat at once too. Until the vehicle is identified the
             // links stamp a provisional system id ([`super::PROVISIONAL_SYSTEM_ID`]).
-            out.push(Transmit {
+            out.push_immediate(Transmit {
                 link: None,
                 message: Outbound::Heartbeat(CompanionHeartbeat {
                     system_status: system_status(phase),
@@ -164,8 +164,16 @@ mod tests {
         }
     }
 
+    /// Everything the outbox holds, whatever the budget (unpaced).
     fn drain(o: &mut Outbox) -> Vec<Outbound> {
-        std::iter::from_fn(|| o.pop()).map(|t| t.message).collect()
+        o.pacers_mut()
+            .set_budget(crate::link::messages::LinkId::Vehicle, None);
+        std::iter::from_fn(|| {
+            o.pop(Duration::ZERO)
+                .or_else(|| o.pop_telemetry(Duration::ZERO))
+        })
+        .map(|t| t.message)
+        .collect()
     }
 
     #[test]

@@ -21,6 +21,9 @@ pub struct FlightReport {
     pub autopilot: Option<String>,
     /// The vehicle's last mode.
     pub vehicle_mode: Option<String>,
+    /// The estimate stream the flight used and why (`LOCAL_POSITION_NED (the requested
+    /// stream; ODOMETRY ignored)`); `None` if no estimate was admitted.
+    pub estimate_source: Option<String>,
     /// Pilot counters.
     pub counts: PilotCounts,
     /// Estimate-to-setpoint latency.
@@ -81,6 +84,7 @@ mod tests {
             ],
             autopilot: None,
             vehicle_mode: None,
+            estimate_source: None,
             counts: PilotCounts::default(),
             latency: crate::session::LatencyHistogram::default().summary(),
             vehicle_link: LinkSummary::new(&crate::link::LinkStats::default(), None),

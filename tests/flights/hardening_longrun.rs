@@ -272,18 +272,29 @@ fn stale_setpoints_are_replaced_never_queued_and_queues_stay_bounded() {
         p.handle_received(now, &gcs, false);
         p.handle_timeout(now);
     }
-    let now = v.now() + Duration::from_secs(61);
+    // Drained over simulated time (the links' budgets release the queue at their pace):
+    // what was waiting is bounded by the queue, the telemetry slots (one per value and
+    // link), the latest heartbeat and the parameter cursors.
+    let start = v.now() + Duration::from_secs(61);
     let mut queued = 0;
-    while p.poll_transmit(now).is_some() {
-        queued += 1;
+    for ms in 0..60_000u64 {
+        while p.poll_transmit(start + Duration::from_millis(ms)).is_some() {
+            queued += 1;
+        }
     }
     let params = fxtrack::params::table::COUNT;
     println!(
-        "after 1 min undrained: {queued} messages waiting ({} overflowed), {params} parameters",
-        p.counts().queue_overflow
+        "after 1 min undrained: {queued} messages waiting ({} overflowed, {} telemetry \
+         values replaced), {params} parameters",
+        p.counts().queue_overflow,
+        p.counts().telemetry_replaced
     );
-    assert!(p.counts().queue_overflow > 0, "the bound was reached");
-    assert!(queued <= 256 + 2 * params, "{queued} waiting");
+    assert!(
+        p.counts().telemetry_replaced > 0,
+        "undrained telemetry was replaced, not queued"
+    );
+    let slots = 2 * fxtrack::pilot::outbox::TELEMETRY_SLOTS + 2;
+    assert!(queued <= 256 + slots + 2 * params, "{queued} waiting");
 }
 
 // ---------------------------------------------------------------------------------------
@@ -410,7 +421,7 @@ fn ten_minute_sitl_hover_keeps_memory_flat() {
         status.success(),
         "fxtrack fly exited with {status}: {out:?}; its log ends {tail:#?}"
     );
-    let engaged = at("tracking: offboard control engaged");
+    let engaged = at("tracking: OFFBOARD control engaged");
     let ended = at("tracking -> ending");
     // Start: once the first tenth of the hover is flown (buffers and the log file are
     // warm); end: the last sample before the trajectory ends.

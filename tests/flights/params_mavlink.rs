@@ -294,7 +294,7 @@ fn a_gain_set_mid_flight_applies_at_the_next_step_without_a_jump() {
         GcsRoute::Forwarded,
         client_args(&[
             "wait-text",
-            "offboard control engaged",
+            "OFFBOARD control engaged",
             "sleep-vehicle",
             "6",
             "set",
@@ -443,7 +443,7 @@ fn latency_stays_within_budget_while_lists_are_served() {
             "--retry-interval",
             "2",
             "wait-text",
-            "offboard control engaged",
+            "OFFBOARD control engaged",
             "list-until",
             "end of trajectory",
         ]),
@@ -689,7 +689,7 @@ fn a_structural_change_waits_for_the_end_of_control() {
             "--type",
             "int32",
             "wait-text",
-            "offboard control engaged",
+            "OFFBOARD control engaged",
             // While tracking: refused.
             "set",
             "FXT_ADP_BASIS",

@@ -126,8 +126,8 @@ fn check_telemetry(route: GcsRoute) {
         .filter_map(|r| Some(((r.vehicle_time? * 1000.0).round() as u64, r)))
         .collect();
 
-    // The phase texts a ground station shows; the last is longer than one STATUSTEXT and
-    // arrives whole only if its MAVLink 2 chunks are sent and joined.
+    // The phase texts a ground station shows, each within one STATUSTEXT, naming PX4's
+    // own modes.
     let texts: Vec<&str> = out["texts"]
         .as_array()
         .expect("texts")
@@ -137,9 +137,9 @@ fn check_telemetry(route: GcsRoute) {
     println!("{route:?} STATUSTEXTs: {texts:?}");
     for want in [
         "fxtrack: estimates valid; streaming hold setpoints",
-        "fxtrack: offboard control engaged",
-        "fxtrack: end of trajectory; requesting Hold",
-        "fxtrack: end of trajectory: vehicle holding or landing",
+        "fxtrack: OFFBOARD control engaged",
+        "fxtrack: end of trajectory; requesting HOLD",
+        "fxtrack: end of trajectory: vehicle in HOLD",
     ] {
         assert!(
             texts.iter().any(|t| t.starts_with(want)),
@@ -147,8 +147,9 @@ fn check_telemetry(route: GcsRoute) {
         );
     }
 
-    // NAMED_VALUE_FLOATs and DEBUG_VECT at the configured 10 Hz of vehicle time, decoding
-    // to exactly what fxtrack computed at the stamped step.
+    // NAMED_VALUE_FLOATs and DEBUG_VECT at the configured 10 Hz of vehicle time on the direct
+    // link; through the vehicle, within the vehicle link's budget (40 messages/s for the
+    // five values: 8 Hz each); decoding to exactly what fxtrack computed at the stamped step.
     let samples = &listen["samples"];
     let streams: BTreeMap<&str, Stream> = [
         "FXT_ENORM",
@@ -172,7 +173,14 @@ fn check_telemetry(route: GcsRoute) {
         let times: Vec<f64> = s.samples.iter().map(|(t, _)| *t).collect();
         let r = rate_in(&times, start, end);
         rates.push(format!("{name} {r:.2} Hz"));
-        assert!((7.0..=13.0).contains(&r), "{name}: {r} Hz, want 10 +- 30 %");
+        let want = match route {
+            GcsRoute::Direct => 10.0,
+            GcsRoute::Forwarded => 8.0,
+        };
+        assert!(
+            (0.8 * want..=1.2 * want).contains(&r),
+            "{name}: {r} Hz, want {want} +- 20 %"
+        );
         for (t, v) in s.within(start, end) {
             assert!(v.iter().all(|x| x.is_finite()), "{name} at {t}: {v:?}");
             let rec = by_ms
