@@ -55,6 +55,9 @@ struct Sim {
     odometry_every: Option<u64>,
     lpn: bool,
     jitter: fn(u64) -> i64,
+    /// Lockstep at 10x real time: estimates arrive every 2 ms of caller time and the pilot
+    /// is woken only by them (its deadlines, in caller time, never come first).
+    lockstep: bool,
 }
 
 impl Sim {
@@ -69,6 +72,7 @@ impl Sim {
             odometry_every: None,
             lpn: true,
             jitter: |_| 0,
+            lockstep: false,
         }
     }
 
@@ -143,12 +147,16 @@ impl Sim {
     ) {
         while self.v.t_ms < until_ms {
             let arrival_ms = (self.k * 20) as i64 + 10 + (self.jitter)(self.k);
-            let arrival = Duration::from_micros((arrival_ms.max(0) as u64) * 1000);
+            let arrival = if self.lockstep {
+                Duration::from_millis(self.k * 2)
+            } else {
+                Duration::from_micros((arrival_ms.max(0) as u64) * 1000)
+            };
             // The pilot's own deadlines before the next arrival; a deadline that wakes it
             // without anything to do again at the same instant is a busy loop.
             let mut idle_wakes = 0;
             while let Some(due) = p.poll_timeout() {
-                if due >= arrival {
+                if due >= arrival || self.lockstep {
                     break;
                 }
                 let before = self.sent.len();
@@ -462,6 +470,53 @@ fn a_parameter_list_through_the_vehicle_is_paced_and_setpoints_never_wait() {
         println!("{name} at {rate:.2} Hz on the vehicle link");
         assert!((7.0..=9.0).contains(&rate), "{name} at {rate} Hz");
     }
+}
+
+#[test]
+fn in_lockstep_woken_only_by_estimates_the_budget_is_still_used_whole() {
+    // The flight clock jumps 20 ms per estimate: a message due 25 ms after the last goes at
+    // the next estimate, and the grid is kept, so 40 messages/s of vehicle time still go.
+    let mut p = pilot(circle(), Some(20.0));
+    let mut s = Sim::new(Kind::Px4);
+    s.lockstep = true;
+    let mut asked = None;
+    s.run(&mut p, 12_000, |p, _, k| {
+        if k == 300 {
+            p.handle_received(Duration::from_millis(k * 2), &list_via_vehicle(), true);
+            asked = Some(k * 20);
+        }
+    });
+    // Vehicle time of each message: the tick it went out in.
+    let to_vehicle = |at: &Duration| at.as_millis() as u64 / 2 * 20;
+    let values: Vec<u64> = s
+        .sent
+        .iter()
+        .filter(|(_, t)| matches!(t.message, Outbound::ParamValue(_)))
+        .map(|(at, _)| to_vehicle(at))
+        .collect();
+    assert_eq!(values.len(), fxtrack::params::table::COUNT);
+    let took = values.last().expect("values") - asked.expect("asked");
+    println!("lockstep: the list took {took} ms of vehicle time");
+    assert!(took <= 2_500, "{took} ms");
+    let paced: Vec<u64> = s
+        .sent
+        .iter()
+        .filter(|(_, t)| paced(&t.message))
+        .map(|(at, _)| to_vehicle(at))
+        .collect();
+    for (i, t) in paced.iter().enumerate() {
+        let n = paced[i..].iter().take_while(|u| **u < t + 1000).count();
+        assert!(
+            n <= 41,
+            "{n} paced messages in the vehicle second from {t} ms"
+        );
+    }
+    let last_s = 11_000;
+    let n = paced
+        .iter()
+        .filter(|t| **t >= last_s - 4000 && **t < last_s)
+        .count();
+    assert!(n >= 4 * 38, "{n} paced messages in 4 s of vehicle time");
 }
 
 #[test]

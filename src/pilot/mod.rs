@@ -438,9 +438,11 @@ impl Pilot {
         self.timers(now);
     }
 
-    /// Whether a shutdown's Hold command is still being retried.
+    /// Whether a shutdown's Hold command is still being retried, or commands and texts
+    /// (the last phase's STATUSTEXT) still wait for their link's budget: the service keeps
+    /// running until they are out (or its linger time is up).
     pub fn commands_pending(&self) -> bool {
-        self.vehicle.has_pending_command()
+        self.vehicle.has_pending_command() || self.outbox.has_queued()
     }
 
     /// Settles what the last event caused: a supervisor trip becomes the vehicle's failsafe,

@@ -5,7 +5,8 @@
 //! - Heartbeats and TIMESYNC answers: sent at once, never paced (the autopilot's and the
 //!   ground station's link monitors and round-trip measurements depend on their timing),
 //!   but charged to the links' budgets so the paced traffic after them keeps its spacing.
-//! - A bounded queue for commands and status texts, oldest first.
+//! - A bounded queue for commands and status texts, oldest first, commands ahead of texts
+//!   (a mode request never waits behind a burst of warnings).
 //! - Live telemetry per link as one slot per value name: a value not yet sent is replaced by
 //!   the newer one, so a link slower than the telemetry degrades to a lower rate per value
 //!   instead of a growing queue; the value sent longest ago goes first, so every value gets
@@ -117,7 +118,24 @@ impl Pacer {
         }
     }
 
+    /// A paced message went at `now`. One sent late by less than a period keeps the grid
+    /// (the next is due a period after the previous due time, not after `now`): a session
+    /// woken only at estimate arrivals, as in lockstep where the flight clock jumps a whole
+    /// estimate period at a time, still gets its whole budget; after a longer idle time the
+    /// grid restarts at `now`.
     fn charge(&mut self, now: Duration) {
+        if let Some(b) = self.budget {
+            let period = b.period();
+            self.tat = if now < self.tat + period {
+                self.tat + period
+            } else {
+                now + period
+            };
+        }
+    }
+
+    /// An immediate message went at `now`: the next paced one keeps a full period from it.
+    fn charge_immediate(&mut self, now: Duration) {
         if let Some(b) = self.budget {
             self.tat = self.tat.max(now) + b.period();
         }
@@ -201,13 +219,22 @@ impl Pacers {
         }
     }
 
-    /// A message went out on `link` (`None`: every link) at `now`.
+    /// A paced message went out on `link` (`None`: every link) at `now`.
     pub fn charge(&mut self, link: Option<LinkId>, now: Duration) {
+        self.charge_with(link, now, Pacer::charge);
+    }
+
+    /// An immediate (unpaced) message went out on `link` at `now`.
+    pub fn charge_immediate(&mut self, link: Option<LinkId>, now: Duration) {
+        self.charge_with(link, now, Pacer::charge_immediate);
+    }
+
+    fn charge_with(&mut self, link: Option<LinkId>, now: Duration, f: fn(&mut Pacer, Duration)) {
         if link != Some(LinkId::Gcs) {
-            self.vehicle.charge(now);
+            f(&mut self.vehicle, now);
         }
         if link != Some(LinkId::Vehicle) && self.has_gcs {
-            self.gcs.charge(now);
+            f(&mut self.gcs, now);
         }
     }
 
@@ -321,7 +348,16 @@ impl Outbox {
             self.queue.pop_front();
             self.counts.overflow += 1;
         }
-        self.queue.push_back(t);
+        if matches!(t.message, Outbound::Command(_)) {
+            let after_commands = self
+                .queue
+                .iter()
+                .position(|q| !matches!(q.message, Outbound::Command(_)))
+                .unwrap_or(self.queue.len());
+            self.queue.insert(after_commands, t);
+        } else {
+            self.queue.push_back(t);
+        }
     }
 
     /// A telemetry value for `t.link` (`None`: every link fxtrack has): replaces the waiting
@@ -358,7 +394,7 @@ impl Outbox {
             return Some(sp);
         }
         if let Some(t) = self.immediate.pop_front() {
-            self.pacers.charge(t.link, now);
+            self.pacers.charge_immediate(t.link, now);
             return Some(t);
         }
         let front = self.queue.front()?;
@@ -403,6 +439,12 @@ impl Outbox {
             return Some(t);
         }
         None
+    }
+
+    /// Whether commands or texts still wait for their link's budget (telemetry, which is
+    /// replaced by newer values, does not count).
+    pub fn has_queued(&self) -> bool {
+        !self.queue.is_empty() || !self.immediate.is_empty()
     }
 
     /// When something paced waiting here may go (possibly past); `None` when only
@@ -601,6 +643,31 @@ mod tests {
         // A text for every link waits for both.
         o.push(text("x"));
         assert_eq!(o.deadline(), Some(ms(50)));
+    }
+
+    #[test]
+    fn commands_go_ahead_of_waiting_texts() {
+        use crate::link::messages::{CommandLong, Target};
+        let mut o = Outbox::default();
+        o.push(text("a"));
+        o.push(text("b"));
+        let command = Transmit {
+            link: Some(LinkId::Vehicle),
+            message: Outbound::Command(CommandLong {
+                target: Target {
+                    system: 1,
+                    component: 1,
+                },
+                command: 176,
+                confirmation: 0,
+                params: [0.0; 7],
+            }),
+        };
+        o.push(command.clone());
+        let out = drain(&mut o, 100);
+        assert_eq!(out[0].1, command);
+        assert_eq!(out.len(), 3);
+        assert!(!o.has_queued());
     }
 
     #[test]
