@@ -80,6 +80,8 @@ pub struct Service {
     log_sink: Option<Box<dyn RecordSink>>,
     /// The autopilot's (system, component), once identified.
     vehicle_id: Option<(u8, u8)>,
+    /// Where the vehicle link connects or listens (for [`Service::waiting_line`]).
+    vehicle_endpoint: Endpoint,
 }
 
 impl Service {
@@ -113,16 +115,30 @@ impl Service {
         };
         let mut pilot_cfg = cfg.pilot;
         pilot_cfg.component_id = cfg.component_id;
+        let mut pilot = Pilot::new(pilot_cfg)?;
+        pilot.set_has_gcs(gcs.is_some());
         Ok(Self {
             vehicle,
             gcs,
-            pilot: Pilot::new(pilot_cfg)?,
+            pilot,
             linger: cfg.linger,
             pending_events: Vec::new(),
             params_store: cfg.params_store,
             log_sink: None,
             vehicle_id: None,
+            vehicle_endpoint: cfg.vehicle.clone(),
         })
+    }
+
+    /// The budget of paced traffic (everything but setpoints, heartbeats and TIMESYNC
+    /// answers) on `link`, `None` for unpaced; see [`crate::pilot::outbox`].
+    pub fn set_link_budget(&mut self, link: LinkId, budget: Option<crate::pilot::LinkBudget>) {
+        self.pilot.set_link_budget(link, budget);
+    }
+
+    /// Which estimate stream flies the vehicle; see [`crate::pilot::estimates`].
+    pub fn set_estimate_choice(&mut self, choice: crate::pilot::estimates::EstimateChoice) {
+        self.pilot.set_estimate_choice(choice);
     }
 
     /// Records every frame sent and received on every link into `sink` (a `.tlog`).
@@ -142,6 +158,12 @@ impl Service {
     /// The vehicle link's local address (for tests binding port 0).
     pub fn vehicle_addr(&self) -> Option<SocketAddr> {
         self.vehicle.local_addr()
+    }
+
+    /// What to tell the user once the links are open: where fxtrack listens, sends or is
+    /// connected, and that it waits for the vehicle ([`crate::session::wait_notices::waiting_line`]).
+    pub fn waiting_line(&self) -> String {
+        crate::session::wait_notices::waiting_line(&self.vehicle_endpoint, self.vehicle_addr())
     }
 
     /// The ground-station link's local address.
@@ -191,6 +213,10 @@ impl Service {
             phases,
             autopilot: self.pilot.autopilot().map(|a| format!("{a:?}")),
             vehicle_mode: self.pilot.vehicle_mode(),
+            estimate_source: self
+                .pilot
+                .estimate_source()
+                .map(|(source, why)| format!("{source} ({why})")),
             counts: self.pilot.counts(),
             latency: latency.summary(),
             vehicle_link: LinkSummary::new(&self.vehicle.stats(), self.vehicle_id),
@@ -394,5 +420,8 @@ fn log_event(ev: &PilotEvent) {
         PilotEvent::VehicleLost => tracing::warn!("vehicle heartbeat lost"),
         PilotEvent::VehicleRediscovered => tracing::warn!("vehicle is back; not re-engaging"),
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),
+        PilotEvent::EstimateSource { source, reason } => {
+            tracing::info!("estimates from {source} ({reason})")
+        }
     }
 }

@@ -78,18 +78,31 @@ class ArduCopter:
         work.mkdir(parents=True, exist_ok=True)
         if not opts.binary.is_file():
             raise FileNotFoundError(f"{opts.binary}: build ArduCopter SITL first (see docs/real-autopilots.md)")
-        self.procs.start(
-            "arducopter",
-            [str(opts.binary), "--model", "+", "--speedup", "1", "-I", str(opts.instance),
-             "--home", HOME, "--defaults", str(opts.defaults), "-w"],
-            cwd=work, log=run_dir / "arducopter.log",
-        )
+        self._start(work)
         self.conn = self._connect(opts.port(0))
         self.rec = Recorder(self.conn, run_dir, "SIM_STATE", _truth, _attitude)
         self.rec.start()
         wait_for("ArduCopter's heartbeat", lambda: self.rec.state.heartbeat is not None, 30)
         for msg_id, hz in ((108, 50), (32, 50), (85, 50), (30, 50), (49, 1)):
             self.command(511, msg_id, 1e6 / hz)
+
+    def _start(self, work: Path, tries: int = 10) -> None:
+        """Starts ArduCopter, again while its ports are still held by the previous flight
+        (its sockets linger in TIME_WAIT for up to a minute and it binds without reuse)."""
+        log = self.run_dir / "arducopter.log"
+        argv = [str(self.opts.binary), "--model", "+", "--speedup", "1", "-I", str(self.opts.instance),
+                "--home", HOME, "--defaults", str(self.opts.defaults), "-w"]
+        for _ in range(tries):
+            p = self.procs.start("arducopter", argv, cwd=work, log=log)
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline and "bind failed" not in log.read_text(errors="replace"):
+                time.sleep(0.2)
+            if "bind failed" not in log.read_text(errors="replace"):
+                return
+            self.procs.stop_all()
+            self.procs.children.remove(("arducopter", p))
+            time.sleep(10.0)
+        raise OSError(f"ArduCopter could not bind its ports (see {log})")
 
     def _connect(self, port: int) -> Any:
         deadline = time.monotonic() + 30

@@ -145,13 +145,17 @@ class Px4:
         deadline = time.monotonic() + 60
         # NAV_TAKEOFF again while the vehicle has not started climbing (a command sent in
         # the same second as the arming can be dropped).
-        while -lpn().z < TAKEOFF_ALT - 0.3:
+        # Done when the climb has stopped above 2 m (PX4 SIH's estimate settles somewhat
+        # below MIS_TAKEOFF_ALT).
+        settled = 0
+        while settled < 4:
             if time.monotonic() > deadline:
                 raise TimeoutError("timed out after 60 s waiting for the takeoff climb")
             if -lpn().z < start + 0.2:
                 self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-            time.sleep(3.0)
-        time.sleep(5.0)
+            settled = settled + 1 if -lpn().z > 2.0 and abs(lpn().vz) < 0.15 else 0
+            time.sleep(1.0)
+        time.sleep(3.0)
 
     def close(self) -> None:
         """Stops the recorder and PX4."""
