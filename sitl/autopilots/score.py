@@ -143,6 +143,7 @@ class Score:
     tilt_rms_deg: float
     tilt_max_deg: float
     accel_hf_power: float
+    cmd_hf_power: float
 
     def as_dict(self) -> dict[str, object]:
         """Plain values for JSON."""
@@ -156,15 +157,20 @@ def score_run(
     attitude: Series | None,
     boot_wall: Series,
     window: tuple[float, float],
+    truth_vel: Series | None = None,
 ) -> Score:
-    """Scores a run; ``truth``, ``estimate`` and ``attitude`` are stamped in wall time (NED
-    metres, rad), ``flight`` rows in the vehicle's boot time (``t_vehicle``)."""
+    """Scores a run; ``truth``, ``estimate``, ``attitude`` and ``truth_vel`` (the true NED
+    velocity) are stamped in wall time (NED metres, rad, m/s), ``flight`` rows in the
+    vehicle's boot time (``t_vehicle``). ``accel_hf_power`` is the power above 0.5 Hz of the
+    vehicle's true horizontal acceleration (the same measure whoever commands it),
+    ``cmd_hf_power`` that of the commanded acceleration in the flight log."""
     lo, hi = window
     err2: list[float] = []
     err2_xy: list[float] = []
     est2: list[float] = []
     seen2: list[float] = []
     tilts: list[float] = []
+    walls: list[float] = []
     u: list[list[float]] = [[], [], []]
     t_prev = None
     dts: list[float] = []
@@ -181,6 +187,7 @@ def score_run(
         pd = (_f(r, "pd_x"), _f(r, "pd_y"), _f(r, "pd_z"))
         if not all(math.isfinite(v) for v in pd):
             continue
+        walls.append(wall[0])
         d = [a - b for a, b in zip(p_true, pd)]
         err2.append(sum(x * x for x in d))
         err2_xy.append(d[0] * d[0] + d[1] * d[1])
@@ -211,7 +218,8 @@ def score_run(
         return math.sqrt(sum(v) / len(v)) if v else math.nan
 
     dt = sorted(dts)[len(dts) // 2] if dts else 0.0
-    hf = sum(_highpass_power(u[i], dt) for i in range(2)) if u[0] else math.nan
+    hf_cmd = sum(_highpass_power(u[i], dt) for i in range(2)) if u[0] else math.nan
+    hf = _true_accel_hf(truth_vel, walls[0], walls[-1]) if truth_vel is not None else math.nan
     return Score(
         window=window,
         samples=len(err2),
@@ -223,7 +231,19 @@ def score_run(
         tilt_rms_deg=rms([x * x for x in tilts]),
         tilt_max_deg=max(tilts) if tilts else math.nan,
         accel_hf_power=hf,
+        cmd_hf_power=hf_cmd,
     )
+
+
+def _true_accel_hf(vel: Series, lo: float, hi: float, rate: float = 50.0) -> float:
+    """High-pass power of the true horizontal acceleration over ``[lo, hi]`` (wall time):
+    the velocity resampled at ``rate`` Hz and differenced."""
+    n = int((hi - lo) * rate)
+    samples = [vel.at(lo + k / rate) for k in range(n)]
+    if any(v is None for v in samples) or n < 20:
+        return math.nan
+    acc = [[(b[i] - a[i]) * rate for a, b in zip(samples, samples[1:])] for i in range(2)]
+    return sum(_highpass_power(acc[i], 1.0 / rate) for i in range(2))
 
 
 def load_truth(rows: Sequence[dict[str, str]], origin: tuple[float, float, float] | None) -> Series:
@@ -254,10 +274,14 @@ def score_dir(run: Path, window: tuple[float, float], flight_name: str = "flight
     estimate = Series.build(
         (_f(r, "wall"), (_f(r, "x"), _f(r, "y"), _f(r, "z"))) for r in est_rows
     )
+    truth_rows = read_csv(run / "truth.csv")
+    truth_vel = Series.build(
+        (_f(r, "wall"), (_f(r, "vn"), _f(r, "ve"))) for r in truth_rows
+    ) if "vn" in truth_rows[0] else None
     att_path = run / "attitude.csv"
     attitude = None
     if att_path.is_file():
         attitude = Series.build(
             (_f(r, "wall"), (_f(r, "roll"), _f(r, "pitch"))) for r in read_csv(att_path)
         )
-    return score_run(flight, truth, estimate, attitude, boot_to_wall(est_rows), window)
+    return score_run(flight, truth, estimate, attitude, boot_to_wall(est_rows), window, truth_vel)

@@ -148,3 +148,17 @@ def test_the_step_excitation_ends_where_it_started() -> None:
         v += excitation("step", k * dt) * dt
         p += v * dt
     assert abs(v) < 1e-2 and abs(p) < 0.05
+
+
+def test_an_oscillating_vehicle_shows_in_the_true_acceleration_power(tmp_path: Path) -> None:
+    calm = score_dir(_synthetic_run(tmp_path, (0.0, 0.0, 0.0)), (6.0, 25.0))
+    # The synthetic truth velocity is 0: no power at all.
+    assert calm.accel_hf_power == pytest.approx(0.0, abs=1e-12)
+    rows = list(csv.DictReader((tmp_path / "truth.csv").open()))
+    for r in rows:
+        t = float(r["wall"]) - 1000.0
+        r["vn"] = str(0.1 * math.sin(2 * math.pi * 1.2 * t))  # +-0.75 m/s^2 at 1.2 Hz
+    _write(tmp_path / "truth.csv", list(rows[0].keys()), [list(r.values()) for r in rows])
+    shaky = score_dir(tmp_path, (6.0, 25.0))
+    w = 2 * math.pi * 1.2
+    assert shaky.accel_hf_power == pytest.approx((0.1 * w) ** 2 / 2, rel=0.1)
