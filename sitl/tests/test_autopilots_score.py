@@ -138,7 +138,9 @@ def test_a_trace_joins_command_target_and_true_acceleration(tmp_path: Path) -> N
     rows = list(csv.DictReader((tmp_path / "trace.csv").open()))
     assert n == len(rows) > 450
     assert all(float(r["applied_x"]) == pytest.approx(0.5, abs=1e-6) for r in rows)
-    assert max(float(r["target_x"]) for r in rows) == 1.0
+    # Without the autopilot's dataflash log there is no shaped target (POSITION_TARGET
+    # only echoes the command).
+    assert all(r["target_x"] == "" for r in rows)
 
 
 def test_the_step_excitation_ends_where_it_started() -> None:

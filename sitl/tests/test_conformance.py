@@ -73,6 +73,19 @@ TRACES = [
     Trace("real-ardupilot/trace-a.csv", "ardupilot", {"GUID_OPTIONS": 48}),
     # ArduCopter SITL, fxtrack pid (gentle figure-8 with command noise).
     Trace("real-ardupilot/trace-c.csv", "ardupilot", {"GUID_OPTIONS": 48}),
+    # Steps and chirps through GUIDED recorded by sitl/autopilots (bench --traces). Looser:
+    # the target comes from the dataflash log on the boot clock, matched to commands stamped
+    # with the last boot time the harness heard (up to a 20 ms offset; measured 3.5-3.8 % on
+    # the steps, 7-8 % on the chirps, 7 % vertical), and the applied acceleration is the
+    # central difference of SIM_STATE's 50 Hz true velocity, not ArduCopter's own estimate
+    # (18-25 % horizontal). The vertical traces leave the horizontal axes unexcited: their
+    # applied horizontal acceleration is that difference's noise, not compared.
+    *(
+        Trace(f"real-traces/ardupilot/{sig}-{ax}.csv", "ardupilot", {"GUID_OPTIONS": 48},
+              target_tol=0.10, applied_tol=0.30 if ax != "z" else math.inf, warmup=0.5)
+        for sig in ("step", "chirp")
+        for ax in "xyz"
+    ),
 ]
 
 
@@ -220,7 +233,10 @@ def compare(rows: list[Row], rep: Replay, warmup: float) -> Errors:
 
     def rel(k: str) -> float:
         e, s = sums[k]
-        assert s > 0.0, f"{k}: the real signal is zero"
+        if s == 0.0:
+            # An axis the trace does not excite (a step on x has no vertical target): the
+            # stub must stay within 1 cm/s^2 RMS of that zero.
+            return 0.0 if e / count < 1e-4 else math.inf
         return math.sqrt(e / s)
 
     return Errors(rel("txy"), rel("tz"), rel("axy"), math.sqrt(sums["txy"][1] / (2 * count)),
