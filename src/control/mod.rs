@@ -11,9 +11,12 @@
 //!   [`learner::LearningLaw`], and their per-axis blocks ([`learner::AxisLearner`]).
 //! - [`pid`]: the PX4-style PID cascade baseline.
 //! - [`limits`]: output limits on the kinematic acceleration.
+//! - [`autopilot`]: the autopilot's own limits as plain numbers, and the hook that fits
+//!   fxtrack's output limits inside them.
 //! - [`riccati`]: Lyapunov and Riccati solutions of the nominal error system.
 //! - [`config`], [`types`]: the typed configuration and the signals.
 
+pub mod autopilot;
 pub mod basis;
 pub mod config;
 pub mod controller;
