@@ -15,6 +15,16 @@ pub enum EndAction {
     Land,
 }
 
+/// What the divergence guard does when it trips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DivergenceAction {
+    /// Stop streaming and switch the vehicle to its own position hold, like every failsafe.
+    Hold,
+    /// Keep flying with the PID baseline (the scheme that needs no model); a second trip
+    /// holds.
+    Pid,
+}
+
 /// Flight behaviour settings (timeouts, rates, failsafes); every one is a parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FlightSettings {
@@ -28,7 +38,8 @@ pub struct FlightSettings {
     pub max_speed: f64,
     /// Largest plausible position jump between consecutive estimates, m.
     pub max_jump: f64,
-    /// Hold setpoints streamed before requesting OFFBOARD/GUIDED, s (>= 1 s for PX4).
+    /// Hold setpoints streamed before requesting OFFBOARD, s (>= 1 s for PX4; ArduPilot gets
+    /// no setpoint before GUIDED).
     pub prestream: f64,
     /// First retry delay of a rejected mode request, s; doubles per retry.
     pub retry_initial: f64,
@@ -52,4 +63,18 @@ pub struct FlightSettings {
     pub dt_min: f64,
     /// Largest `dt` handed to the controller, s (longer gaps are clamped down).
     pub dt_max: f64,
+    /// Tracking error (estimate against reference, in control) that trips the divergence
+    /// guard at once, m (default 3).
+    pub divergence_error: f64,
+    /// How long the tracking error may keep growing above `divergence_floor` before the
+    /// divergence guard trips, s (default 2).
+    pub divergence_time: f64,
+    /// Tracking error below which the error's growth is not watched, m (default 1).
+    pub divergence_floor: f64,
+    /// What the divergence guard does when it trips (default hold).
+    pub divergence_action: DivergenceAction,
+    /// Let fxtrack change the autopilot's configuration for the flight (ArduPilot:
+    /// `GUID_OPTIONS |= 48`) and restore it when it releases the vehicle (default off: a
+    /// configuration that does not fit is refused with the fix named).
+    pub configure_autopilot: bool,
 }

@@ -14,7 +14,11 @@
 //!   is counted when clamped down);
 //! - while monitoring (fxtrack streams setpoints), no valid estimate for `stale_timeout`
 //!   (local clock) trips the failsafe;
-//! - a controller error trips the failsafe at once.
+//! - a controller error trips the failsafe at once;
+//! - while fxtrack's controller flies the vehicle, the tracking error `|p - p_d|` of each
+//!   accepted estimate against its reference is watched ([`Supervisor::check_tracking`]):
+//!   above `divergence_error` it trips at once; above `divergence_floor` and still growing
+//!   after `divergence_time` it trips too (see [`DivergenceGuard`] for "growing").
 
 use std::time::Duration;
 
@@ -58,7 +62,7 @@ pub enum Verdict {
 }
 
 /// Why the failsafe tripped.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Trip {
     /// No valid estimate for longer than `stale_timeout`.
     Stale,
@@ -66,6 +70,13 @@ pub enum Trip {
     InvalidEstimates(u32),
     /// The controller refused a step.
     ControllerError(String),
+    /// The vehicle left the reference: the tracking error passed the bound, or kept growing.
+    Diverged {
+        /// The tracking error when it tripped, m.
+        error: f64,
+        /// `Some(s)`: it tripped on growth for `s` seconds, not on the bound.
+        growing_for: Option<f64>,
+    },
 }
 
 impl std::fmt::Display for Trip {
@@ -74,6 +85,15 @@ impl std::fmt::Display for Trip {
             Trip::Stale => write!(f, "estimates stale"),
             Trip::InvalidEstimates(n) => write!(f, "{n} invalid estimates in a row"),
             Trip::ControllerError(e) => write!(f, "controller error: {e}"),
+            // Short: the failsafe's STATUSTEXT carries it within one 50-byte frame.
+            Trip::Diverged {
+                error,
+                growing_for: None,
+            } => write!(f, "diverged {error:.1} m off track"),
+            Trip::Diverged {
+                error,
+                growing_for: Some(s),
+            } => write!(f, "diverging, {error:.1} m after {s:.1} s"),
         }
     }
 }
@@ -119,6 +139,96 @@ pub enum Health {
     Tripped,
 }
 
+/// The divergence guard: watches the tracking error while fxtrack is in control.
+///
+/// It trips when the error exceeds `divergence_error`, or when it has been above
+/// `divergence_floor` and growing for `divergence_time`. "Growing" is monotonic with a
+/// tolerance: a window opens when the error first exceeds the floor and keeps its peak; it
+/// closes (and a new one opens at the next sample above the floor) when the error falls
+/// below the floor, more than [`GROWTH_SLACK`] of the peak below the peak (an oscillation,
+/// not a divergence), or after a gap in the samples of more than [`GROWTH_GAP`]. A window
+/// open for `divergence_time` trips if the error has grown by at least half the floor since
+/// it opened and is still making new peaks (the last one within a quarter of
+/// `divergence_time`): a steady offset, such as a vehicle held off by wind, or an error
+/// that grew and then settled, is not a divergence.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DivergenceGuard {
+    window: Option<GrowthWindow>,
+}
+
+/// An open growth window of the [`DivergenceGuard`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GrowthWindow {
+    since: Duration,
+    start: f64,
+    peak: f64,
+    peak_at: Duration,
+    last: Duration,
+}
+
+/// Fraction of the peak the error may fall back and still count as growing.
+pub const GROWTH_SLACK: f64 = 0.2;
+/// Largest gap between samples inside one growth window.
+pub const GROWTH_GAP: Duration = Duration::from_millis(500);
+
+impl DivergenceGuard {
+    /// One sample of the tracking error `error` (m) at `now`; `Some` when the guard trips.
+    pub fn sample(&mut self, now: Duration, error: f64, s: &FlightSettings) -> Option<Trip> {
+        if !error.is_finite() {
+            // A non-finite error comes from an estimate the supervisor rejects anyway.
+            return None;
+        }
+        if error > s.divergence_error {
+            self.window = None;
+            return Some(Trip::Diverged {
+                error,
+                growing_for: None,
+            });
+        }
+        if error <= s.divergence_floor {
+            self.window = None;
+            return None;
+        }
+        let mut w = match self.window {
+            Some(w)
+                if now.saturating_sub(w.last) <= GROWTH_GAP
+                    && error >= w.peak * (1.0 - GROWTH_SLACK) =>
+            {
+                w
+            }
+            _ => GrowthWindow {
+                since: now,
+                start: error,
+                peak: error,
+                peak_at: now,
+                last: now,
+            },
+        };
+        if error > w.peak {
+            w.peak = error;
+            w.peak_at = now;
+        }
+        w.last = now;
+        self.window = Some(w);
+        let open = now.saturating_sub(w.since).as_secs_f64();
+        let still_growing = now.saturating_sub(w.peak_at).as_secs_f64() <= 0.25 * s.divergence_time;
+        if open >= s.divergence_time && error >= w.start + 0.5 * s.divergence_floor && still_growing
+        {
+            self.window = None;
+            return Some(Trip::Diverged {
+                error,
+                growing_for: Some(open),
+            });
+        }
+        None
+    }
+
+    /// Forgets the open window (fxtrack stopped flying, or a new controller took over).
+    pub fn reset(&mut self) {
+        self.window = None;
+    }
+}
+
 /// The supervisor.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
@@ -129,6 +239,7 @@ pub struct Supervisor {
     counts: SupervisorCounts,
     health: Health,
     pending_trip: Option<Trip>,
+    divergence: DivergenceGuard,
 }
 
 impl Supervisor {
@@ -142,6 +253,7 @@ impl Supervisor {
             counts: SupervisorCounts::default(),
             health: Health::Ok,
             pending_trip: None,
+            divergence: DivergenceGuard::default(),
         }
     }
 
@@ -254,6 +366,28 @@ impl Supervisor {
     /// Reports a controller error: the failsafe trips at once.
     pub fn controller_error(&mut self, error: &str) {
         self.trip(Trip::ControllerError(error.to_string()));
+    }
+
+    /// The tracking error `|p - p_d|` (m) of an accepted estimate at `now`, while fxtrack's
+    /// controller flies the vehicle: the divergence guard ([`DivergenceGuard`]).
+    pub fn check_tracking(&mut self, now: Duration, error: f64) {
+        if let Some(trip) = self.divergence.sample(now, error, &self.settings) {
+            self.trip(trip);
+        }
+    }
+
+    /// Not in control any more: the divergence guard starts afresh next time.
+    pub fn stop_tracking(&mut self) {
+        self.divergence.reset();
+    }
+
+    /// A divergence trip was answered by switching to the fallback controller, which flies
+    /// on: watching starts afresh (a second divergence trips again).
+    pub fn resume_after_fallback(&mut self) {
+        self.divergence.reset();
+        if self.health == Health::Tripped {
+            self.health = Health::Ok;
+        }
     }
 
     /// Checks the staleness timer at `now`.
@@ -398,6 +532,85 @@ mod tests {
             s.check(ms(40), &est(5020, 0.0, 0.0)),
             Verdict::Accept { .. }
         ));
+    }
+
+    /// Feeds `error(t)` every 20 ms for `seconds` from `t0_ms`; the time of the first trip.
+    fn first_trip(
+        s: &mut Supervisor,
+        t0_ms: u64,
+        seconds: f64,
+        error: impl Fn(f64) -> f64,
+    ) -> Option<(f64, Trip)> {
+        let steps = (seconds / 0.02).round() as u64;
+        (0..steps).find_map(|k| {
+            let t = k as f64 * 0.02;
+            s.check_tracking(ms(t0_ms + k * 20), error(t));
+            s.poll_trip().map(|trip| (t, trip))
+        })
+    }
+
+    #[test]
+    fn divergence_trips_on_the_bound_and_on_sustained_growth_only() {
+        let f = crate::params::Settings::flight().flight;
+        assert_eq!(
+            (f.divergence_error, f.divergence_time, f.divergence_floor),
+            (3.0, 2.0, 1.0)
+        );
+        // Past the bound: at once.
+        let mut s = Supervisor::new(f);
+        let (t, trip) = first_trip(&mut s, 0, 10.0, |t| 0.5 + 9.6 * t).expect("trips");
+        assert!(t <= 0.3, "tripped at {t}");
+        assert!(matches!(trip, Trip::Diverged { growing_for: None, error } if error > 3.0));
+        assert_eq!(s.health_name(), "failsafe");
+        // A slow drift (0.3 m/s) trips on growth, 2 s after it passes 1 m, below the bound.
+        let mut s = Supervisor::new(f);
+        let (t, trip) = first_trip(&mut s, 0, 10.0, |t| 0.3 * t).expect("trips");
+        let passed_floor = 1.0 / 0.3;
+        assert!(
+            (t - passed_floor - 2.0).abs() < 0.05,
+            "tripped at {t}: {trip:?}"
+        );
+        assert!(
+            matches!(trip, Trip::Diverged { growing_for: Some(g), error } if g >= 2.0 && error < 3.0)
+        );
+        assert!(trip.to_string().len() <= 41, "{trip}");
+        // A steady 2.5 m offset, and an oscillation between 0.5 and 2.5 m, never trip.
+        let mut s = Supervisor::new(f);
+        assert_eq!(first_trip(&mut s, 0, 30.0, |_| 2.5), None);
+        let mut s = Supervisor::new(f);
+        let wave = |t: f64| 1.5 + (t * std::f64::consts::TAU / 3.0).sin();
+        assert_eq!(first_trip(&mut s, 0, 30.0, wave), None);
+        // Growth that stops before the time is up does not trip; nor do NaN samples.
+        let mut s = Supervisor::new(f);
+        assert_eq!(
+            first_trip(&mut s, 0, 10.0, |t| 1.0 + 0.9 * t.min(1.0)),
+            None
+        );
+        assert_eq!(first_trip(&mut s, 20_000, 5.0, |_| f64::NAN), None);
+    }
+
+    #[test]
+    fn divergence_watch_restarts_after_a_gap_a_stop_or_a_fallback() {
+        let f = crate::params::Settings::flight().flight;
+        let mut s = Supervisor::new(f);
+        // 1.5 s of growth, a 1 s gap, 1.5 s more: two windows, neither long enough.
+        assert_eq!(first_trip(&mut s, 0, 1.5, |t| 1.1 + 0.4 * t), None);
+        assert_eq!(first_trip(&mut s, 2500, 1.5, |t| 1.7 + 0.4 * t), None);
+        // Stopped and restarted: the window is gone.
+        assert_eq!(first_trip(&mut s, 10_000, 1.5, |t| 1.1 + 0.4 * t), None);
+        s.stop_tracking();
+        assert_eq!(first_trip(&mut s, 11_500, 1.5, |t| 1.7 + 0.4 * t), None);
+        // After a fallback the guard trips again.
+        let (_, first) = first_trip(&mut s, 20_000, 1.0, |_| 5.0).expect("trips");
+        assert!(matches!(first, Trip::Diverged { .. }));
+        assert_eq!(
+            first_trip(&mut s, 21_000, 1.0, |_| 5.0),
+            None,
+            "tripped once"
+        );
+        s.resume_after_fallback();
+        assert_eq!(s.health_name(), "ok");
+        assert!(first_trip(&mut s, 22_000, 1.0, |_| 5.0).is_some());
     }
 
     #[test]

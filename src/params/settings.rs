@@ -29,6 +29,11 @@ fn unset_flight() -> FlightSettings {
         telemetry_rate: nan,
         dt_min: nan,
         dt_max: nan,
+        divergence_error: nan,
+        divergence_time: nan,
+        divergence_floor: nan,
+        divergence_action: crate::flight_settings::DivergenceAction::Pid,
+        configure_autopilot: true,
     }
 }
 
@@ -225,6 +230,12 @@ impl Settings {
             f.stale_timeout * f.estimate_rate > 1.0,
             "flight.stale_timeout",
             "must exceed one estimate period",
+        )?;
+        // The growth watch starts below the bound that trips at once, or it never acts.
+        flight(
+            f.divergence_floor < f.divergence_error,
+            "flight.divergence_floor",
+            "must be < flight.divergence_error",
         )?;
         Ok(())
     }

@@ -44,7 +44,7 @@ use std::fmt;
 use toml::de::DeValue;
 
 use crate::control::config::{BasisKind, Feedforward, LawKind, LearnerKind, ObserverKind};
-use crate::flight_settings::EndAction;
+use crate::flight_settings::{DivergenceAction, EndAction};
 
 use super::Settings;
 
@@ -417,6 +417,9 @@ const BASIS_VALUES: &[BasisKind] = &[
 ];
 const END_ACTIONS: &[&str] = &["hold", "land"];
 const END_ACTION_VALUES: &[EndAction] = &[EndAction::Hold, EndAction::Land];
+const DIVERGENCE_ACTIONS: &[&str] = &["hold", "pid"];
+const DIVERGENCE_ACTION_VALUES: &[DivergenceAction] =
+    &[DivergenceAction::Hold, DivergenceAction::Pid];
 
 /// The wire index of `value`: its position in `values` (every value is listed).
 fn index_of<T: PartialEq>(values: &[T], value: T) -> f64 {
@@ -583,7 +586,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 79] = [
+pub static PARAMS: [ParamDef; 84] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -1284,7 +1287,7 @@ pub static PARAMS: [ParamDef; 79] = [
         0.0,
         30.0,
         "s",
-        "Hold setpoints streamed before requesting OFFBOARD/GUIDED (PX4 needs >= 1 s)",
+        "Hold setpoints streamed before requesting OFFBOARD (PX4 needs >= 1 s; none for ArduPilot)",
         flight.prestream
     ),
     real!(
@@ -1393,6 +1396,54 @@ pub static PARAMS: [ParamDef; 79] = [
         "s",
         "Largest step handed to the controller (longer gaps are clamped down)",
         flight.dt_max
+    ),
+    real!(
+        "FXT_DIV_ERR",
+        "flight.divergence_error",
+        3.0,
+        0.1,
+        1000.0,
+        "m",
+        "Tracking error (estimate vs reference, in control) that trips the divergence guard",
+        flight.divergence_error
+    ),
+    real!(
+        "FXT_DIV_TIME",
+        "flight.divergence_time",
+        2.0,
+        0.1,
+        60.0,
+        "s",
+        "Divergence guard: how long the error may keep growing above FXT_DIV_MIN",
+        flight.divergence_time
+    ),
+    real!(
+        "FXT_DIV_MIN",
+        "flight.divergence_floor",
+        1.0,
+        0.05,
+        1000.0,
+        "m",
+        "Divergence guard: error below which its growth is not watched",
+        flight.divergence_floor
+    ),
+    choice!(
+        "FXT_DIV_ACT",
+        "flight.divergence_action",
+        DIVERGENCE_ACTIONS,
+        0.0,
+        false,
+        "On divergence: hold (autopilot position hold) or pid (fly on with the PID baseline)",
+        DIVERGENCE_ACTION_VALUES,
+        flight.divergence_action
+    ),
+    boolean!(
+        "FXT_AP_CONFIG",
+        "flight.configure_autopilot",
+        false,
+        false,
+        "Let fxtrack set the autopilot's configuration it needs (ArduPilot GUID_OPTIONS 48) for the flight, restored at release",
+        flight.configure_autopilot
     ),
 ];
 
