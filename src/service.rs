@@ -65,6 +65,9 @@ struct Books {
     latency: LatencyHistogram,
     phases: Vec<(f64, crate::vehicle::Phase, String)>,
     writer: SessionWriter,
+    /// The pilot's notices and the autopilot's configuration, for the report.
+    notices: Vec<String>,
+    autopilot_config: Option<crate::vehicle::AutopilotConfig>,
 }
 
 /// A bound service, ready to run.
@@ -170,6 +173,8 @@ impl Service {
             latency: LatencyHistogram::default(),
             phases: Vec::new(),
             writer,
+            notices: Vec::new(),
+            autopilot_config: None,
         };
         let outcome = self.run_loop(shutdown, &mut on_record, &mut books).await;
         let Books {
@@ -177,6 +182,8 @@ impl Service {
             latency,
             phases,
             writer,
+            notices,
+            autopilot_config,
         } = books;
         let totals = match tokio::task::spawn_blocking(move || writer.finish()).await {
             Ok(t) => t,
@@ -204,6 +211,8 @@ impl Service {
             log_records_lost: totals.records_lost,
             log_errors: totals.log_errors,
             wall_time: start.elapsed().as_secs_f64(),
+            notices,
+            autopilot_config,
         })
     }
 
@@ -348,6 +357,8 @@ impl Service {
                 PilotEvent::ParamChanged { index, value, id } => {
                     books.writer.param_changed(id, index, value);
                 }
+                PilotEvent::Notice { text, .. } => books.notices.push(text),
+                PilotEvent::AutopilotConfig(c) => books.autopilot_config = Some(c),
                 _ => {}
             }
         }
@@ -387,5 +398,16 @@ fn log_event(ev: &PilotEvent) {
         PilotEvent::VehicleLost => tracing::warn!("vehicle heartbeat lost"),
         PilotEvent::VehicleRediscovered => tracing::warn!("vehicle is back; not re-engaging"),
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),
+        PilotEvent::AutopilotConfig(c) => {
+            tracing::info!("autopilot configuration: {}", c.summary())
+        }
+        PilotEvent::Notice {
+            warning: true,
+            text,
+        } => tracing::warn!("{text}"),
+        PilotEvent::Notice {
+            warning: false,
+            text,
+        } => tracing::info!("{text}"),
     }
 }

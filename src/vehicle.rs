@@ -1,8 +1,8 @@
 //! The sans-IO vehicle state machine: what PX4 and ArduPilot expect from an offboard
 //! companion, fed with events and time, returning commands to send.
 //!
-//! Phases: wait for the autopilot -> wait for estimates -> stream hold setpoints for at
-//! least `prestream` s -> request OFFBOARD (PX4) / GUIDED (ArduPilot) with retries and
+//! Phases: wait for the autopilot -> wait for estimates -> (PX4) stream hold setpoints for
+//! at least `prestream` s -> request OFFBOARD (PX4) / GUIDED (ArduPilot) with retries and
 //! exponential backoff, confirmed from the heartbeat (never from the ACK alone) -> arm if
 //! asked -> take off if landed (ArduPilot: NAV_TAKEOFF; PX4: the pilot climbs in
 //! OFFBOARD) -> track -> end with Hold or Land. Once the vehicle has been in
@@ -10,14 +10,40 @@
 //! or a disarm releases it: fxtrack stops commanding at once and never requests the mode
 //! again by itself.
 //!
+//! Per autopilot ([`Autopilot::streams_in`]): PX4 refuses OFFBOARD without a setpoint
+//! stream, so setpoints flow from the prestream on. ArduPilot needs none before GUIDED, and
+//! flies whatever arrives in GUIDED at once, so it gets no setpoint before fxtrack is
+//! engaged (tracking): fxtrack switches to GUIDED first, or, handed a vehicle already in
+//! GUIDED, engages directly.
+//!
+//! At identification fxtrack reads the autopilot's configuration
+//! ([`autopilot_config`]); the mode is requested only once that is done (answered or timed
+//! out). On ArduPilot, `GUID_OPTIONS` without bits 4 and 5 (48) refuses the flight
+//! ([`Phase::GaveUp`]) unless `configure_autopilot` allows fxtrack to set them, in which case
+//! the old value is written back when the run ends, however it ends.
+//!
+//! Commands are resent only while unanswered: TEMPORARILY_REJECTED is retried with backoff;
+//! ACCEPTED, IN_PROGRESS, DENIED and FAILED stop the resending of NAV_TAKEOFF and
+//! COMPONENT_ARM_DISARM (a repeated NAV_TAKEOFF during the climb is answered FAILED), and a
+//! first answer DENIED/FAILED gives up. A mode request (DO_SET_MODE, idempotent) is confirmed
+//! from the heartbeat: after ACCEPTED it is resent only if the heartbeat has not shown the
+//! mode within 1.5 s, and a refusal is retried with backoff up to `retry_attempts`.
+//!
 //! Time is an argument (`now`, a monotonic duration from an arbitrary origin); nothing here
 //! reads a clock or touches a socket.
+
+pub mod autopilot_config;
 
 use std::time::Duration;
 
 use crate::flight_settings::{EndAction, FlightSettings};
 use crate::link::messages::{
-    AutopilotKind, CommandAck, CommandLong, CommandResult, Heartbeat, Target, cmd,
+    AutopilotKind, CommandAck, CommandLong, CommandResult, Heartbeat, ParamRequest, ParamType,
+    ParamValue, Target, cmd,
+};
+pub use autopilot_config::AutopilotConfig;
+use autopilot_config::{
+    ConfigReader, GUID_OPTIONS_NEEDED, IntConvention, ParamWrite, WriteOutcome,
 };
 
 /// The autopilot family fxtrack is talking to.
@@ -75,6 +101,15 @@ impl Autopilot {
             (Autopilot::ArduPilot, ModeRequest::Offboard) => (ardupilot::GUIDED as f32, 0.0),
             (Autopilot::ArduPilot, ModeRequest::Hold) => (ardupilot::LOITER as f32, 0.0),
             (Autopilot::ArduPilot, ModeRequest::Land) => (ardupilot::LAND as f32, 0.0),
+        }
+    }
+
+    /// Whether fxtrack streams setpoints to this autopilot in `phase`: PX4 from the
+    /// prestream on ([`Phase::streams`]), ArduPilot only once engaged ([`Phase::in_control`]).
+    pub fn streams_in(self, phase: Phase) -> bool {
+        match self {
+            Autopilot::Px4 => phase.streams(),
+            Autopilot::ArduPilot => phase.in_control(),
         }
     }
 
@@ -137,9 +172,10 @@ pub enum Phase {
     WaitVehicle,
     /// Vehicle known; waiting for valid estimates.
     WaitEstimate,
-    /// Streaming hold setpoints before asking for the mode.
+    /// Streaming hold setpoints before asking for the mode (PX4 only).
     Prestream,
-    /// Asking for OFFBOARD/GUIDED (retrying with backoff) while streaming hold setpoints.
+    /// Asking for OFFBOARD/GUIDED (retrying with backoff); PX4: while streaming hold
+    /// setpoints.
     RequestMode,
     /// In OFFBOARD/GUIDED, arming.
     Arming,
@@ -178,7 +214,8 @@ impl Phase {
         }
     }
 
-    /// Whether fxtrack streams setpoints in this phase.
+    /// Whether fxtrack streams setpoints to a PX4 in this phase (per autopilot:
+    /// [`Autopilot::streams_in`]).
     pub fn streams(self) -> bool {
         matches!(
             self,
@@ -230,13 +267,40 @@ pub enum VehicleEvent {
     Lost,
     /// The vehicle came back after being lost (possibly restarted): rediscovered, not engaged.
     Rediscovered,
+    /// The autopilot's configuration was read (what did not answer is in `missing`).
+    AutopilotConfig(AutopilotConfig),
+    /// Something for the log and console (not a STATUSTEXT): `warning` or information.
+    Notice {
+        /// Whether it is a warning.
+        warning: bool,
+        /// The text.
+        text: String,
+    },
 }
 
-/// A command in flight, retried with backoff until confirmed.
+/// Where fxtrack stands with ArduPilot's `GUID_OPTIONS`.
+#[derive(Debug, Clone)]
+enum Guid {
+    /// Not known yet, or not an ArduPilot.
+    Unchecked,
+    /// Fit to fly (bits set, or not read: the flight goes ahead with a warning).
+    Fine,
+    /// Being set to the value fxtrack needs; `old` is restored at the end.
+    Setting { old: u32, write: ParamWrite },
+    /// Set by fxtrack; `old` is restored at the end.
+    Changed { old: u32 },
+    /// Being restored to `old`.
+    Restoring { old: u32, write: ParamWrite },
+    /// Restored, or the restore failed: nothing more to do.
+    Finished,
+}
+
+/// A command in flight, retried with backoff until answered (a mode: until confirmed).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Pending {
     command: CommandLong,
-    next_send: Duration,
+    /// When it is sent (again); `None`: answered, waiting for its effect without resending.
+    next_send: Option<Duration>,
     attempts: u32,
     delay: Duration,
 }
@@ -269,6 +333,15 @@ pub struct VehicleMachine {
     /// The estimate-rate request (SET_MESSAGE_INTERVAL): next send and attempts left, until
     /// the vehicle acknowledges it. Kept apart from `pending`, which sequences the modes.
     interval_request: Option<(Duration, u32)>,
+    /// Whether a valid estimate has arrived.
+    estimates_valid: bool,
+    /// Reads the autopilot's configuration from identification on.
+    reader: Option<ConfigReader>,
+    /// The configuration, once read.
+    config: Option<AutopilotConfig>,
+    guid: Guid,
+    /// Parameter requests to send to the autopilot.
+    param_outbox: Vec<ParamRequest>,
 }
 
 impl VehicleMachine {
@@ -292,7 +365,27 @@ impl VehicleMachine {
             landed_at_start: None,
             tracking_done: false,
             interval_request: None,
+            estimates_valid: false,
+            reader: None,
+            config: None,
+            guid: Guid::Unchecked,
+            param_outbox: Vec::new(),
         }
+    }
+
+    /// The autopilot's configuration, once read.
+    pub fn autopilot_config(&self) -> Option<&AutopilotConfig> {
+        self.config.as_ref()
+    }
+
+    /// Whether fxtrack streams setpoints now (see [`Autopilot::streams_in`]).
+    pub fn streams(&self) -> bool {
+        self.streams_in(self.phase)
+    }
+
+    /// Whether fxtrack streams setpoints to this vehicle in `phase`.
+    pub fn streams_in(&self, phase: Phase) -> bool {
+        self.autopilot.unwrap_or(Autopilot::Px4).streams_in(phase)
     }
 
     /// Current phase.
@@ -346,6 +439,238 @@ impl VehicleMachine {
             to,
             reason: reason.into(),
         });
+        if to.is_final() {
+            self.restore_autopilot(now);
+        }
+    }
+
+    fn notice(&mut self, warning: bool, text: impl Into<String>) {
+        self.events.push(VehicleEvent::Notice {
+            warning,
+            text: text.into(),
+        });
+    }
+
+    /// The run is over: what fxtrack changed on the autopilot is written back.
+    fn restore_autopilot(&mut self, now: Duration) {
+        let old = match &self.guid {
+            Guid::Setting { old, .. } | Guid::Changed { old } => *old,
+            _ => return,
+        };
+        let ty = self
+            .reader
+            .as_ref()
+            .and_then(|r| r.wire_type("GUID_OPTIONS"))
+            .unwrap_or(ParamType::Int32);
+        let write = ParamWrite::new(
+            "GUID_OPTIONS",
+            old,
+            ty,
+            IntConvention::CCast,
+            self.param_target(),
+            now,
+        );
+        self.guid = Guid::Restoring { old, write };
+    }
+
+    /// The autopilot component's address for parameters.
+    fn param_target(&self) -> Target {
+        self.target()
+    }
+
+    /// Advances the parameter reader and writers to `now` and acts on what they concluded.
+    fn settle_params(&mut self, now: Duration) {
+        if let Some(r) = &mut self.reader {
+            r.handle_timeout(now);
+            while let Some(q) = r.poll_request() {
+                self.param_outbox.push(q);
+            }
+            if self.config.is_none() && r.is_done() {
+                let config = r.config();
+                self.config = Some(config.clone());
+                self.events.push(VehicleEvent::AutopilotConfig(config));
+                self.check_guid_options(now);
+            }
+        }
+        let mut done = None;
+        if let Guid::Setting { write, .. } | Guid::Restoring { write, .. } = &mut self.guid {
+            write.handle_timeout(now);
+            if let Some(q) = write.poll_request() {
+                self.param_outbox.push(q);
+            }
+            done = Some((write.outcome(), write.value()));
+        }
+        match (&self.guid, done) {
+            (Guid::Setting { old, .. }, Some((WriteOutcome::Confirmed, new))) => {
+                let old = *old;
+                self.guid = Guid::Changed { old };
+                self.notice(
+                    false,
+                    format!(
+                        "GUID_OPTIONS set to {new} for the flight (was {old}; restored at the end)"
+                    ),
+                );
+                self.try_engage(now);
+            }
+            (Guid::Setting { .. }, Some((WriteOutcome::Failed(kept), new))) => {
+                let kept = kept.map_or("no echo".to_string(), |k| format!("it kept {k}"));
+                self.notice(
+                    true,
+                    format!("ArduPilot did not take GUID_OPTIONS={new} ({kept}); not engaging"),
+                );
+                self.set_phase(now, Phase::GaveUp, "GUID_OPTIONS not set; not engaging");
+            }
+            (Guid::Restoring { old, .. }, Some((WriteOutcome::Confirmed, _))) => {
+                let old = *old;
+                self.guid = Guid::Finished;
+                self.notice(false, format!("GUID_OPTIONS restored to {old}"));
+            }
+            (Guid::Restoring { old, .. }, Some((WriteOutcome::Failed(kept), _))) => {
+                let old = *old;
+                self.guid = Guid::Finished;
+                let now_is = kept.map_or("unknown".to_string(), |k| k.to_string());
+                self.notice(
+                    true,
+                    format!(
+                        "GUID_OPTIONS NOT restored to {old} (now {now_is}): set it back by hand"
+                    ),
+                );
+            }
+            _ => {}
+        }
+    }
+
+    /// ArduPilot: `GUID_OPTIONS` decides whether the flight may go ahead (module docs).
+    fn check_guid_options(&mut self, now: Duration) {
+        if self.autopilot != Some(Autopilot::ArduPilot) || self.phase.is_final() {
+            self.guid = Guid::Fine;
+            return;
+        }
+        let read = self.config.as_ref().and_then(|c| c.guid_options);
+        match read {
+            Some(v) if v & GUID_OPTIONS_NEEDED == GUID_OPTIONS_NEEDED => self.guid = Guid::Fine,
+            Some(old) if self.settings.configure_autopilot => {
+                let ty = self
+                    .reader
+                    .as_ref()
+                    .and_then(|r| r.wire_type("GUID_OPTIONS"))
+                    .unwrap_or(ParamType::Int32);
+                let write = ParamWrite::new(
+                    "GUID_OPTIONS",
+                    old | GUID_OPTIONS_NEEDED,
+                    ty,
+                    IntConvention::CCast,
+                    self.param_target(),
+                    now,
+                );
+                self.guid = Guid::Setting { old, write };
+                self.settle_params(now);
+            }
+            Some(old) => {
+                self.notice(
+                    true,
+                    format!(
+                        "ArduPilot GUID_OPTIONS={old} lacks bits 4 and 5 (16+32): GUIDED would \
+                         stabilise its own path around fxtrack's accelerations. Set \
+                         GUID_OPTIONS={} or pass --configure-autopilot \
+                         (flight.configure_autopilot = true) to let fxtrack set it for the flight",
+                        old | GUID_OPTIONS_NEEDED
+                    ),
+                );
+                self.set_phase(now, Phase::GaveUp, "refused: set GUID_OPTIONS=48 first");
+            }
+            None => {
+                self.guid = Guid::Fine;
+                self.notice(
+                    true,
+                    "ArduPilot GUID_OPTIONS could not be read: if it lacks 48, GUIDED \
+                     stabilises its own path around fxtrack's accelerations",
+                );
+            }
+        }
+    }
+
+    /// Whether the configuration allows asking for the mode.
+    fn configured(&self) -> bool {
+        self.config.is_some() && matches!(self.guid, Guid::Fine | Guid::Changed { .. })
+    }
+
+    /// Asks for the mode once everything before it is done: the configuration read (and
+    /// fixed), and PX4's prestream or ArduPilot's first valid estimate. An ArduPilot
+    /// already in GUIDED is engaged directly.
+    fn try_engage(&mut self, now: Duration) {
+        if !self.configured() {
+            return;
+        }
+        let Some(ap) = self.autopilot else { return };
+        match (ap, self.phase) {
+            (Autopilot::Px4, Phase::Prestream)
+                if now.saturating_sub(self.phase_since) >= secs(self.settings.prestream) =>
+            {
+                self.set_phase(
+                    now,
+                    Phase::RequestMode,
+                    "hold setpoints streamed; requesting offboard",
+                );
+                self.request_mode(now, ModeRequest::Offboard);
+            }
+            (Autopilot::ArduPilot, Phase::WaitEstimate) if self.estimates_valid => {
+                let guided = self
+                    .custom_mode
+                    .is_some_and(|m| ap.is_mode(m, ModeRequest::Offboard));
+                if guided {
+                    self.entered = true;
+                    self.offboard_confirmed(now, "already in GUIDED");
+                } else {
+                    self.set_phase(
+                        now,
+                        Phase::RequestMode,
+                        "estimates valid; requesting GUIDED",
+                    );
+                    self.request_mode(now, ModeRequest::Offboard);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The vehicle is in OFFBOARD/GUIDED (confirmed by its heartbeat, or found there):
+    /// arm, release a disarmed vehicle fxtrack may not arm, or engage.
+    fn offboard_confirmed(&mut self, now: Duration, how: &str) {
+        if self.settings.arm && !self.armed {
+            self.set_phase(now, Phase::Arming, format!("{how}; arming"));
+            self.start_command(
+                now,
+                cmd::COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            );
+        } else if !self.armed {
+            // Nothing to fly: a disarmed vehicle without permission to arm.
+            self.set_phase(
+                now,
+                Phase::Released,
+                "vehicle is disarmed and arming is not enabled",
+            );
+        } else {
+            self.set_phase(now, Phase::Tracking, "offboard control engaged");
+        }
+    }
+
+    /// A PARAM_VALUE from the autopilot (its own parameters).
+    pub fn handle_param_value(&mut self, now: Duration, v: &ParamValue) {
+        if let Some(r) = &mut self.reader {
+            r.handle_value(v);
+        }
+        if let Guid::Setting { write, .. } | Guid::Restoring { write, .. } = &mut self.guid {
+            write.handle_value(v);
+        }
+        self.settle_params(now);
+        self.try_engage(now);
+    }
+
+    /// The next parameter request for the autopilot.
+    pub fn poll_param_request(&mut self) -> Option<ParamRequest> {
+        (!self.param_outbox.is_empty()).then(|| self.param_outbox.remove(0))
     }
 
     fn target(&self) -> Target {
@@ -364,7 +689,7 @@ impl VehicleMachine {
         };
         self.pending = Some(Pending {
             command,
-            next_send: now,
+            next_send: Some(now),
             attempts: 0,
             delay: secs(self.settings.retry_initial),
         });
@@ -411,6 +736,11 @@ impl VehicleMachine {
                     format!("{ap:?} vehicle {sysid}/{component_id} found"),
                 );
                 self.interval_request = Some((now, 3));
+                let target = Target {
+                    system: sysid,
+                    component: component_id,
+                };
+                self.reader = Some(ConfigReader::new(ap == Autopilot::ArduPilot, target, now));
             }
             Some(_) if sysid != self.system_id || component_id != self.component_id => return,
             Some(_) => {}
@@ -436,23 +766,7 @@ impl VehicleMachine {
             Phase::RequestMode if offboard => {
                 self.entered = true;
                 self.pending = None;
-                if self.settings.arm && !self.armed {
-                    self.set_phase(now, Phase::Arming, "mode confirmed; arming");
-                    self.start_command(
-                        now,
-                        cmd::COMPONENT_ARM_DISARM,
-                        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                    );
-                } else if !self.armed {
-                    // Nothing to fly: a disarmed vehicle without permission to arm.
-                    self.set_phase(
-                        now,
-                        Phase::Released,
-                        "vehicle is disarmed and arming is not enabled",
-                    );
-                } else {
-                    self.set_phase(now, Phase::Tracking, "offboard control engaged");
-                }
+                self.offboard_confirmed(now, "mode confirmed");
             }
             Phase::Arming | Phase::Takeoff | Phase::Tracking | Phase::Ending if self.entered => {
                 let ending_ok =
@@ -515,15 +829,36 @@ impl VehicleMachine {
         if p.command.command != ack.command {
             return;
         }
+        // A mode request is idempotent and confirmed by the heartbeat; any other command
+        // (arming, NAV_TAKEOFF) is sent again only while unanswered.
+        let mode = p.command.command == cmd::DO_SET_MODE;
         match ack.result {
             CommandResult::Accepted if self.phase.is_final() => {
                 // After a failsafe or stop the Hold request is fire-and-confirm-by-ack: the
                 // session is over and does not watch the mode any more.
                 self.pending = None;
             }
-            CommandResult::Accepted | CommandResult::InProgress => {
+            CommandResult::Accepted | CommandResult::InProgress if mode => {
                 // Wait for the heartbeat to confirm; retry if it does not.
-                p.next_send = p.next_send.max(now + CONFIRM_TIMEOUT);
+                p.next_send = p.next_send.map(|t| t.max(now + CONFIRM_TIMEOUT));
+            }
+            CommandResult::Accepted | CommandResult::InProgress => {
+                // Answered: its effect (armed, takeoff altitude) ends the phase.
+                p.next_send = None;
+            }
+            CommandResult::Denied | CommandResult::Failed if !mode => {
+                let (what, first) = (p.command.command, p.attempts <= 1);
+                p.next_send = None;
+                if first && matches!(self.phase, Phase::Arming | Phase::Takeoff) {
+                    // Refused outright. An answer to a resend, by contrast, may only say
+                    // that the first (whose ACK was lost) already acts: wait for its effect.
+                    self.pending = None;
+                    self.set_phase(
+                        now,
+                        Phase::GaveUp,
+                        format!("command {what} refused ({:?})", ack.result),
+                    );
+                }
             }
             CommandResult::TemporarilyRejected
             | CommandResult::Denied
@@ -555,13 +890,18 @@ impl VehicleMachine {
         if valid && !self.lost && self.last_heartbeat.is_some_and(|t| t < now) {
             self.last_heartbeat = Some(now);
         }
-        if valid && self.phase == Phase::WaitEstimate {
+        if !valid {
+            return;
+        }
+        self.estimates_valid = true;
+        if self.phase == Phase::WaitEstimate && self.autopilot == Some(Autopilot::Px4) {
             self.set_phase(
                 now,
                 Phase::Prestream,
                 "estimates valid; streaming hold setpoints",
             );
         }
+        self.try_engage(now);
     }
 
     /// The pilot reports that the takeoff altitude was reached.
@@ -643,19 +983,11 @@ impl VehicleMachine {
                 self.set_phase(now, Phase::Failsafe, "vehicle heartbeat lost");
             }
         }
-        if self.phase == Phase::Prestream
-            && now.saturating_sub(self.phase_since) >= secs(self.settings.prestream)
-        {
-            self.set_phase(
-                now,
-                Phase::RequestMode,
-                "hold setpoints streamed; requesting offboard",
-            );
-            self.request_mode(now, ModeRequest::Offboard);
-        }
+        self.settle_params(now);
+        self.try_engage(now);
         let mut gave_up = None;
         if let Some(p) = &mut self.pending
-            && now >= p.next_send
+            && p.next_send.is_some_and(|t| now >= t)
         {
             if p.attempts >= self.settings.retry_attempts {
                 gave_up = Some(p.command.command);
@@ -664,7 +996,7 @@ impl VehicleMachine {
                 c.confirmation = p.attempts.min(255) as u8;
                 self.outbox.push(c);
                 p.attempts += 1;
-                p.next_send = now + p.delay;
+                p.next_send = Some(now + p.delay);
                 p.delay = (p.delay * 2).min(secs(self.settings.retry_max));
             }
         }
@@ -685,7 +1017,17 @@ impl VehicleMachine {
 
     /// The next deadline the machine needs `handle_timeout` at.
     pub fn poll_timeout(&self) -> Option<Duration> {
-        let mut t: Option<Duration> = self.pending.map(|p| p.next_send);
+        let mut t: Option<Duration> = self.pending.and_then(|p| p.next_send);
+        let params = [
+            self.reader.as_ref().and_then(ConfigReader::poll_timeout),
+            match &self.guid {
+                Guid::Setting { write, .. } | Guid::Restoring { write, .. } => write.poll_timeout(),
+                _ => None,
+            },
+        ];
+        for due in params.into_iter().flatten() {
+            t = Some(t.map_or(due, |x| x.min(due)));
+        }
         if let Some((due, _)) = self.interval_request {
             t = Some(t.map_or(due, |x| x.min(due)));
         }
@@ -709,9 +1051,14 @@ impl VehicleMachine {
         }
     }
 
-    /// Whether a command is still being sent or retried.
+    /// Whether a command (or the restore of the autopilot's configuration) is still being
+    /// sent or retried.
     pub fn has_pending_command(&self) -> bool {
-        self.pending.is_some() || !self.outbox.is_empty()
+        let resending = self.pending.is_some_and(|p| p.next_send.is_some());
+        resending
+            || !self.outbox.is_empty()
+            || !self.param_outbox.is_empty()
+            || matches!(self.guid, Guid::Restoring { .. })
     }
 
     /// The next event for the pilot.
@@ -731,6 +1078,7 @@ fn secs(s: f64) -> Duration {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::messages::ParamId;
 
     fn hb(autopilot: AutopilotKind, custom_mode: u32, armed: bool) -> Heartbeat {
         Heartbeat {
@@ -758,11 +1106,65 @@ mod tests {
             .collect()
     }
 
+    fn param(id: &str, value: f32, ty: ParamType) -> ParamValue {
+        ParamValue {
+            id: ParamId::new(id).expect("id"),
+            value,
+            ty,
+            count: 1000,
+            index: 0,
+        }
+    }
+
+    /// The parameter requests sent: (id, PARAM_SET value if a set).
+    fn params_sent(m: &mut VehicleMachine) -> Vec<(String, Option<f32>)> {
+        std::iter::from_fn(|| m.poll_param_request())
+            .map(|q| match q {
+                ParamRequest::ReadById { target, id } => {
+                    assert_eq!((target.system, target.component), (1, 1));
+                    (id.as_str().expect("id").to_owned(), None)
+                }
+                ParamRequest::Set { id, value, .. } => {
+                    (id.as_str().expect("id").to_owned(), Some(value))
+                }
+                other => panic!("{other:?}"),
+            })
+            .collect()
+    }
+
+    /// Answers a PX4's configuration requests (MPC_TILTMAX_AIR 35 deg).
+    fn answer_px4(m: &mut VehicleMachine, t: u64) {
+        m.handle_timeout(ms(t));
+        for (id, _) in params_sent(m) {
+            let v = match id.as_str() {
+                "MPC_TILTMAX_AIR" => 35.0,
+                "COM_OF_LOSS_T" => 1.0,
+                _ => 3.0,
+            };
+            m.handle_param_value(ms(t), &param(&id, v, ParamType::Real32));
+        }
+    }
+
+    /// Answers an ArduPilot's configuration requests with `GUID_OPTIONS = guid`.
+    fn answer_ardupilot(m: &mut VehicleMachine, t: u64, guid: f32) {
+        m.handle_timeout(ms(t));
+        for (id, _) in params_sent(m) {
+            let (v, ty) = match id.as_str() {
+                "GUID_OPTIONS" => (guid, ParamType::Int32),
+                "ANGLE_MAX" => (3000.0, ParamType::Int16),
+                _ => (5.0, ParamType::Real32),
+            };
+            m.handle_param_value(ms(t), &param(&id, v, ty));
+        }
+    }
+
     /// A PX4 vehicle in Hold, estimates valid, up to the first OFFBOARD request.
     fn px4_to_request() -> VehicleMachine {
         let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
         m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
         assert_eq!(m.phase(), Phase::WaitEstimate);
+        answer_px4(&mut m, 0);
+        assert!(m.autopilot_config().is_some());
         m.handle_estimates(ms(100), true);
         assert_eq!(m.phase(), Phase::Prestream);
         m.handle_timeout(ms(1000));
@@ -852,23 +1254,29 @@ mod tests {
         };
         let mut m = VehicleMachine::new(settings);
         m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, false));
+        answer_ardupilot(&mut m, 0, 48.0);
         m.handle_estimates(ms(10), true);
-        m.handle_timeout(ms(1300));
+        // No prestream: GUIDED is requested at once, and nothing streams before tracking.
+        assert_eq!(m.phase(), Phase::RequestMode);
+        assert!(!m.streams());
+        m.handle_timeout(ms(10));
         let req = drain(&mut m);
         assert_eq!(req[0].params[..2], [1.0, 4.0]);
-        m.handle_heartbeat(ms(1400), 1, 1, &hb(AutopilotKind::ArduPilot, 4, false));
+        m.handle_heartbeat(ms(400), 1, 1, &hb(AutopilotKind::ArduPilot, 4, false));
         assert_eq!(m.phase(), Phase::Arming);
-        m.handle_timeout(ms(1400));
+        assert!(!m.streams(), "setpoints are dropped while disarmed");
+        m.handle_timeout(ms(400));
         let arm = drain(&mut m);
         assert_eq!(arm[0].command, cmd::COMPONENT_ARM_DISARM);
         m.handle_heartbeat(ms(1600), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
         assert_eq!(m.phase(), Phase::Takeoff);
-        assert!(!m.phase().streams(), "no setpoints during NAV_TAKEOFF");
+        assert!(!m.streams(), "no setpoints during NAV_TAKEOFF");
         m.handle_timeout(ms(1600));
         let takeoff = drain(&mut m);
         assert_eq!(takeoff[0].command, cmd::NAV_TAKEOFF);
         assert_eq!(takeoff[0].params[6], 2.5);
         m.takeoff_complete(ms(5000));
+        assert!(m.streams());
         m.handle_heartbeat(ms(24_900), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
         assert_eq!(m.phase(), Phase::Tracking);
         m.trajectory_done(ms(25_000));
@@ -877,6 +1285,269 @@ mod tests {
         assert_eq!(drain(&mut m)[0].params[..2], [1.0, 5.0], "LOITER");
         m.handle_heartbeat(ms(25_500), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
         assert_eq!(m.phase(), Phase::Done);
+    }
+
+    /// An ArduPilot landed in LOITER, configuration read with `GUID_OPTIONS = 48`, armed and
+    /// climbing: `(machine, time of the NAV_TAKEOFF)`.
+    fn ardupilot_climbing() -> (VehicleMachine, u64) {
+        let settings = FlightSettings {
+            arm: true,
+            ..crate::params::Settings::flight().flight
+        };
+        let mut m = VehicleMachine::new(settings);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, false));
+        answer_ardupilot(&mut m, 0, 48.0);
+        m.handle_estimates(ms(10), true);
+        m.handle_timeout(ms(10));
+        m.handle_heartbeat(ms(100), 1, 1, &hb(AutopilotKind::ArduPilot, 4, false));
+        m.handle_timeout(ms(100));
+        m.handle_heartbeat(ms(200), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+        assert_eq!(m.phase(), Phase::Takeoff);
+        drain(&mut m);
+        m.handle_timeout(ms(200));
+        let sent = drain(&mut m);
+        assert_eq!(sent.len(), 1);
+        assert_eq!(sent[0].command, cmd::NAV_TAKEOFF);
+        (m, 200)
+    }
+
+    fn ack(command: u16, result: CommandResult) -> CommandAck {
+        CommandAck { command, result }
+    }
+
+    #[test]
+    fn nav_takeoff_is_sent_once_when_accepted() {
+        let (mut m, t0) = ardupilot_climbing();
+        m.handle_ack(ms(t0 + 30), &ack(cmd::NAV_TAKEOFF, CommandResult::Accepted));
+        // A 10 s climb with heartbeats: never sent again.
+        for t in (t0..t0 + 10_000).step_by(100) {
+            m.handle_heartbeat(ms(t), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+            m.handle_timeout(ms(t));
+        }
+        assert!(drain(&mut m).is_empty(), "NAV_TAKEOFF repeated");
+        assert_eq!(m.phase(), Phase::Takeoff);
+        assert!(!m.has_pending_command(), "nothing left to send");
+        m.takeoff_complete(ms(t0 + 10_000));
+        assert_eq!(m.phase(), Phase::Tracking);
+    }
+
+    #[test]
+    fn nav_takeoff_is_resent_only_without_an_answer_and_waits_while_in_progress() {
+        // No ACK: resent with backoff until one arrives.
+        let (mut m, t0) = ardupilot_climbing();
+        m.handle_timeout(ms(t0 + 600));
+        assert_eq!(drain(&mut m).len(), 1, "resent after 0.5 s of silence");
+        // IN_PROGRESS: waits, however long.
+        m.handle_ack(
+            ms(t0 + 700),
+            &ack(cmd::NAV_TAKEOFF, CommandResult::InProgress),
+        );
+        for t in (t0 + 700..t0 + 8000).step_by(100) {
+            m.handle_heartbeat(ms(t), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+            m.handle_timeout(ms(t));
+        }
+        assert!(drain(&mut m).is_empty());
+        // The FAILED answer to the resend (the first one acts: ArduPilot is climbing) stops
+        // it without giving up.
+        let (mut m, t0) = ardupilot_climbing();
+        m.handle_timeout(ms(t0 + 600));
+        assert_eq!(drain(&mut m).len(), 1);
+        m.handle_ack(ms(t0 + 650), &ack(cmd::NAV_TAKEOFF, CommandResult::Failed));
+        for t in (t0 + 650..t0 + 8000).step_by(100) {
+            m.handle_heartbeat(ms(t), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+            m.handle_timeout(ms(t));
+        }
+        assert!(drain(&mut m).is_empty());
+        assert_eq!(m.phase(), Phase::Takeoff);
+        // A first answer DENIED is final: given up, not resent.
+        let (mut m, t0) = ardupilot_climbing();
+        m.handle_ack(ms(t0 + 30), &ack(cmd::NAV_TAKEOFF, CommandResult::Denied));
+        assert_eq!(m.phase(), Phase::GaveUp);
+        m.handle_timeout(ms(t0 + 5000));
+        assert!(drain(&mut m).is_empty());
+        // TEMPORARILY_REJECTED is retried.
+        let (mut m, t0) = ardupilot_climbing();
+        m.handle_ack(
+            ms(t0 + 30),
+            &ack(cmd::NAV_TAKEOFF, CommandResult::TemporarilyRejected),
+        );
+        m.handle_timeout(ms(t0 + 600));
+        assert_eq!(drain(&mut m).len(), 1);
+    }
+
+    #[test]
+    fn ardupilot_already_in_guided_is_engaged_directly_without_a_prestream() {
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
+        // Hovering in GUIDED (a hand-over): estimates first, configuration after.
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+        m.handle_estimates(ms(20), true);
+        assert_eq!(
+            m.phase(),
+            Phase::WaitEstimate,
+            "not before the configuration"
+        );
+        assert!(!m.streams());
+        answer_ardupilot(&mut m, 300, 48.0);
+        assert_eq!(m.phase(), Phase::Tracking, "engaged directly");
+        assert!(m.streams());
+        m.handle_timeout(ms(300));
+        assert!(drain(&mut m).is_empty(), "no DO_SET_MODE needed");
+        let phases: Vec<Phase> = std::iter::from_fn(|| m.poll_event())
+            .filter_map(|e| match e {
+                VehicleEvent::PhaseChanged { to, .. } => Some(to),
+                _ => None,
+            })
+            .collect();
+        assert!(!phases.contains(&Phase::Prestream), "{phases:?}");
+        // And leaving GUIDED still releases.
+        m.handle_heartbeat(ms(2000), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
+        assert_eq!(m.phase(), Phase::Released);
+    }
+
+    #[test]
+    fn px4_streams_before_the_switch_and_waits_for_its_configuration() {
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::Px4, HOLD, true));
+        m.handle_estimates(ms(20), true);
+        assert_eq!(m.phase(), Phase::Prestream);
+        assert!(m.streams(), "PX4 needs setpoints before OFFBOARD");
+        // The configuration is not answered: requested four times, then given up on, and
+        // OFFBOARD is requested after that (2 s), not at the end of the prestream (1.2 s).
+        let mut reads = 0;
+        for t in (0..=2000).step_by(20) {
+            m.handle_timeout(ms(t));
+            reads += params_sent(&mut m)
+                .iter()
+                .filter(|(id, _)| id == "MPC_TILTMAX_AIR")
+                .count();
+            if t < 2000 {
+                assert_eq!(m.phase(), Phase::Prestream, "at {t}");
+            }
+        }
+        assert_eq!(reads, 4);
+        assert_eq!(m.phase(), Phase::RequestMode);
+        let config = m.autopilot_config().expect("given up on");
+        assert_eq!(config.missing.len(), 6);
+        assert_eq!(config.tilt_max_rad, None);
+    }
+
+    #[test]
+    fn ardupilot_guid_options_without_48_is_refused_with_the_fix_named() {
+        let mut m = VehicleMachine::new(crate::params::Settings::flight().flight);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
+        m.handle_estimates(ms(20), true);
+        answer_ardupilot(&mut m, 100, 0.0);
+        assert_eq!(m.phase(), Phase::GaveUp);
+        let events: Vec<_> = std::iter::from_fn(|| m.poll_event()).collect();
+        let refusal = events
+            .iter()
+            .find_map(|e| match e {
+                VehicleEvent::PhaseChanged {
+                    to: Phase::GaveUp,
+                    reason,
+                    ..
+                } => Some(reason.clone()),
+                _ => None,
+            })
+            .expect("refused");
+        assert!(format!("fxtrack: {refusal}").len() <= 50, "{refusal}");
+        assert!(refusal.contains("GUID_OPTIONS=48"), "{refusal}");
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, VehicleEvent::Notice { warning: true, text }
+                if text.contains("GUID_OPTIONS=48") && text.contains("--configure-autopilot"))),
+            "{events:?}"
+        );
+        m.handle_timeout(ms(5000));
+        assert!(drain(&mut m).is_empty(), "no mode request");
+        assert!(params_sent(&mut m).is_empty(), "nothing set");
+    }
+
+    /// An ArduPilot with `GUID_OPTIONS = 2` and `configure_autopilot`, set to 50 and
+    /// tracking.
+    fn ardupilot_configured() -> VehicleMachine {
+        let settings = FlightSettings {
+            configure_autopilot: true,
+            ..crate::params::Settings::flight().flight
+        };
+        let mut m = VehicleMachine::new(settings);
+        m.handle_heartbeat(ms(0), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
+        m.handle_estimates(ms(20), true);
+        answer_ardupilot(&mut m, 100, 2.0);
+        assert_eq!(
+            params_sent(&mut m),
+            [("GUID_OPTIONS".to_string(), Some(50.0))]
+        );
+        assert_eq!(m.phase(), Phase::WaitEstimate, "not before it is confirmed");
+        // Echoed: confirmed, GUIDED requested.
+        m.handle_param_value(ms(150), &param("GUID_OPTIONS", 50.0, ParamType::Int32));
+        assert_eq!(m.phase(), Phase::RequestMode);
+        m.handle_heartbeat(ms(400), 1, 1, &hb(AutopilotKind::ArduPilot, 4, true));
+        assert_eq!(m.phase(), Phase::Tracking);
+        m
+    }
+
+    /// The PARAM_SETs of `GUID_OPTIONS` sent until the restore is confirmed at `t`.
+    fn restored_at(m: &mut VehicleMachine, t: u64) -> Vec<(String, Option<f32>)> {
+        m.handle_timeout(ms(t));
+        let sent = params_sent(m);
+        assert!(
+            m.has_pending_command(),
+            "the service lingers for the restore"
+        );
+        m.handle_param_value(ms(t + 50), &param("GUID_OPTIONS", 2.0, ParamType::Int32));
+        m.handle_timeout(ms(t + 5000));
+        assert!(params_sent(m).is_empty(), "confirmed: not sent again");
+        sent
+    }
+
+    #[test]
+    fn guid_options_set_for_the_flight_are_restored_however_it_ends() {
+        let restore = vec![("GUID_OPTIONS".to_string(), Some(2.0))];
+        // End of the flight (Hold confirmed).
+        let mut m = ardupilot_configured();
+        m.trajectory_done(ms(1000));
+        m.handle_heartbeat(ms(1200), 1, 1, &hb(AutopilotKind::ArduPilot, 5, true));
+        assert_eq!(m.phase(), Phase::Done);
+        assert_eq!(restored_at(&mut m, 1200), restore);
+        let notices: Vec<String> = std::iter::from_fn(|| m.poll_event())
+            .filter_map(|e| match e {
+                VehicleEvent::Notice { text, .. } => Some(text),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            notices.iter().any(|n| n == "GUID_OPTIONS restored to 2"),
+            "{notices:?}"
+        );
+        // Failsafe.
+        let mut m = ardupilot_configured();
+        m.failsafe(ms(1000), "estimates stale");
+        assert_eq!(restored_at(&mut m, 1000), restore);
+        // Ctrl-C.
+        let mut m = ardupilot_configured();
+        m.shutdown(ms(1000));
+        assert_eq!(restored_at(&mut m, 1000), restore);
+        // Taken over by the pilot.
+        let mut m = ardupilot_configured();
+        m.handle_heartbeat(ms(1000), 1, 1, &hb(AutopilotKind::ArduPilot, 2, true));
+        assert_eq!(m.phase(), Phase::Released);
+        assert_eq!(restored_at(&mut m, 1000), restore);
+        // A restore that is never echoed is given up on after three attempts, loudly.
+        let mut m = ardupilot_configured();
+        m.shutdown(ms(1000));
+        m.handle_ack(ms(1010), &ack(cmd::DO_SET_MODE, CommandResult::Accepted));
+        let mut sets = 0;
+        for t in (1000..8000).step_by(100) {
+            m.handle_timeout(ms(t));
+            drain(&mut m);
+            sets += params_sent(&mut m).len();
+        }
+        assert_eq!(sets, 3);
+        assert!(!m.has_pending_command());
+        assert!(std::iter::from_fn(|| m.poll_event()).any(|e| matches!(e,
+            VehicleEvent::Notice { warning: true, text } if text.contains("NOT restored"))));
     }
 
     #[test]

@@ -75,6 +75,11 @@ pub struct FlyArgs {
     /// Arm the vehicle if it is disarmed (and take off if landed).
     #[arg(long)]
     pub arm: bool,
+    /// Let fxtrack set the autopilot configuration it needs for the flight (ArduPilot:
+    /// GUID_OPTIONS |= 48) and restore the old value when it lets go of the vehicle; without
+    /// it such a vehicle is refused with the fix named (`flight.configure_autopilot`).
+    #[arg(long)]
+    pub configure_autopilot: bool,
     /// What to do at the end: hold or land.
     #[arg(long, value_parser = ["hold", "land"])]
     pub end: Option<String>,
@@ -259,6 +264,18 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
     for e in &report.persist_errors {
         println!("   parameter not saved: {e}");
     }
+    if let Some(c) = &report.autopilot_config {
+        println!("   autopilot configuration: {}", c.summary());
+    }
+    for n in &report.notices {
+        println!("   note: {n}");
+    }
+    if report.counts.divergences > 0 {
+        println!(
+            "   DIVERGED: the divergence guard tripped {} time(s) (FXT_DIV_ERR / FXT_DIV_TIME)",
+            report.counts.divergences
+        );
+    }
 }
 
 /// One line per sender heard on the vehicle link. Only the vehicle's gaps are losses: an
@@ -350,6 +367,9 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     }
     if args.arm {
         settings.flight.arm = true;
+    }
+    if args.configure_autopilot {
+        settings.flight.configure_autopilot = true;
     }
     if let Some(end) = &args.end {
         settings.flight.end_action = if end == "land" {
@@ -459,11 +479,22 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         });
     }
     sidecar_written?;
-    Ok(match report.phase {
+    Ok(flight_exit_code(&report))
+}
+
+/// The exit code of a flown session (README, "exit code"): 0 flown and handed over, 4 the
+/// vehicle was taken back (pilot, ground station, its own failsafe), [`super::EXIT_DIVERGED`]
+/// whenever the divergence guard tripped (also when the PID fallback then finished the
+/// flight), 1 any other end (failsafe, mode or configuration refused).
+pub fn flight_exit_code(report: &FlightReport) -> ExitCode {
+    if report.counts.divergences > 0 {
+        return ExitCode::from(super::EXIT_DIVERGED);
+    }
+    match report.phase {
         Phase::Done => ExitCode::SUCCESS,
         Phase::Released => ExitCode::from(4),
         _ => ExitCode::from(1),
-    })
+    }
 }
 
 /// One SITL flight of the demo.
@@ -627,6 +658,9 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     let (_, _, mut settings, _) = settings(&args.common)?;
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
+        // The stub starts with ArduPilot's own GUID_OPTIONS (0); fxtrack sets 48 for the
+        // flight and restores it.
+        settings.flight.configure_autopilot = true;
     }
     let python = ensure_python(&project_root())?;
     let rt = runtime()?;

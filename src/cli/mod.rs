@@ -185,6 +185,9 @@ pub const EXIT_LINK: u8 = 3;
 pub const EXIT_LOG_INCOMPLETE: u8 = 5;
 /// Exit code of a failed SITL stub (the demo).
 pub const EXIT_SITL: u8 = 6;
+/// Exit code of a flight the divergence guard stopped (or handed to the PID fallback): the
+/// tracking error passed `FXT_DIV_ERR` or kept growing for `FXT_DIV_TIME`.
+pub const EXIT_DIVERGED: u8 = 7;
 /// Exit code of an internal error (a bug).
 pub const EXIT_INTERNAL: u8 = 70;
 
@@ -344,10 +347,11 @@ mod tests {
             EXIT_LINK,
             EXIT_LOG_INCOMPLETE,
             EXIT_SITL,
+            EXIT_DIVERGED,
             EXIT_INTERNAL,
         ];
         codes.sort_unstable();
         codes.dedup();
-        assert_eq!(codes.len(), 8);
+        assert_eq!(codes.len(), 9);
     }
 }

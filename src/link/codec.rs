@@ -11,8 +11,9 @@
 use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, DEBUG_VECT_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd,
     MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity, MavState, MavType,
-    NAMED_VALUE_FLOAT_DATA, ODOMETRY_DATA, PARAM_VALUE_DATA, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    NAMED_VALUE_FLOAT_DATA, ODOMETRY_DATA, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA,
+    PARAM_SET_DATA, PARAM_VALUE_DATA, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    STATUSTEXT_DATA,
 };
 use mavlink::error::ParserError;
 use mavlink::types::CharArray;
@@ -627,6 +628,44 @@ pub fn encode(msg: &Outbound) -> Result<MavMessage, EncodeError> {
             param_id: CharArray::new(p.id.0),
             param_type: wire_param_type(p.ty)?,
         }),
+        // fxtrack as a parameter client of the autopilot (its configuration at connect).
+        Outbound::ParamRequest(ParamRequest::List { target }) => {
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: target.system,
+                target_component: target.component,
+            })
+        }
+        Outbound::ParamRequest(ParamRequest::ReadById { target, id }) => {
+            MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: target.system,
+                target_component: target.component,
+                param_id: CharArray::new(id.0),
+            })
+        }
+        Outbound::ParamRequest(ParamRequest::ReadByIndex { target, index }) => {
+            MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: i16::try_from(*index).map_err(|_| EncodeError::InvalidValue {
+                    field: "param_index",
+                    value: u32::from(*index),
+                })?,
+                target_system: target.system,
+                target_component: target.component,
+                param_id: CharArray::new([0; 16]),
+            })
+        }
+        Outbound::ParamRequest(ParamRequest::Set {
+            target,
+            id,
+            value,
+            ty,
+        }) => MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: *value,
+            target_system: target.system,
+            target_component: target.component,
+            param_id: CharArray::new(id.0),
+            param_type: wire_param_type(*ty)?,
+        }),
         Outbound::StatusText(t) => {
             let text = truncate_on_char_boundary(&t.text, STATUSTEXT_LEN);
             let mut bytes = [0u8; STATUSTEXT_LEN];
@@ -689,10 +728,7 @@ pub fn encode_frame(
 mod tests {
     use super::*;
     use crate::link::messages::{CompanionHeartbeat, cmd};
-    use mavlink::dialects::ardupilotmega::{
-        LOCAL_POSITION_NED_DATA, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
-        SETUP_SIGNING_DATA,
-    };
+    use mavlink::dialects::ardupilotmega::{LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA};
 
     fn round_trip(msg: &MavMessage) -> Inbound {
         let mut raw = MAVLinkV2MessageRaw::new();
@@ -997,6 +1033,31 @@ mod tests {
                 ty: ParamType::Real32,
             })
         );
+    }
+
+    #[test]
+    fn param_requests_fxtrack_sends_decode_as_sent() {
+        let target = t(1, 1);
+        let id = ParamId::new("GUID_OPTIONS").expect("id");
+        for req in [
+            ParamRequest::List { target },
+            ParamRequest::ReadById { target, id },
+            ParamRequest::ReadByIndex { target, index: 12 },
+            ParamRequest::Set {
+                target,
+                id,
+                value: 48.0,
+                ty: ParamType::Int32,
+            },
+        ] {
+            let wire = encode(&Outbound::ParamRequest(req)).expect("encodes");
+            assert_eq!(round_trip(&wire), Inbound::Param(req));
+        }
+        let past = ParamRequest::ReadByIndex {
+            target,
+            index: 40_000,
+        };
+        assert!(encode(&Outbound::ParamRequest(past)).is_err());
     }
 
     #[test]

@@ -482,6 +482,9 @@ pub enum Outbound {
     Command(CommandLong),
     /// A PARAM_VALUE.
     ParamValue(ParamValue),
+    /// A parameter request to another component (fxtrack reading or setting the
+    /// autopilot's own parameters).
+    ParamRequest(ParamRequest),
     /// A STATUSTEXT.
     StatusText(StatusText),
     /// A NAMED_VALUE_FLOAT (251).

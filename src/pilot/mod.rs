@@ -36,8 +36,11 @@ pub mod telemetry;
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use crate::control::autopilot::{AutopilotLimits, LimitClamp, apply_autopilot_limits};
+use crate::control::config::{ControllerConfig, Scheme};
 use crate::control::types::{Engagement, StateEstimate, StepInput};
 use crate::control::{Controller, ControllerError};
+use crate::flight_settings::DivergenceAction;
 use crate::flightlog::record::LogRecord;
 use crate::link::messages::{
     AccelSetpoint, AutopilotKind, Estimate, Inbound, LinkId, Outbound, ParamRequest, Received,
@@ -45,9 +48,9 @@ use crate::link::messages::{
 };
 use crate::params::server::SetOutcome;
 use crate::params::{PARAMS, Settings};
-use crate::supervisor::{Supervisor, SupervisorCounts, Verdict};
+use crate::supervisor::{Supervisor, SupervisorCounts, Trip, Verdict};
 use crate::trajectory::Trajectory;
-use crate::vehicle::{Autopilot, Phase, VehicleEvent, VehicleMachine};
+use crate::vehicle::{Autopilot, AutopilotConfig, Phase, VehicleEvent, VehicleMachine};
 
 use clock::FlightClock;
 use outbox::Outbox;
@@ -104,6 +107,16 @@ pub enum PilotEvent {
     VehicleLost,
     /// The vehicle is back (possibly restarted); not re-engaged.
     VehicleRediscovered,
+    /// The autopilot's configuration was read at connect.
+    AutopilotConfig(AutopilotConfig),
+    /// A line for the log and the console (not sent as a STATUSTEXT): the autopilot's
+    /// configuration, limits fitted to it, a divergence fallback.
+    Notice {
+        /// A warning rather than information.
+        warning: bool,
+        /// The text.
+        text: String,
+    },
     /// A parameter was changed over MAVLink and applied: persist it.
     ParamChanged {
         /// Table index.
@@ -134,6 +147,8 @@ pub struct PilotCounts {
     pub unsigned_dropped: u64,
     /// Parameter requests ignored: from an untrusted peer on the vehicle link.
     pub untrusted_param_requests: u64,
+    /// Divergence guard trips (the tracking error passed `divergence_error` or kept growing).
+    pub divergences: u64,
     /// Supervisor counters.
     pub supervisor: SupervisorCounts,
 }
@@ -156,6 +171,27 @@ pub struct Pilot {
     /// Vehicle time of the first accepted estimate, us (log time 0).
     t0_us: Option<u64>,
     counts: PilotCounts,
+    /// The autopilot's limits, once read: every controller configuration is fitted inside
+    /// them before the controller adopts it.
+    autopilot_limits: Option<AutopilotLimits>,
+    /// The divergence guard switched to the PID baseline: every configuration adopted from
+    /// then on keeps it.
+    pid_fallback: bool,
+}
+
+/// `cfg` as the controller flies it: fitted inside the autopilot's limits (if known) and,
+/// after a divergence fallback, with the PID baseline's law. Returns what the autopilot's
+/// limits changed.
+fn effective(
+    mut cfg: ControllerConfig,
+    autopilot: Option<&AutopilotLimits>,
+    pid_fallback: bool,
+) -> (ControllerConfig, Vec<LimitClamp>) {
+    if pid_fallback {
+        cfg = cfg.with_scheme(Scheme::Pid);
+    }
+    let clamps = autopilot.map_or_else(Vec::new, |ap| apply_autopilot_limits(&mut cfg.limits, ap));
+    (cfg, clamps)
 }
 
 /// The system id fxtrack's frames carry before the vehicle is identified when the
@@ -193,6 +229,8 @@ impl Pilot {
             system_id: cfg.system_id,
             t0_us: None,
             counts: PilotCounts::default(),
+            autopilot_limits: None,
+            pid_fallback: false,
         })
     }
 
@@ -279,6 +317,10 @@ impl Pilot {
             Inbound::CommandAck(ack) if source == Source::Vehicle => {
                 self.vehicle.handle_ack(now, ack)
             }
+            // The autopilot's own parameters (its configuration, read at connect).
+            Inbound::ParamValue(v) if source == Source::Vehicle => {
+                self.vehicle.handle_param_value(now, v)
+            }
             Inbound::Param(req) => self.on_param(rx, source, req),
             _ => {}
         }
@@ -304,12 +346,13 @@ impl Pilot {
             Engagement::Frozen
         };
         let controller = &mut self.controller;
+        let (limits, pid) = (self.autopilot_limits, self.pid_fallback);
         // The controller adopts the candidate configuration or refuses it whole (rare, once
-        // the server's checks passed: a Riccati warm start that does not converge).
+        // the server's checks passed: a Riccati warm start that does not converge). It flies
+        // it inside the autopilot's limits (the parameter keeps the value set).
         let adopt = |candidate: &Settings| {
-            controller
-                .update_config(candidate.controller, engagement)
-                .map(|_| ())
+            let (cfg, _) = effective(candidate.controller, limits.as_ref(), pid);
+            controller.update_config(cfg, engagement).map(|_| ())
         };
         match self
             .params
@@ -368,7 +411,7 @@ impl Pilot {
     /// pending it does nothing.
     fn after_event(&mut self, now: Duration) {
         if let Some(trip) = self.supervisor.poll_trip() {
-            self.vehicle.failsafe(now, &trip.to_string());
+            self.on_trip(now, trip);
         }
         while let Some(ev) = self.vehicle.poll_event() {
             match ev {
@@ -399,12 +442,16 @@ impl Pilot {
                         _ => Severity::Info,
                     };
                     self.status(severity, &format!("fxtrack: {reason}"));
-                    if !to.streams() {
+                    let streams = self.vehicle.streams_in(to);
+                    if !streams {
                         // Never send a setpoint computed before the stream stopped.
                         self.outbox.drop_setpoint();
                     }
+                    if !self.engaged(to) {
+                        self.supervisor.stop_tracking();
+                    }
                     self.supervisor
-                        .set_monitoring(now, to.streams() || self.climbing_in_offboard(to));
+                        .set_monitoring(now, streams || self.climbing_in_offboard(to));
                     self.events
                         .push_back(PilotEvent::Phase { from, to, reason });
                 }
@@ -414,6 +461,10 @@ impl Pilot {
                     self.supervisor.reset_reference();
                     self.events.push_back(PilotEvent::VehicleRediscovered);
                 }
+                VehicleEvent::AutopilotConfig(config) => self.on_autopilot_config(config),
+                VehicleEvent::Notice { warning, text } => {
+                    self.events.push_back(PilotEvent::Notice { warning, text })
+                }
             }
         }
         while let Some(c) = self.vehicle.poll_command() {
@@ -422,6 +473,89 @@ impl Pilot {
                 message: Outbound::Command(c),
             });
         }
+        while let Some(q) = self.vehicle.poll_param_request() {
+            self.outbox.push(Transmit {
+                link: Some(LinkId::Vehicle),
+                message: Outbound::ParamRequest(q),
+            });
+        }
+    }
+
+    /// A supervisor trip: the failsafe, or, for a divergence with the PID fallback
+    /// configured (and not flying it already), the PID baseline flies on.
+    fn on_trip(&mut self, now: Duration, trip: Trip) {
+        let diverged = matches!(trip, Trip::Diverged { .. });
+        if diverged {
+            self.counts.divergences += 1;
+        }
+        let fallback = diverged
+            && !self.pid_fallback
+            && self.params.settings().flight.divergence_action == DivergenceAction::Pid
+            && self.controller.config().law != crate::control::config::LawKind::Pid;
+        if fallback {
+            let (cfg, _) = effective(
+                self.params.settings().controller,
+                self.autopilot_limits.as_ref(),
+                true,
+            );
+            if let Ok(pid) = Controller::new(cfg) {
+                self.controller = pid;
+                self.pid_fallback = true;
+                self.supervisor.resume_after_fallback();
+                // Within one STATUSTEXT: "fxtrack: diverged 3.2 m off track; PID".
+                self.status(Severity::Warning, &format!("fxtrack: {trip}; PID"));
+                self.events.push_back(PilotEvent::Notice {
+                    warning: true,
+                    text: format!("{trip}: flying on with the PID baseline (FXT_DIV_ACT = pid)"),
+                });
+                return;
+            }
+        }
+        self.vehicle.failsafe(now, &trip.to_string());
+    }
+
+    /// The autopilot's configuration arrived: fit the controller's limits inside it (before
+    /// fxtrack engages: the mode is requested only after this) and say what changed.
+    fn on_autopilot_config(&mut self, config: AutopilotConfig) {
+        let ap = config.limits();
+        self.autopilot_limits = Some(ap);
+        let (cfg, clamps) = effective(
+            self.params.settings().controller,
+            Some(&ap),
+            self.pid_fallback,
+        );
+        let engagement = if self.engaged(self.vehicle.phase()) {
+            Engagement::Engaged
+        } else {
+            Engagement::Frozen
+        };
+        let applied = self.controller.update_config(cfg, engagement);
+        let name = match self.vehicle.autopilot() {
+            Some(Autopilot::ArduPilot) => "ANGLE_MAX",
+            _ => "MPC_TILTMAX_AIR",
+        };
+        for c in clamps {
+            let text = match c.limit {
+                "tilt_max" => format!(
+                    "tilt limit {:.1} deg is above the autopilot's {name} {:.1} deg: flying with {:.1} deg",
+                    c.from.to_degrees(),
+                    c.to.to_degrees(),
+                    c.to.to_degrees()
+                ),
+                other => format!("{other} {} lowered to the autopilot's {}", c.from, c.to),
+            };
+            self.events.push_back(PilotEvent::Notice {
+                warning: true,
+                text,
+            });
+        }
+        if let Err(e) = applied {
+            self.events.push_back(PilotEvent::Notice {
+                warning: true,
+                text: format!("the autopilot's limits were not applied: {e}"),
+            });
+        }
+        self.events.push_back(PilotEvent::AutopilotConfig(config));
     }
 
     /// PX4 climbs to the takeoff altitude in OFFBOARD with fxtrack's setpoints.
@@ -467,7 +601,7 @@ impl Pilot {
             self.plan
                 .reference(phase, px4, &x, est.time_us, &self.params.settings().flight);
         let engaged = self.engaged(phase);
-        let streams = phase.streams() || self.climbing_in_offboard(phase);
+        let streams = self.vehicle.streams_in(phase) || self.climbing_in_offboard(phase);
         let input = StepInput {
             state: x,
             reference,
@@ -490,6 +624,10 @@ impl Pilot {
         };
         self.telemetry.record(out, est.time_us);
         self.plan.tracked(reference);
+        if engaged {
+            self.supervisor
+                .check_tracking(now, (est.p - reference.p).norm());
+        }
         if streams {
             let (vs, vc) = self.vehicle.vehicle_ids();
             self.outbox.offer_setpoint(Transmit {

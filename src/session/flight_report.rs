@@ -40,6 +40,11 @@ pub struct FlightReport {
     pub log_errors: Vec<String>,
     /// Wall time of the session, s.
     pub wall_time: f64,
+    /// What the session said besides phase changes (the autopilot's configuration and what
+    /// fxtrack did about it, a divergence fallback), in order.
+    pub notices: Vec<String>,
+    /// The autopilot's configuration as read at connect.
+    pub autopilot_config: Option<crate::vehicle::AutopilotConfig>,
 }
 
 impl FlightReport {
@@ -90,6 +95,8 @@ mod tests {
             log_records_lost: 0,
             log_errors: Vec::new(),
             wall_time: 22.0,
+            notices: Vec::new(),
+            autopilot_config: None,
         };
         let json = serde_json::to_value(&r).expect("json");
         assert_eq!(json["phase"], "done");

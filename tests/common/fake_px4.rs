@@ -1,13 +1,14 @@
 //! A PX4-like point mass in Rust for sans-IO tests of the pilot: stepped with explicit time
-//! at 50 Hz, it answers DO_SET_MODE, applies acceleration setpoints in OFFBOARD and holds
-//! position otherwise, and lets a test replace or suppress any estimate it would publish.
+//! at 50 Hz, it answers DO_SET_MODE and PARAM_REQUEST_READ (from [`FakePx4::params`]),
+//! applies acceleration setpoints in OFFBOARD and holds position otherwise, and lets a test
+//! replace or suppress any estimate it would publish.
 
 use std::time::Duration;
 
 use fxtrack::control::types::Vec3;
 use fxtrack::link::messages::{
     AutopilotKind, CommandAck, CommandLong, CommandResult, Estimate, EstimateSource, Header,
-    Heartbeat, Inbound, LinkId, Outbound, Received, cmd,
+    Heartbeat, Inbound, LinkId, Outbound, ParamRequest, ParamType, ParamValue, Received, cmd,
 };
 use fxtrack::params::Settings;
 use fxtrack::pilot::{Pilot, PilotConfig};
@@ -87,6 +88,10 @@ pub struct FakePx4 {
     pub commands: Vec<(u64, CommandLong)>,
     /// Other messages received.
     pub others: Vec<Outbound>,
+    /// Its parameters (REAL32), answered by name; PX4's defaults of the ones fxtrack reads.
+    pub params: Vec<(&'static str, f32)>,
+    /// Parameter reads received: (pilot clock ms, id).
+    pub param_reads: Vec<(u64, String)>,
 }
 
 impl Default for FakePx4 {
@@ -108,6 +113,15 @@ impl FakePx4 {
             setpoints: vec![],
             commands: vec![],
             others: vec![],
+            params: vec![
+                ("MPC_TILTMAX_AIR", 45.0),
+                ("MPC_ACC_HOR", 3.0),
+                ("MPC_ACC_UP_MAX", 4.0),
+                ("MPC_ACC_DOWN_MAX", 3.0),
+                ("MPC_JERK_MAX", 8.0),
+                ("COM_OF_LOSS_T", 1.0),
+            ],
+            param_reads: vec![],
         }
     }
 
@@ -164,6 +178,20 @@ impl FakePx4 {
                             true,
                         );
                         pilot.handle_received(now, &self.heartbeat(), true);
+                    }
+                }
+                Outbound::ParamRequest(ParamRequest::ReadById { id, .. }) => {
+                    let name = id.as_str().unwrap_or_default().to_owned();
+                    self.param_reads.push((self.now_ms, name.clone()));
+                    if let Some(&(_, value)) = self.params.iter().find(|(n, _)| *n == name) {
+                        let pv = ParamValue {
+                            id,
+                            value,
+                            ty: ParamType::Real32,
+                            count: self.params.len() as u16,
+                            index: 0,
+                        };
+                        pilot.handle_received(now, &rx(Inbound::ParamValue(pv)), true);
                     }
                 }
                 other => self.others.push(other),
