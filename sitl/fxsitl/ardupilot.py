@@ -62,6 +62,13 @@ def ardupilot_params() -> ParamTable:
         # as NAV_TAKEOFF param7 (src/mavsdk/plugins/action/action_impl.cpp), used below.
         ParamSpec("PILOT_TKOFF_ALT", REAL32, 0.0, 0.0, 1000.0, "cm",
                   "Pilot takeoff altitude (throttle-stick takeoff)"),
+        # Served for fxtrack, which reads them at connect (ArduCopter's defaults and ranges;
+        # the stub's own shaping and tilt are its command-line options, not these).
+        ParamSpec("PSC_JERK_XY", REAL32, 5.0, 1.0, 20.0, "m/s^3",
+                  "Jerk limit of the horizontal position controller"),
+        ParamSpec("PSC_JERK_Z", REAL32, 5.0, 5.0, 50.0, "m/s^3",
+                  "Jerk limit of the vertical position controller"),
+        ParamSpec("ANGLE_MAX", INT16, 3000, 1000, 8000, "cdeg", "Largest lean angle"),
     ]
     return ParamTable(specs, C_CAST)
 

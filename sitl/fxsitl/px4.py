@@ -96,6 +96,17 @@ def px4_params() -> ParamTable:
         # src/modules/navigator/rtl_params.c (m above home, 0..150, default 60).
         ParamSpec("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "m",
                   "Return altitude above home (RTL; not simulated)"),
+        # Served for fxtrack, which reads them at connect (PX4's defaults and ranges from
+        # src/modules/mc_pos_control/multicopter_*_params.c; the stub's own tilt is its
+        # --tilt-max option, not this).
+        ParamSpec("MPC_TILTMAX_AIR", REAL32, 45.0, 20.0, 89.0, "deg", "Largest tilt in air"),
+        ParamSpec("MPC_ACC_HOR", REAL32, 3.0, 2.0, 15.0, "m/s^2",
+                  "Horizontal acceleration of PX4's own position control"),
+        ParamSpec("MPC_ACC_UP_MAX", REAL32, 4.0, 2.0, 15.0, "m/s^2", "Largest upward acceleration"),
+        ParamSpec("MPC_ACC_DOWN_MAX", REAL32, 3.0, 2.0, 15.0, "m/s^2",
+                  "Largest downward acceleration"),
+        ParamSpec("MPC_JERK_MAX", REAL32, 8.0, 0.5, 500.0, "m/s^3",
+                  "Jerk limit of PX4's own position modes"),
     ]
     return ParamTable(specs, BYTEWISE)
 

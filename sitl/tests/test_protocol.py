@@ -260,19 +260,21 @@ def test_px4_parameter_list_read_and_set(fly: Fly) -> None:
     ]
     f = fly(["--duration", "1"], Script(acts))
     pv = [m for m in f.msgs("PARAM_VALUE") if m.get_srcComponent() == 1]
-    listing = pv[:14]
-    assert {m.param_count for m in listing} == {14}
-    assert sorted(m.param_index for m in listing) == list(range(14))
+    listing = pv[:19]
+    assert {m.param_count for m in listing} == {19}
+    assert sorted(m.param_index for m in listing) == list(range(19))
     by_name = {m.param_id: m for m in listing}
     assert set(by_name) >= {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT", "MPC_XY_P",
                             "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC",
                             "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC",
-                            "MPC_Z_VEL_D_ACC", "MIS_TAKEOFF_ALT", "RTL_RETURN_ALT"}
+                            "MPC_Z_VEL_D_ACC", "MIS_TAKEOFF_ALT", "RTL_RETURN_ALT",
+                            "MPC_TILTMAX_AIR", "MPC_ACC_HOR", "MPC_ACC_UP_MAX",
+                            "MPC_ACC_DOWN_MAX", "MPC_JERK_MAX"}
     assert by_name["MIS_TAKEOFF_ALT"].param_index == 12                         # appended last
     act = by_name["COM_OBL_RC_ACT"]
     assert act.param_type == 6 and struct.unpack("<i", struct.pack("<f", act.param_value)) == (5,)
     assert by_name["COM_OF_LOSS_T"].param_type == 9 and by_name["COM_OF_LOSS_T"].param_value == 1.0
-    rest = [(m.param_id, m.param_value) for m in pv[14:]]
+    rest = [(m.param_id, m.param_value) for m in pv[19:]]
     assert rest[0] == ("COM_OF_LOSS_T", 2.5)                                   # set echo
     assert rest[1][0] == "COM_OBL_RC_ACT"                                        # rejected echo
     assert struct.unpack("<i", struct.pack("<f", rest[1][1])) == (5,)
@@ -291,7 +293,9 @@ def test_ardupilot_parameters_c_cast(fly: Fly) -> None:
     f = fly(["--autopilot", "ardupilot", "--duration", "0.5"], Script(acts))
     pv = [m for m in f.msgs("PARAM_VALUE")]
     names = {m.param_id: m for m in pv[:-1]}
-    assert set(names) == {"GUID_TIMEOUT", "GUID_OPTIONS", "DISARM_DELAY", "PILOT_TKOFF_ALT"}
+    assert set(names) == {"GUID_TIMEOUT", "GUID_OPTIONS", "DISARM_DELAY", "PILOT_TKOFF_ALT",
+                          "PSC_JERK_XY", "PSC_JERK_Z", "ANGLE_MAX"}
+    assert names["ANGLE_MAX"].param_type == 4 and names["ANGLE_MAX"].param_value == 3000.0
     assert names["PILOT_TKOFF_ALT"].param_type == 9 and names["PILOT_TKOFF_ALT"].param_value == 0
     assert names["GUID_TIMEOUT"].param_value == 3.0
     assert names["GUID_OPTIONS"].param_type == 6 and names["GUID_OPTIONS"].param_value == 0.0
