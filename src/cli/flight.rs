@@ -679,10 +679,15 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     progress.set(1.0);
     let mut flights = vec![(main_label.clone(), main)];
     if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
-        let pid_settings = Settings {
+        let mut pid_settings = Settings {
             controller: settings.controller.with_scheme(Scheme::Pid),
             ..settings
         };
+        // The comparison flight measures the baseline under the paper's deliberately large
+        // disturbance, where it strays metres off track on the rigid body (1.4 m RMS): the
+        // divergence guard would stop it within seconds, so it is off for that flight only.
+        pid_settings.flight.divergence_error = 1000.0;
+        pid_settings.flight.divergence_floor = 999.0;
         let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python, 1))?;
         flights.push(("pid".to_string(), pid));
         progress.set(2.0);

@@ -50,6 +50,15 @@ pub fn flight_slots() -> usize {
     })
 }
 
+/// Switches the divergence guard off (bound and growth floor at their largest): for the
+/// comparison flights that measure a controller known to stray metres off track under the
+/// paper's disturbance (the PID baseline on the rigid body: 1.4 m RMS), which the guard would
+/// otherwise stop within seconds.
+pub fn without_divergence_guard(settings: &mut Settings) {
+    settings.flight.divergence_error = 1000.0;
+    settings.flight.divergence_floor = 999.0;
+}
+
 /// A held slot of [`flight_slots`]; released on drop (also when the test panics).
 pub struct FlightSlot(());
 

@@ -782,6 +782,8 @@ fn ardupilot_integers_travel_c_cast_and_accept_real32_sets() {
     // numbers, and a REAL32 PARAM_SET (what MAVProxy sends for every parameter) accepted.
     let mut f = parked_flight("params-ardupilot", PARK, 5.0).stub(&["--autopilot", "ardupilot"]);
     f.stub_gcs = true;
+    // The stub starts with ArduPilot's default GUID_OPTIONS (0), which fxtrack refuses.
+    f.settings.flight.configure_autopilot = true;
     let settings = f.settings;
     let mut args = client_args(&[
         "list",

@@ -21,6 +21,9 @@ fn paper_against_pid(model: &str) -> (common::Outcome, f64) {
         )
         .stub(&["--model", model, "--disturbance", "paper"]);
         f.settings.controller = f.settings.controller.with_scheme(scheme);
+        if scheme == Scheme::Pid {
+            common::without_divergence_guard(&mut f.settings);
+        }
         fly(f)
     };
     let adp = run(Scheme::AfxdoAdp);
@@ -72,6 +75,7 @@ fn noisy_against_pid(model: &str) -> (f64, f64) {
         ]);
         if let Some(s) = scheme {
             f.settings.controller = f.settings.controller.with_scheme(s);
+            common::without_divergence_guard(&mut f.settings);
         }
         let o = fly(f);
         assert!(o.report.succeeded(), "{:?}", o.report.phases);
@@ -121,9 +125,67 @@ fn ardupilot_guided_takeoff_and_track() {
         "pointmass",
     ]);
     f.settings.flight.arm = true;
+    // The stub starts with ArduPilot's default GUID_OPTIONS, 0: fxtrack sets 48 for the flight.
+    f.settings.flight.configure_autopilot = true;
     let o = fly(f);
     let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.name()).collect();
     println!("ArduPilot phases: {phases:?}");
+    println!("notices: {:#?}", o.report.notices);
+    // GUID_OPTIONS set to 48 before GUIDED was requested, and restored to 0 at the end.
+    let sets: Vec<(f64, f64)> = o
+        .events_of("param_set")
+        .into_iter()
+        .filter(|e| e["name"] == "GUID_OPTIONS" && e["accepted"] == true)
+        .map(|e| {
+            (
+                e["t"].as_f64().unwrap_or(-1.0),
+                e["value"].as_f64().unwrap_or(-1.0),
+            )
+        })
+        .collect();
+    assert_eq!(
+        sets.iter().map(|s| s.1).collect::<Vec<_>>(),
+        [48.0, 0.0],
+        "{sets:?}"
+    );
+    let guided = o.mode_commands().iter().find(|c| c.1 == 4.0).map(|c| c.0);
+    assert!(
+        guided.is_some_and(|g| sets[0].0 <= g),
+        "{guided:?} vs {sets:?}"
+    );
+    let config = o
+        .report
+        .autopilot_config
+        .as_ref()
+        .expect("configuration read");
+    assert!(config.missing.is_empty(), "{:?}", config.missing);
+    assert_eq!(config.guid_options, Some(0));
+    // fxtrack's 45 deg tilt limit fitted to ANGLE_MAX (30 deg), and said so.
+    assert!(
+        o.report
+            .notices
+            .iter()
+            .any(|n| n.contains("ANGLE_MAX 30.0 deg")),
+        "{:?}",
+        o.report.notices
+    );
+    // NAV_TAKEOFF went out once (ArduPilot answers a repeat during the climb with FAILED).
+    let takeoffs = o
+        .events_of("command")
+        .into_iter()
+        .filter(|e| e["command"] == 22)
+        .count();
+    assert_eq!(takeoffs, 1, "NAV_TAKEOFF sent {takeoffs} times");
+    // No setpoint before fxtrack was engaged: none while landed in STABILIZE (where PX4's
+    // prestream went before), none before GUIDED was requested. (The stub still ignores the
+    // first ones in GUIDED while it finishes NAV_TAKEOFF within 0.1 m, where fxtrack tracks
+    // from 0.3 m, and the last ones in the LOITER that ends the flight.)
+    let ignored: Vec<_> = o.events_of("setpoint_ignored");
+    assert!(
+        ignored.iter().all(|e| e["mode"] != "STABILIZE"
+            && guided.is_some_and(|g| e["t"].as_f64().unwrap_or(-1.0) > g)),
+        "setpoints before engaging: {ignored:?}"
+    );
     for want in [
         "request_mode",
         "arming",
@@ -340,4 +402,93 @@ fn shutdown_stops_the_stream_and_commands_hold() {
             .and_then(|s| s["final"]["mode"].as_str()),
         Some("HOLD")
     );
+}
+
+#[test]
+fn ardupilot_without_guid_options_48_is_refused_with_the_fix_named() {
+    // Hovering in LOITER with ArduPilot's default GUID_OPTIONS (0), fxtrack not allowed to
+    // change it: it reads the configuration and refuses before requesting GUIDED.
+    let f = Flight::new(
+        "ardupilot-guid-options",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(5.0),
+        8.0,
+    )
+    .stub(&["--autopilot", "ardupilot", "--model", "pointmass"]);
+    let o = fly(f);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::GaveUp,
+        "{:?}",
+        o.report.phases
+    );
+    let (_, _, why) = o.report.phases.last().expect("phases");
+    assert!(why.contains("GUID_OPTIONS=48"), "{why}");
+    assert!(
+        o.report
+            .notices
+            .iter()
+            .any(|n| n.contains("GUID_OPTIONS=48") && n.contains("--configure-autopilot")),
+        "{:?}",
+        o.report.notices
+    );
+    assert!(o.mode_commands().is_empty(), "GUIDED never requested");
+    assert!(o.events_of("param_set").is_empty(), "nothing changed");
+    let summary = o.stub.summary.as_ref().expect("stub summary");
+    assert_eq!(summary["setpoints_ignored"], 0, "{summary}");
+    assert_eq!(summary["setpoints_accepted"], 0, "{summary}");
+    assert_eq!(
+        fxtrack::cli::flight_exit_code(&o.report),
+        std::process::ExitCode::from(1)
+    );
+}
+
+#[test]
+fn a_vehicle_that_cannot_follow_trips_the_divergence_guard_and_exits_7() {
+    // The stub's vehicle tilts at most 3 deg (0.5 m/s^2 sideways) against a circle that needs
+    // 4.7 m/s^2: the tracking error grows past 3 m within seconds of tracking.
+    let f = Flight::new(
+        "divergence",
+        Trajectory::Circle {
+            radius: 3.0,
+            period: 5.0,
+            altitude: 0.0,
+        },
+        Some(20.0),
+        25.0,
+    )
+    .stub(&["--tilt-max", "3"]);
+    let o = fly(f);
+    assert_eq!(
+        o.report.phase,
+        fxtrack::vehicle::Phase::Failsafe,
+        "{:?}",
+        o.report.phases
+    );
+    let (_, _, why) = o.report.phases.last().expect("phases");
+    assert!(why.contains("diverg"), "{why}");
+    assert!(format!("fxtrack: {why}").len() <= 50, "{why}");
+    assert_eq!(o.report.counts.divergences, 1);
+    assert!(o.first_hold().is_some(), "Hold commanded");
+    let start = o.tracking_start().expect("tracked");
+    let last = o
+        .records
+        .iter()
+        .filter(|r| r.phase == "tracking")
+        .filter_map(|r| r.vehicle_time)
+        .fold(start, f64::max);
+    println!("diverged after {:.2} s of tracking: {why}", last - start);
+    assert!(last - start < 8.0, "{} s", last - start);
+    assert_eq!(
+        fxtrack::cli::flight_exit_code(&o.report),
+        std::process::ExitCode::from(fxtrack::cli::EXIT_DIVERGED)
+    );
+    // The PX4 configuration was read (the stub serves PX4's defaults).
+    let config = o
+        .report
+        .autopilot_config
+        .as_ref()
+        .expect("configuration read");
+    assert!(config.missing.is_empty(), "{:?}", config.missing);
+    assert!((config.tilt_max_rad.expect("tilt").to_degrees() - 45.0).abs() < 1e-3);
 }
