@@ -375,7 +375,7 @@ def test_forwarding_between_gcs_and_companion(tmp_path: Any) -> None:
     assert not [m for m in gcs_seen if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     # The vehicle handled the broadcast list and the command itself, answering the GCS.
     pv = [m for m in gcs_seen if m.get_type() == "PARAM_VALUE" and m.get_srcComponent() == 1]
-    assert len(pv) == 14
+    assert len(pv) == 19
     assert [m.result for m in gcs_seen if m.get_type() == "COMMAND_ACK"] == [0]
     assert [m for m in gcs_seen if m.get_type() == "AUTOPILOT_VERSION"]
     # Telemetry goes to both links.
