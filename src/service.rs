@@ -398,8 +398,11 @@ fn log_event(ev: &PilotEvent) {
         PilotEvent::VehicleLost => tracing::warn!("vehicle heartbeat lost"),
         PilotEvent::VehicleRediscovered => tracing::warn!("vehicle is back; not re-engaging"),
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),
-        PilotEvent::AutopilotConfig(c) => {
+        PilotEvent::AutopilotConfig(c) if c.missing.is_empty() => {
             tracing::info!("autopilot configuration: {}", c.summary())
+        }
+        PilotEvent::AutopilotConfig(c) => {
+            tracing::warn!("autopilot configuration: {}", c.summary())
         }
         PilotEvent::Notice {
             warning: true,

@@ -271,6 +271,16 @@ impl Pilot {
         self.system_id
     }
 
+    /// The autopilot's configuration, once read at connect.
+    pub fn autopilot_config(&self) -> Option<&AutopilotConfig> {
+        self.vehicle.autopilot_config()
+    }
+
+    /// The autopilot's limits the controller flies inside, once read.
+    pub fn autopilot_limits(&self) -> Option<AutopilotLimits> {
+        self.autopilot_limits
+    }
+
     /// The vehicle's mode name.
     pub fn vehicle_mode(&self) -> Option<String> {
         self.vehicle.mode_name()
