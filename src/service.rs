@@ -65,6 +65,9 @@ struct Books {
     latency: LatencyHistogram,
     phases: Vec<(f64, crate::vehicle::Phase, String)>,
     writer: SessionWriter,
+    /// The pilot's notices and the autopilot's configuration, for the report.
+    notices: Vec<String>,
+    autopilot_config: Option<crate::vehicle::AutopilotConfig>,
 }
 
 /// A bound service, ready to run.
@@ -192,6 +195,8 @@ impl Service {
             latency: LatencyHistogram::default(),
             phases: Vec::new(),
             writer,
+            notices: Vec::new(),
+            autopilot_config: None,
         };
         let outcome = self.run_loop(shutdown, &mut on_record, &mut books).await;
         let Books {
@@ -199,6 +204,8 @@ impl Service {
             latency,
             phases,
             writer,
+            notices,
+            autopilot_config,
         } = books;
         let totals = match tokio::task::spawn_blocking(move || writer.finish()).await {
             Ok(t) => t,
@@ -230,6 +237,8 @@ impl Service {
             log_records_lost: totals.records_lost,
             log_errors: totals.log_errors,
             wall_time: start.elapsed().as_secs_f64(),
+            notices,
+            autopilot_config,
         })
     }
 
@@ -374,6 +383,8 @@ impl Service {
                 PilotEvent::ParamChanged { index, value, id } => {
                     books.writer.param_changed(id, index, value);
                 }
+                PilotEvent::Notice { text, .. } => books.notices.push(text),
+                PilotEvent::AutopilotConfig(c) => books.autopilot_config = Some(c),
                 _ => {}
             }
         }
@@ -422,6 +433,12 @@ fn log_event(ev: &PilotEvent) {
         PilotEvent::ParamChanged { id, value, .. } => tracing::info!("parameter {id} = {value}"),
         PilotEvent::EstimateSource { source, reason } => {
             tracing::info!("estimates from {source} ({reason})")
+        }
+        PilotEvent::AutopilotConfig(c) if c.missing.is_empty() => {
+            tracing::info!("autopilot configuration: {}", c.summary())
+        }
+        PilotEvent::AutopilotConfig(c) => {
+            tracing::warn!("autopilot configuration: {}", c.summary())
         }
     }
 }

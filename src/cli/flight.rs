@@ -76,6 +76,11 @@ pub struct FlyArgs {
     /// Arm the vehicle if it is disarmed (and take off if landed).
     #[arg(long)]
     pub arm: bool,
+    /// Let fxtrack set the autopilot configuration it needs for the flight (ArduPilot:
+    /// GUID_OPTIONS |= 48) and restore the old value when it lets go of the vehicle; without
+    /// it such a vehicle is refused with the fix named (`flight.configure_autopilot`).
+    #[arg(long)]
+    pub configure_autopilot: bool,
     /// What to do at the end: hold or land.
     #[arg(long, value_parser = ["hold", "land"])]
     pub end: Option<String>,
@@ -290,6 +295,18 @@ fn print_summary(label: &str, report: &FlightReport, metrics: Option<&Metrics>) 
     for e in &report.persist_errors {
         println!("   parameter not saved: {e}");
     }
+    if let Some(c) = &report.autopilot_config {
+        println!("   autopilot configuration: {}", c.summary());
+    }
+    for n in &report.notices {
+        println!("   note: {n}");
+    }
+    if report.counts.divergences > 0 {
+        println!(
+            "   DIVERGED: the divergence guard tripped {} time(s) (FXT_DIV_ERR / FXT_DIV_TIME)",
+            report.counts.divergences
+        );
+    }
 }
 
 /// One line per sender heard on the vehicle link. Only the vehicle's gaps are losses: an
@@ -381,6 +398,9 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
     }
     if args.arm {
         settings.flight.arm = true;
+    }
+    if args.configure_autopilot {
+        settings.flight.configure_autopilot = true;
     }
     if let Some(end) = &args.end {
         settings.flight.end_action = if end == "land" {
@@ -488,11 +508,22 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
         });
     }
     sidecar_written?;
-    Ok(match report.phase {
+    Ok(flight_exit_code(&report))
+}
+
+/// The exit code of a flown session (README, "exit code"): 0 flown and handed over, 4 the
+/// vehicle was taken back (pilot, ground station, its own failsafe), [`super::EXIT_DIVERGED`]
+/// whenever the divergence guard tripped (also when the PID fallback then finished the
+/// flight), 1 any other end (failsafe, mode or configuration refused).
+pub fn flight_exit_code(report: &FlightReport) -> ExitCode {
+    if report.counts.divergences > 0 {
+        return ExitCode::from(super::EXIT_DIVERGED);
+    }
+    match report.phase {
         Phase::Done => ExitCode::SUCCESS,
         Phase::Released => ExitCode::from(4),
         _ => ExitCode::from(1),
-    })
+    }
 }
 
 /// One SITL flight of the demo.
@@ -656,6 +687,9 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     let (_, _, mut settings, _) = settings(&args.common)?;
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
+        // The stub starts with ArduPilot's own GUID_OPTIONS (0); fxtrack sets 48 for the
+        // flight and restores it.
+        settings.flight.configure_autopilot = true;
     }
     let python = ensure_python(&project_root())?;
     let rt = runtime()?;
@@ -674,10 +708,15 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     progress.set(1.0);
     let mut flights = vec![(main_label.clone(), main)];
     if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
-        let pid_settings = Settings {
+        let mut pid_settings = Settings {
             controller: settings.controller.with_scheme(Scheme::Pid),
             ..settings
         };
+        // The comparison flight measures the baseline under the paper's deliberately large
+        // disturbance, where it strays metres off track on the rigid body (1.4 m RMS): the
+        // divergence guard would stop it within seconds, so it is off for that flight only.
+        pid_settings.flight.divergence_error = 1000.0;
+        pid_settings.flight.divergence_floor = 999.0;
         let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python, 1))?;
         flights.push(("pid".to_string(), pid));
         progress.set(2.0);

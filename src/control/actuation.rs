@@ -11,7 +11,8 @@
 //! loop oscillated at 2.2 m RMS. So the model here serves three purposes at once:
 //!
 //! - the output limits keep fxtrack's command within the autopilot's jerk limit (with a
-//!   margin, [`JERK_MARGIN`]), so the autopilot's shaping has nothing to do;
+//!   margin, [`JERK_MARGIN`]; [`super::autopilot::apply_autopilot_limits`]), so the
+//!   autopilot's shaping has nothing to do;
 //! - the [`Shaper`] reproduces that shaping, and the observer propagates with the shaped
 //!   target (what the vehicle will fly), not the raw command, should the command still
 //!   exceed the limit (a retune, a step in the reference);
@@ -21,29 +22,12 @@
 //! PX4 runs no such shaping for acceleration setpoints (it only tilt-limits them with
 //! `MPC_TILTMAX_AIR`), so there the jerk limits stay unlimited.
 
-use super::config::Limits;
 use super::types::Vec3;
 
 /// Share of the autopilot's jerk limit fxtrack's own rate limit uses: the autopilot's loop
 /// (400 Hz) and fxtrack's (50 Hz) do not sample the same instants, and the margin keeps the
 /// autopilot's shaping inactive.
 pub const JERK_MARGIN: f64 = 0.8;
-
-/// Share of the autopilot's tilt limit fxtrack's own tilt limit uses.
-pub const TILT_MARGIN: f64 = 0.95;
-
-/// What the autopilot reported about its actuation path (each `None` when it did not say).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct AutopilotLimits {
-    /// Largest tilt, rad (ArduPilot `ANGLE_MAX`, PX4 `MPC_TILTMAX_AIR`).
-    pub tilt_max: Option<f64>,
-    /// Jerk limit of the horizontal acceleration target, m/s^3 (ArduPilot `PSC_JERK_XY`).
-    pub jerk_h: Option<f64>,
-    /// Jerk limit of the vertical acceleration target, m/s^3 (ArduPilot `PSC_JERK_Z`).
-    pub jerk_v: Option<f64>,
-    /// Largest horizontal acceleration, m/s^2 (PX4 `MPC_ACC_HOR`), if it bounds setpoints.
-    pub accel_h: Option<f64>,
-}
 
 /// The shaping model the controller applies to its own command to predict what is flown.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,60 +57,6 @@ impl Actuation {
     pub fn shapes(&self) -> bool {
         self.jerk_h.is_finite() || self.jerk_v.is_finite()
     }
-}
-
-/// Applies what the autopilot reported to fxtrack's limits and shaping model: the tilt limit
-/// becomes the smaller of fxtrack's and the autopilot's (times [`TILT_MARGIN`]), the rate
-/// limit the smaller of fxtrack's (0 = none) and [`JERK_MARGIN`] times the autopilot's
-/// smallest jerk limit. Returns the shaping model and what was changed, for the log.
-pub fn apply_autopilot_limits(
-    limits: &mut Limits,
-    ap: &AutopilotLimits,
-) -> (Actuation, Vec<String>) {
-    let mut said = Vec::new();
-    let positive = |v: Option<f64>| v.filter(|x| x.is_finite() && *x > 0.0);
-    if let Some(tilt) = positive(ap.tilt_max) {
-        let allowed = tilt * TILT_MARGIN;
-        if limits.tilt_max > allowed {
-            said.push(format!(
-                "tilt limit {:.1} deg lowered to {:.1} deg (the autopilot allows {:.1} deg)",
-                limits.tilt_max.to_degrees(),
-                allowed.to_degrees(),
-                tilt.to_degrees()
-            ));
-            limits.tilt_max = allowed;
-        }
-    }
-    if let Some(acc) = positive(ap.accel_h)
-        && limits.a_h_max > acc
-    {
-        said.push(format!(
-            "horizontal acceleration limit {:.2} lowered to {acc:.2} m/s^2 (the autopilot's)",
-            limits.a_h_max
-        ));
-        limits.a_h_max = acc;
-    }
-    let act = Actuation {
-        jerk_h: positive(ap.jerk_h).unwrap_or(f64::INFINITY),
-        jerk_v: positive(ap.jerk_v).unwrap_or(f64::INFINITY),
-    };
-    let smallest = act.jerk_h.min(act.jerk_v);
-    if smallest.is_finite() {
-        let allowed = JERK_MARGIN * smallest;
-        if limits.jerk_max <= 0.0 || limits.jerk_max > allowed {
-            said.push(format!(
-                "command rate limit {} -> {allowed:.2} m/s^3 ({:.0} % of the autopilot's jerk limit {smallest:.2} m/s^3)",
-                if limits.jerk_max <= 0.0 {
-                    "none".to_string()
-                } else {
-                    format!("{:.2}", limits.jerk_max)
-                },
-                JERK_MARGIN * 100.0
-            ));
-            limits.jerk_max = allowed;
-        }
-    }
-    (act, said)
 }
 
 /// The autopilot's shaping of the acceleration target, as ArduCopter's `shape_accel_xy` and
@@ -174,56 +104,6 @@ mod tests {
 
     fn up() -> Vec3 {
         Vec3::new(0.0, 0.0, -1.0)
-    }
-
-    fn ardupilot() -> AutopilotLimits {
-        AutopilotLimits {
-            tilt_max: Some(30f64.to_radians()),
-            jerk_h: Some(5.0),
-            jerk_v: Some(5.0),
-            accel_h: None,
-        }
-    }
-
-    #[test]
-    fn ardupilot_s_limits_lower_fxtrack_s_and_say_so() {
-        let mut l = Limits::flight();
-        assert!(l.tilt_max > 30f64.to_radians());
-        let (act, said) = apply_autopilot_limits(&mut l, &ardupilot());
-        assert!((l.tilt_max - 30f64.to_radians() * TILT_MARGIN).abs() < 1e-12);
-        assert!((l.jerk_max - 4.0).abs() < 1e-12);
-        assert_eq!(act.jerk_h, 5.0);
-        assert_eq!(said.len(), 2, "{said:?}");
-        assert!(said[0].contains("tilt") && said[1].contains("rate limit"));
-    }
-
-    #[test]
-    fn a_stricter_fxtrack_limit_is_kept_and_nothing_reported_keeps_everything() {
-        let mut l = Limits {
-            jerk_max: 2.0,
-            tilt_max: 20f64.to_radians(),
-            ..Limits::flight()
-        };
-        let (_, said) = apply_autopilot_limits(&mut l, &ardupilot());
-        assert_eq!(l.jerk_max, 2.0);
-        assert_eq!(l.tilt_max, 20f64.to_radians());
-        assert!(said.is_empty());
-        let before = Limits::flight();
-        let mut l = before;
-        let (act, said) = apply_autopilot_limits(&mut l, &AutopilotLimits::default());
-        assert_eq!(l, before);
-        assert!(!act.shapes() && said.is_empty());
-        // Nonsense values (0, negative, NaN) count as not reported.
-        let bad = AutopilotLimits {
-            tilt_max: Some(f64::NAN),
-            jerk_h: Some(0.0),
-            jerk_v: Some(-1.0),
-            accel_h: Some(f64::INFINITY),
-        };
-        let mut l = before;
-        let (act, _) = apply_autopilot_limits(&mut l, &bad);
-        assert_eq!(l, before);
-        assert!(!act.shapes());
     }
 
     #[test]

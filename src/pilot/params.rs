@@ -16,6 +16,7 @@
 use std::time::Duration;
 
 use crate::link::messages::{AutopilotKind, Header, LinkId, ParamRequest, Transmit};
+use crate::params::SettingsError;
 use crate::params::Settings;
 use crate::params::server::{IntEncoding, ParamServer, SetOutcome};
 
@@ -84,6 +85,12 @@ impl ParamRouting {
         if let Some(enc) = IntEncoding::for_autopilot(kind) {
             self.server.set_encoding(enc);
         }
+    }
+
+    /// Replaces the settings (validated) and announces the parameters that changed; returns
+    /// how many changed.
+    pub fn replace_settings(&mut self, settings: Settings) -> Result<usize, SettingsError> {
+        self.server.replace_settings(settings)
     }
 
     /// The next paced parameter message at flight time `now`, ignoring the links' budgets.
