@@ -671,7 +671,10 @@ impl VehicleMachine {
                 "disarmed, and arming not enabled (--arm)",
             );
         } else {
-            let engaged = format!("{} control engaged", self.request_name(ModeRequest::Offboard));
+            let engaged = format!(
+                "{} control engaged",
+                self.request_name(ModeRequest::Offboard)
+            );
             self.set_phase(now, Phase::Tracking, engaged);
         }
     }
@@ -1060,7 +1063,9 @@ impl VehicleMachine {
         if let Some((due, _)) = self.interval_request {
             t = Some(t.map_or(due, |x| x.min(due)));
         }
-        if self.phase == Phase::Prestream {
+        // The prestream's end only matters once the configuration is in (until then the
+        // reader's own deadline wakes the machine; reporting a passed deadline would spin).
+        if self.phase == Phase::Prestream && self.configured() {
             let due = self.phase_since + secs(self.settings.prestream);
             t = Some(t.map_or(due, |x| x.min(due)));
         }

@@ -42,7 +42,10 @@ pub fn for_autopilot(kind: AutopilotKind) -> &'static [(&'static str, f64)] {
 /// `settings` with `profile` applied to every parameter still at its table default, and
 /// what was changed (id, new value). A value the settings would refuse is skipped (the
 /// profile is data: its own test checks every entry).
-pub fn apply(settings: &Settings, profile: &[(&'static str, f64)]) -> (Settings, Vec<(&'static str, f64)>) {
+pub fn apply(
+    settings: &Settings,
+    profile: &[(&'static str, f64)],
+) -> (Settings, Vec<(&'static str, f64)>) {
     let defaults = Settings::flight();
     let mut out = *settings;
     let mut changed = Vec::new();
@@ -69,9 +72,11 @@ mod tests {
         for kind in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
             for &(id, value) in for_autopilot(kind) {
                 let (index, def) = by_id(id).unwrap_or_else(|| panic!("{id} is no parameter"));
-                def.check(value).unwrap_or_else(|e| panic!("{id} = {value}: {e:?}"));
+                def.check(value)
+                    .unwrap_or_else(|e| panic!("{id} = {value}: {e:?}"));
                 let mut s = Settings::flight();
-                s.set(index, value).unwrap_or_else(|e| panic!("{id} = {value}: {e:?}"));
+                s.set(index, value)
+                    .unwrap_or_else(|e| panic!("{id} = {value}: {e:?}"));
             }
         }
     }
@@ -80,7 +85,10 @@ mod tests {
     fn the_profile_replaces_defaults_and_keeps_what_the_user_chose() {
         let profile: &[(&str, f64)] = &[("FXT_KF_JERK_PSD", 5.0), ("FXT_FF_KP_XY", 2.0)];
         let (s, changed) = apply(&Settings::flight(), profile);
-        assert_eq!(changed, vec![("FXT_KF_JERK_PSD", 5.0), ("FXT_FF_KP_XY", 2.0)]);
+        assert_eq!(
+            changed,
+            vec![("FXT_KF_JERK_PSD", 5.0), ("FXT_FF_KP_XY", 2.0)]
+        );
         assert_eq!(s.controller.observer.kf_jerk_psd, 5.0);
         assert_eq!(s.controller.feedforward.kp.x, 2.0);
         // A user's own value stays.

@@ -612,7 +612,7 @@ impl Pilot {
                 // Within one STATUSTEXT: "fxtrack: diverged 3.2 m off track; PID".
                 self.status(Severity::Warning, &format!("fxtrack: {trip}; PID"));
                 self.events.push_back(PilotEvent::Notice {
- severity: Severity::Warning,
+                    severity: Severity::Warning,
                     text: format!("{trip}: flying on with the PID baseline (FXT_DIV_ACT = pid)"),
                 });
                 return;
@@ -663,13 +663,13 @@ impl Pilot {
                 other => format!("{other} {} lowered to the autopilot's {}", c.from, c.to),
             };
             self.events.push_back(PilotEvent::Notice {
- severity: Severity::Warning,
+                severity: Severity::Warning,
                 text,
             });
         }
         if let Err(e) = applied {
             self.events.push_back(PilotEvent::Notice {
- severity: Severity::Warning,
+                severity: Severity::Warning,
                 text: format!("the autopilot's limits were not applied: {e}"),
             });
         }
@@ -685,18 +685,33 @@ impl Pilot {
             Some(Autopilot::Px4) => AutopilotKind::Px4,
             None => return,
         };
-        let (settings, changed) =
-            crate::params::profile::apply(self.params.settings(), crate::params::profile::for_autopilot(kind));
+        let (settings, changed) = crate::params::profile::apply(
+            self.params.settings(),
+            crate::params::profile::for_autopilot(kind),
+        );
         if changed.is_empty() {
             return;
         }
-        let list: Vec<String> = changed.iter().map(|(id, v)| format!("{id} = {v}")).collect();
+        let list: Vec<String> = changed
+            .iter()
+            .map(|(id, v)| format!("{id} = {v}"))
+            .collect();
         let (severity, text) = match self.params.replace_settings(settings) {
             Ok(_) => (
                 Severity::Info,
-                format!("{} defaults: {} (set a value to keep your own)", match kind { AutopilotKind::ArduPilot => "ArduPilot", _ => "PX4" }, list.join(", ")),
+                format!(
+                    "{} defaults: {} (set a value to keep your own)",
+                    match kind {
+                        AutopilotKind::ArduPilot => "ArduPilot",
+                        _ => "PX4",
+                    },
+                    list.join(", ")
+                ),
             ),
-            Err(e) => (Severity::Warning, format!("autopilot defaults not applied: {e}")),
+            Err(e) => (
+                Severity::Warning,
+                format!("autopilot defaults not applied: {e}"),
+            ),
         };
         self.events.push_back(PilotEvent::Notice { severity, text });
     }

@@ -16,8 +16,8 @@
 use std::time::Duration;
 
 use crate::link::messages::{AutopilotKind, Header, LinkId, ParamRequest, Transmit};
-use crate::params::SettingsError;
 use crate::params::Settings;
+use crate::params::SettingsError;
 use crate::params::server::{IntEncoding, ParamServer, SetOutcome};
 
 use super::outbox::Pacers;
