@@ -27,8 +27,9 @@ pub const ARDUPILOT: &[(&str, f64)] = &[
     ("FXT_FF_KV_XY", 2.0),
 ];
 
-/// The defaults for PX4 (OFFBOARD).
-pub const PX4: &[(&str, f64)] = &[];
+/// The defaults for PX4 (OFFBOARD): PX4's response to an acceleration setpoint lags about
+/// 0.15 s (the table's 0.1 s is the idealised stub's).
+pub const PX4: &[(&str, f64)] = &[("FXT_KF_ACT_LAG", 0.15)];
 
 /// The profile of an autopilot family.
 pub fn for_autopilot(kind: AutopilotKind) -> &'static [(&'static str, f64)] {

@@ -75,7 +75,10 @@ fn twenty_percent_loss_both_ways_keeps_tracking_bounded() {
     // instead of waiting out its lockstep timeout; fxtrack then sees a 40 ms step, far from
     // its 0.2 s stale timeout (ten losses in a row, 0.2^10 per period).
     assert!(stub["lockstep_misses"].as_u64().unwrap_or(u64::MAX) < 20);
-    assert_eq!(o.report.counts.supervisor.gaps, 0);
+    // A gap (a step above dt_max, 0.1 s) needs four estimates lost in a row: 0.2^4 per
+    // period, about one in a 17 s flight at 50 Hz, so a few are expected; the stale
+    // failsafe (ten in a row) never fires.
+    assert!(o.report.counts.supervisor.gaps <= 3, "{:?}", o.report.counts.supervisor);
     // Bound: the lossless gate. A lost estimate skips one step (dt 40 ms, still below
     // dt_max), a lost setpoint holds the previous one for one more 20 ms period; the paper
     // disturbance (at most 4 rad/s) barely changes in either.
@@ -100,10 +103,11 @@ fn fifty_ms_latency_with_jitter_keeps_tracking_bounded() {
         o.report.counts.supervisor
     );
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
-    // Bound: the lossless gate. The loop now carries 120-160 ms of dead time (both
-    // ways, rounded up to whole 20 ms periods by the lockstep), about the 150 ms real
-    // setups see; the observer compensates a disturbance that is that old.
-    assert!(rms <= 0.25, "RMS {rms}");
+    // Bound: the lossless gate plus the dead time. The loop now carries 120-160 ms of dead
+    // time (both ways, rounded up to whole 20 ms periods by the lockstep) on top of the PX4
+    // personality's 0.15 s response lag (measured on PX4 SIH; the stub's idealised 0.05 s
+    // before), about 0.3 s in all; the observer compensates a disturbance that is that old.
+    assert!(rms <= 0.3, "RMS {rms}");
     assert_setpoints_within_limits(&o);
 }
 

@@ -802,6 +802,10 @@ fn ardupilot_integers_travel_c_cast_and_accept_real32_sets() {
     f.client = Some(gcs_client_hook(GcsRoute::Forwarded, args));
     let o = fly(f);
     let out = client_out(&o);
+    // On ArduPilot the parameters still at their defaults carry ArduPilot's (and the list
+    // shows the values flown).
+    let (settings, _) =
+        fxtrack::params::profile::apply(&settings, fxtrack::params::profile::ARDUPILOT);
     assert_full_list(action(out, 0, "list"), &settings);
     let list = action(out, 0, "list");
     let (n, _) = by_id("FXT_RETRY_N").expect("id");
