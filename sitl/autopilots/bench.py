@@ -1,9 +1,9 @@
 """The real-autopilot bench: fxtrack and the autopilot's own position controller on the same
 references against ArduCopter SITL or PX4 SIH, scored by the simulator's true position.
 
-    python3 -m sitl.autopilots.bench ardupilot --tree ~/ardupilot
-    python3 -m sitl.autopilots.bench px4 --tree ~/PX4-Autopilot --build ~/PX4-Autopilot/build/px4_sitl_default
-    python3 -m sitl.autopilots.bench ardupilot --tree DIR --traces tests/fixtures/real-traces/ardupilot
+    cd sitl && python3 -m autopilots.bench ardupilot --tree ~/ardupilot
+    cd sitl && python3 -m autopilots.bench px4 --tree ~/PX4-Autopilot --build ~/PX4-Autopilot/build/px4_sitl_default
+    cd sitl && python3 -m autopilots.bench ardupilot --tree DIR --traces ../tests/fixtures/real-traces/ardupilot
 
 Each flight starts the autopilot afresh (new parameters and storage), waits for its EKF,
 takes off, hands over to the controller under test, then stops every process by its PID.
@@ -47,6 +47,7 @@ CELLS = {
     "hover": Cell("hover", Reference("hover", blend=2.0), 30.0),
 }
 WINDOW_START = 6.0
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def controller_args(name: str, extra: list[str]) -> list[str] | None:
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("autopilot", choices=["ardupilot", "px4"])
     p.add_argument("--tree", required=True, help="the autopilot's source tree (ArduPilot: with build/sitl/bin/arducopter)")
     p.add_argument("--build", default="", help="PX4: its build folder (bin/px4, etc/); default TREE/build/px4_sitl_default")
-    p.add_argument("--fxtrack", default="target/release/fxtrack", help="the fxtrack binary")
+    p.add_argument("--fxtrack", default=str(ROOT / "target" / "release" / "fxtrack"), help="the fxtrack binary (default: the repository's release build)")
     p.add_argument("--cells", default="gentle,fast,wind", help=f"comma list of {','.join(CELLS)}")
     p.add_argument("--controllers", default="own,default,pid", help="own (the autopilot's), default (fxtrack's), or a fxtrack scheme")
     p.add_argument("--set", action="append", default=[], metavar="K=V", help="passed to fxtrack as --set K=V")
