@@ -78,7 +78,11 @@ fn twenty_percent_loss_both_ways_keeps_tracking_bounded() {
     // A gap (a step above dt_max, 0.1 s) needs four estimates lost in a row: 0.2^4 per
     // period, about one in a 17 s flight at 50 Hz, so a few are expected; the stale
     // failsafe (ten in a row) never fires.
-    assert!(o.report.counts.supervisor.gaps <= 3, "{:?}", o.report.counts.supervisor);
+    assert!(
+        o.report.counts.supervisor.gaps <= 3,
+        "{:?}",
+        o.report.counts.supervisor
+    );
     // Bound: the lossless gate. A lost estimate skips one step (dt 40 ms, still below
     // dt_max), a lost setpoint holds the previous one for one more 20 ms period; the paper
     // disturbance (at most 4 rad/s) barely changes in either.
