@@ -339,7 +339,7 @@ pub struct ControllerConfig {
     /// Output limits.
     pub limits: Limits,
     /// The autopilot's shaping of the command (not a parameter: read from the autopilot at
-    /// connect, [`super::actuation::apply_autopilot_limits`]; ideal until then).
+    /// connect, [`super::autopilot::actuation`]; ideal until then).
     pub actuation: super::actuation::Actuation,
     /// Known plant.
     pub model: PlantModel,
