@@ -12,14 +12,13 @@ setpoints (type mask 0x0C00), or a recorded excitation (step, chirp) for the tra
 from __future__ import annotations
 
 import math
-import shutil
-import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .common import CsvLog, Processes, Recorder, Reference, fxtrack_config, wait_for
+from . import common
+from .common import CsvLog, Processes, Recorder, Reference, wait_for
 from .score import geodetic_to_ned
 
 #: SITL's default test location (CMAC, Canberra), lat, lon, alt AMSL, heading.
@@ -210,18 +209,7 @@ def fly_own(ap: ArduCopter, ref: Reference, duration: float, rate: float = 50.0)
 
 def fly_fxtrack(ap: ArduCopter, fxtrack: Path, ref: Reference, duration: float, args: list[str]) -> int:
     """``fxtrack fly`` on SERIAL1; its flight log becomes ``flight.csv``. Returns its exit code."""
-    cfg = ap.run_dir / "fxtrack.toml"
-    fxtrack_config(cfg, f"tcpout:127.0.0.1:{ap.opts.port(1)}", ref, duration, arm=False)
-    with (ap.run_dir / "fxtrack.log").open("wb") as out:
-        rc = subprocess.call(
-            [str(fxtrack), "fly", "--config", str(cfg), *args],
-            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            timeout=duration + 120,
-        )
-    logs = sorted(ap.run_dir.glob("flight-*.csv"))
-    if logs:
-        shutil.copy(logs[-1], ap.run_dir / "flight.csv")
-    return rc
+    return common.fly_fxtrack(ap.run_dir, fxtrack, f"tcpout:127.0.0.1:{ap.opts.port(1)}", ref, duration, args, arm=False, timeout=duration + 120)
 
 
 def excitation(signal: str, t: float) -> float:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import shutil
 import signal
 import subprocess
 import threading
@@ -276,3 +277,23 @@ end_action = "hold"
 dir = "{path.parent}"
 {extra}"""
     )
+
+
+def fly_fxtrack(
+    run_dir: Path, fxtrack: Path, connection: str, ref: Reference, duration: float,
+    args: list[str], arm: bool, timeout: float,
+) -> int:
+    """``fxtrack fly`` on ``connection`` with the configuration of :func:`fxtrack_config`; its
+    console goes to ``fxtrack.log`` and its flight log becomes ``flight.csv``. Returns its
+    exit code."""
+    cfg = run_dir / "fxtrack.toml"
+    fxtrack_config(cfg, connection, ref, duration, arm=arm)
+    with (run_dir / "fxtrack.log").open("wb") as out:
+        rc = subprocess.call(
+            [str(fxtrack), "fly", "--config", str(cfg), *args],
+            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, timeout=timeout,
+        )
+    logs = sorted(run_dir.glob("flight-*.csv"))
+    if logs:
+        shutil.copy(logs[-1], run_dir / "flight.csv")
+    return rc

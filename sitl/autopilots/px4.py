@@ -14,15 +14,14 @@ This PX4 (SIH of 2024) has no wind model: the wind cell is ArduPilot's only.
 from __future__ import annotations
 
 import math
-import shutil
 import struct
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .common import CsvLog, Processes, Recorder, Reference, fxtrack_config, wait_for
+from . import common
+from .common import CsvLog, Processes, Recorder, Reference, wait_for
 from .score import geodetic_to_ned
 
 OFFBOARD = 6 << 16
@@ -207,17 +206,7 @@ def fly_own(v: Px4, ref: Reference, duration: float, rate: float = 50.0) -> None
 
 def fly_fxtrack(v: Px4, fxtrack: Path, ref: Reference, duration: float, args: list[str]) -> int:
     """``fxtrack fly --arm`` on PX4's offboard link; returns its exit code."""
-    cfg = v.run_dir / "fxtrack.toml"
-    fxtrack_config(cfg, f"udpin:127.0.0.1:{14540 + v.opts.instance}", ref, duration, arm=True)
-    with (v.run_dir / "fxtrack.log").open("wb") as out:
-        rc = subprocess.call(
-            [str(fxtrack), "fly", "--config", str(cfg), *args], stdout=out, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, timeout=duration + 180,
-        )
-    logs = sorted(v.run_dir.glob("flight-*.csv"))
-    if logs:
-        shutil.copy(logs[-1], v.run_dir / "flight.csv")
-    return rc
+    return common.fly_fxtrack(v.run_dir, fxtrack, f"udpin:127.0.0.1:{14540 + v.opts.instance}", ref, duration, args, arm=True, timeout=duration + 180)
 
 
 def excite(v: Px4, signal: str, axis: int, rate: float = 50.0) -> None:
