@@ -20,6 +20,10 @@ use fxtrack::params::table::by_id;
 use fxtrack::params::{PARAMS, ParamKind, Settings};
 use fxtrack::trajectory::Trajectory;
 
+/// The stub flies its PX4 personality unless a test says otherwise: fxtrack serves PX4's
+/// defaults over the table's.
+const PX4_PROFILE: &[(&str, f64)] = fxtrack::params::profile::PX4;
+
 fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|s| s.to_string()).collect()
 }
@@ -109,7 +113,12 @@ fn expected(settings: &Settings, index: usize) -> (&'static str, f64) {
     }
 }
 
-fn assert_full_list(list: &Value, settings: &Settings) {
+/// The whole list as fxtrack serves it on a vehicle whose autopilot's defaults are
+/// `profile` (`fxtrack::params::profile`): the settings with the profile applied over the
+/// parameters still at their table defaults.
+fn assert_full_list(list: &Value, settings: &Settings, profile: &[(&'static str, f64)]) {
+    let (flown, _) = fxtrack::params::profile::apply(settings, profile);
+    let settings = &flown;
     assert_eq!(list["ok"], true, "{}", list["error"]);
     assert_eq!(list["count"], PARAMS.len(), "param_count");
     assert_eq!(list["unique"], PARAMS.len());
@@ -177,7 +186,7 @@ fn protocol_session(route: GcsRoute) {
         out["actions"][0]["wall_s"], out["connect"]["wall_s"], out["wall_s"]
     );
 
-    assert_full_list(action(out, 0, "list"), &settings);
+    assert_full_list(action(out, 0, "list"), &settings, PX4_PROFILE);
 
     let (k1, _) = by_id("FXT_OBS_K1").expect("k1");
     let read = action(out, 1, "read-id");
@@ -484,6 +493,7 @@ fn latency_stays_within_budget_while_lists_are_served() {
     }
     let params = lu["last_params"].as_array().expect("params");
     assert_eq!(params.len(), PARAMS.len());
+    let (settings, _) = fxtrack::params::profile::apply(&settings, PX4_PROFILE);
     for (i, p) in params.iter().enumerate() {
         assert_eq!(p["id"], PARAMS[i].id);
         assert_eq!(
@@ -609,7 +619,7 @@ fn a_change_persists_across_a_restart() {
     let mut want = Settings::flight();
     want.controller.observer.k1 = 12.5;
     want.flight.retry_attempts = 9;
-    assert_full_list(action(out, 2, "list"), &want);
+    assert_full_list(action(out, 2, "list"), &want, PX4_PROFILE);
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
 }
 
@@ -804,9 +814,11 @@ fn ardupilot_integers_travel_c_cast_and_accept_real32_sets() {
     let out = client_out(&o);
     // On ArduPilot the parameters still at their defaults carry ArduPilot's (and the list
     // shows the values flown).
-    let (settings, _) =
-        fxtrack::params::profile::apply(&settings, fxtrack::params::profile::ARDUPILOT);
-    assert_full_list(action(out, 0, "list"), &settings);
+    assert_full_list(
+        action(out, 0, "list"),
+        &settings,
+        fxtrack::params::profile::ARDUPILOT,
+    );
     let list = action(out, 0, "list");
     let (n, _) = by_id("FXT_RETRY_N").expect("id");
     assert_eq!(
