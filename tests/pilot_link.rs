@@ -371,10 +371,12 @@ fn a_parameter_list_through_the_vehicle_is_paced_and_setpoints_never_wait() {
     assert_eq!(p.phase(), Phase::Tracking);
     let asked = asked.expect("asked");
     let count = fxtrack::params::table::COUNT;
+    // The list's answers (before it, fxtrack announced the values the autopilot's profile
+    // changed at connect).
     let values: Vec<Duration> = s
         .sent
         .iter()
-        .filter(|(_, t)| matches!(t.message, Outbound::ParamValue(_)))
+        .filter(|(at, t)| *at >= asked && matches!(t.message, Outbound::ParamValue(_)))
         .map(|(at, _)| *at)
         .collect();
     assert_eq!(values.len(), count, "every parameter once");
@@ -493,6 +495,7 @@ fn in_lockstep_woken_only_by_estimates_the_budget_is_still_used_whole() {
         .iter()
         .filter(|(_, t)| matches!(t.message, Outbound::ParamValue(_)))
         .map(|(at, _)| to_vehicle(at))
+        .filter(|at| *at >= asked.expect("asked"))
         .collect();
     assert_eq!(values.len(), fxtrack::params::table::COUNT);
     let took = values.last().expect("values") - asked.expect("asked");

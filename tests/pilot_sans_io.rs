@@ -176,6 +176,11 @@ fn drift(p: &mut fxtrack::pilot::Pilot, v: &mut FakePx4, speed: f64, seconds: f6
         est.v = fxtrack::control::types::Vec3::new(speed, 0.0, 0.0);
         v.step(p, Some(est));
         if p.phase() != Phase::Tracking || p.controller().config().law != law {
+            // What the trip queued (the mode request, the STATUSTEXT) goes out paced by the
+            // vehicle link's budget: a few more periods let it leave.
+            for _ in 0..10 {
+                v.step(p, None);
+            }
             return Some(t);
         }
     }
@@ -381,8 +386,10 @@ fn ardupilot_gets_no_setpoint_before_fxtrack_is_engaged() {
         .find(|(_, m)| matches!(m, Outbound::Command(c) if c.command == cmd::DO_SET_MODE))
         .map(|(t, _)| *t)
         .expect("GUIDED requested");
+    // At once, but for the vehicle link's pacing (a message every 25 ms), not after a
+    // 1.2 s prestream.
     assert!(
-        request < 200,
+        request <= 400,
         "no 1.2 s prestream: requested at {request} ms"
     );
     let first_setpoint = log
