@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=1, help="flights per cell and controller")
     p.add_argument("--instance", type=int, default=0, help="SITL instance (ports and system id)")
     p.add_argument("--window-end", type=float, default=0.0, help="end of the scored window, s (default: the cell's duration)")
-    p.add_argument("--out", default="out/real-sitl", help="folder for the flights and the table")
+    p.add_argument("--out", default=str(ROOT / "out" / "real-sitl"), help="folder for the flights and the table (default: out/real-sitl of the repository)")
     p.add_argument("--traces", default="", help="record step and chirp traces into this folder instead of the table")
     args = p.parse_args(argv)
     args.set = [x for kv in args.set for x in ("--set", kv)]
