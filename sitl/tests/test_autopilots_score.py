@@ -164,3 +164,19 @@ def test_an_oscillating_vehicle_shows_in_the_true_acceleration_power(tmp_path: P
     shaky = score_dir(tmp_path, (6.0, 25.0))
     w = 2 * math.pi * 1.2
     assert shaky.accel_hf_power == pytest.approx((0.1 * w) ** 2 / 2, rel=0.1)
+
+
+def test_the_chart_draws_one_bar_per_flight_scaled_to_its_error() -> None:
+    import xml.dom.minidom
+
+    from autopilots.chart import chart
+
+    rows = [
+        {"cell": "gentle", "controller": c, "true_rms": v, "est_err_rms": 0.02}
+        for c, v in (("own", 0.08), ("default", 0.04), ("pid", 0.09))
+    ]
+    svg = xml.dom.minidom.parseString(chart([("ArduCopter", rows)]))
+    bars = [r for r in svg.getElementsByTagName("rect") if r.getAttribute("fill") in ("#8c8c8c", "#1f77b4", "#ff7f0e") and r.getAttribute("width") != "12"]
+    assert len(bars) == 3
+    h = [float(b.getAttribute("height")) for b in bars]
+    assert h[0] / h[1] == pytest.approx(2.0, rel=1e-3)  # 0.08 against 0.04
