@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from . import common
-from .common import CsvLog, Processes, Recorder, Reference, wait_for
+from .common import Processes, Recorder, Reference, wait_for
 from .score import geodetic_to_ned
 
 #: SITL's default test location (CMAC, Canberra), lat, lon, alt AMSL, heading.
@@ -182,28 +182,15 @@ def fly_own(ap: ArduCopter, ref: Reference, duration: float, rate: float = 50.0)
     """ArduPilot's own position controller flies ``ref``: pos + vel + acc setpoints on
     SERIAL1 at ``rate`` Hz; the setpoints go to ``flight.csv`` in fxtrack's column names."""
     conn = ap._connect(ap.opts.port(1))
-    log = CsvLog(
-        ap.run_dir / "flight.csv",
-        ["t", "t_vehicle", "pd_x", "pd_y", "pd_z", "vd_x", "vd_y", "vd_z", "u_x", "u_y", "u_z"],
-    )
     lpn = ap.rec.state.lpn
-    origin = (lpn.x, lpn.y, lpn.z)
-    t0 = time.monotonic()
-    k = 0
+
+    def send(p: tuple[float, ...], v: tuple[float, ...], a: tuple[float, ...]) -> None:
+        conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0C00, *p, *v, *a, 0, 0)
+
     try:
-        while True:
-            t = time.monotonic() - t0
-            if t > duration + ref.blend:
-                break
-            (p, v, a) = ref.at(t, origin)
-            conn.mav.set_position_target_local_ned_send(
-                0, 1, 1, 1, 0x0C00, p[0], p[1], p[2], v[0], v[1], v[2], a[0], a[1], a[2], 0, 0
-            )
-            log.row(t, ap.rec.state.t_boot, *p, *v, *a)
-            k += 1
-            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+        common.stream_reference(ap.run_dir / "flight.csv", send, lambda: ap.rec.state.t_boot,
+                                ref, (lpn.x, lpn.y, lpn.z), duration, rate)
     finally:
-        log.close()
         conn.close()
 
 
@@ -212,39 +199,16 @@ def fly_fxtrack(ap: ArduCopter, fxtrack: Path, ref: Reference, duration: float, 
     return common.fly_fxtrack(ap.run_dir, fxtrack, f"tcpout:127.0.0.1:{ap.opts.port(1)}", ref, duration, args, arm=False, timeout=duration + 120)
 
 
-def excitation(signal: str, t: float) -> float:
-    """The excitation at ``t`` s (m/s^2): ``step`` is +1 for 1.5 s, -1 for 3 s, +1 for 1.5 s,
-    then 0 (it ends near where it started); ``chirp`` is 0.6 sin of a sweep from 0.1 to
-    1.5 Hz over 20 s, after 1 s at 0."""
-    if signal == "step":
-        if 1.0 <= t < 2.5 or 5.5 <= t < 7.0:
-            return 1.0
-        return -1.0 if 2.5 <= t < 5.5 else 0.0
-    tc = t - 1.0
-    f0, f1, span = 0.1, 1.5, 20.0
-    if not 0.0 <= tc < span:
-        return 0.0
-    return 0.6 * math.sin(2 * math.pi * (f0 * tc + (f1 - f0) * tc * tc / (2 * span)))
-
-
 def excite(ap: ArduCopter, signal: str, axis: int, rate: float = 50.0) -> None:
-    """Acceleration-only setpoints (mask 0x0C3F) on SERIAL1 exciting one axis with
-    :func:`excitation` (half the amplitude on z); logged to ``command.csv``."""
+    """Acceleration-only setpoints (mask 0x0C3F) on SERIAL1 exciting one axis
+    (:func:`common.excitation`); logged to ``command.csv``."""
     conn = ap._connect(ap.opts.port(1))
-    log = CsvLog(ap.run_dir / "command.csv", ["wall", "t_boot", "t", "cmd_x", "cmd_y", "cmd_z"])
-    length = 9.0 if signal == "step" else 22.0
-    t0 = time.monotonic()
-    k = 0
+
+    def send(a: list[float]) -> None:
+        conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0C3F, 0, 0, 0, 0, 0, 0, *a, 0, 0)
+
     try:
-        while (t := time.monotonic() - t0) < length:
-            cmd = [0.0, 0.0, 0.0]
-            cmd[axis] = excitation(signal, t) * (0.5 if axis == 2 else 1.0)
-            conn.mav.set_position_target_local_ned_send(
-                0, 1, 1, 1, 0x0C3F, 0, 0, 0, 0, 0, 0, cmd[0], cmd[1], cmd[2], 0, 0
-            )
-            log.row(f"{time.time():.4f}", ap.rec.state.t_boot, t, *cmd)
-            k += 1
-            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+        common.stream_excitation(ap.run_dir / "command.csv", send, lambda: ap.rec.state.t_boot,
+                                 signal, axis, rate)
     finally:
-        log.close()
         conn.close()

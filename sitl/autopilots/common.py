@@ -17,7 +17,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import IO, Any, Callable, Iterator
 
 
 @dataclass(frozen=True)
@@ -297,3 +297,67 @@ def fly_fxtrack(
     if logs:
         shutil.copy(logs[-1], run_dir / "flight.csv")
     return rc
+
+
+#: The columns of the setpoint log the autopilot's own controller leaves (fxtrack's names).
+FLIGHT_COLUMNS = ["t", "t_vehicle", "pd_x", "pd_y", "pd_z", "vd_x", "vd_y", "vd_z", "u_x", "u_y", "u_z"]
+
+
+def paced(rate: float, length: float) -> Iterator[float]:
+    """Times ``t`` from 0 while ``t <= length``, one every ``1 / rate`` s of wall time (the
+    grid kept: a late step does not shift the ones after it)."""
+    t0 = time.monotonic()
+    k = 0
+    while (t := time.monotonic() - t0) <= length:
+        yield t
+        k += 1
+        time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+
+
+def stream_reference(
+    path: Path, send: Callable[[tuple[float, ...], tuple[float, ...], tuple[float, ...]], None],
+    t_boot: Callable[[], float], ref: Reference, origin: tuple[float, float, float],
+    duration: float, rate: float = 50.0,
+) -> None:
+    """Sends ``ref`` from ``origin`` (position, velocity, acceleration) at ``rate`` Hz for its
+    blend and ``duration``, logged to ``path`` in fxtrack's column names."""
+    log = CsvLog(path, FLIGHT_COLUMNS)
+    try:
+        for t in paced(rate, duration + ref.blend):
+            p, v, a = ref.at(t, origin)
+            send(p, v, a)
+            log.row(t, t_boot(), *p, *v, *a)
+    finally:
+        log.close()
+
+
+def excitation(signal: str, t: float) -> float:
+    """The excitation at ``t`` s (m/s^2): ``step`` is +1 for 1.5 s, -1 for 3 s, +1 for 1.5 s,
+    then 0 (it ends near where it started); ``chirp`` is 0.6 sin of a sweep from 0.1 to
+    1.5 Hz over 20 s, after 1 s at 0."""
+    if signal == "step":
+        if 1.0 <= t < 2.5 or 5.5 <= t < 7.0:
+            return 1.0
+        return -1.0 if 2.5 <= t < 5.5 else 0.0
+    tc = t - 1.0
+    f0, f1, span = 0.1, 1.5, 20.0
+    if not 0.0 <= tc < span:
+        return 0.0
+    return 0.6 * math.sin(2 * math.pi * (f0 * tc + (f1 - f0) * tc * tc / (2 * span)))
+
+
+def stream_excitation(
+    path: Path, send: Callable[[list[float]], None], t_boot: Callable[[], float],
+    signal: str, axis: int, rate: float = 50.0,
+) -> None:
+    """Acceleration-only commands exciting ``axis`` with :func:`excitation` (half the
+    amplitude on z) at ``rate`` Hz, logged to ``path`` (``command.csv``)."""
+    log = CsvLog(path, ["wall", "t_boot", "t", "cmd_x", "cmd_y", "cmd_z"])
+    try:
+        for t in paced(rate, 9.0 if signal == "step" else 22.0):
+            cmd = [0.0, 0.0, 0.0]
+            cmd[axis] = excitation(signal, t) * (0.5 if axis == 2 else 1.0)
+            send(cmd)
+            log.row(f"{time.time():.4f}", t_boot(), t, *cmd)
+    finally:
+        log.close()

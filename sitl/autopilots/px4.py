@@ -18,10 +18,10 @@ import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from . import common
-from .common import CsvLog, Processes, Recorder, Reference, wait_for
+from .common import Processes, Recorder, Reference, wait_for
 from .score import geodetic_to_ned
 
 OFFBOARD = 6 << 16
@@ -166,11 +166,34 @@ class Px4:
             pass
 
 
+def _offboard_link(v: Px4) -> Any:
+    """A connection on PX4's offboard link (PX4 sends to 14540 + N), its heartbeat heard."""
+    conn = v.mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{14540 + v.opts.instance}", source_system=255, source_component=191
+    )
+    conn.wait_heartbeat(timeout=10)
+    return conn
+
+
+def _enter_offboard(v: Px4, conn: Any, hold: Callable[[], None], rate: float) -> None:
+    """Streams ``hold`` for 1.5 s (PX4 wants a stream before OFFBOARD), then requests
+    OFFBOARD, streaming on, until the heartbeat shows it (10 s at most)."""
+    for _ in range(int(1.5 * rate)):
+        hold()
+        time.sleep(1 / rate)
+    deadline = time.monotonic() + 10
+    while v.rec.state.heartbeat.custom_mode != OFFBOARD:
+        if time.monotonic() > deadline:
+            raise TimeoutError("PX4 did not enter OFFBOARD")
+        conn.mav.command_long_send(v.opts.instance + 1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+        for _ in range(int(0.5 * rate)):
+            hold()
+            time.sleep(1 / rate)
+
+
 def fly_own(v: Px4, ref: Reference, duration: float, rate: float = 50.0) -> None:
     """PX4's own position controller flies ``ref`` in OFFBOARD (pos + vel + acc, 0x0C00)."""
-    conn = v.mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + v.opts.instance}", source_system=255, source_component=191)
-    log = CsvLog(v.run_dir / "flight.csv", ["t", "t_vehicle", "pd_x", "pd_y", "pd_z", "vd_x", "vd_y", "vd_z", "u_x", "u_y", "u_z"])
-    conn.wait_heartbeat(timeout=10)
+    conn = _offboard_link(v)
     lpn = v.rec.state.lpn
     origin = (lpn.x, lpn.y, lpn.z)
     sys_id = v.opts.instance + 1
@@ -179,28 +202,10 @@ def fly_own(v: Px4, ref: Reference, duration: float, rate: float = 50.0) -> None
         conn.mav.set_position_target_local_ned_send(0, sys_id, 1, 1, 0x0C00, *p, *vel, *a, 0, 0)
 
     try:
-        for _ in range(int(1.5 * rate)):  # PX4 wants a stream before OFFBOARD
-            send(origin, (0, 0, 0), (0, 0, 0))
-            time.sleep(1 / rate)
-        hb = lambda: v.rec.state.heartbeat  # noqa: E731
-        deadline = time.monotonic() + 10
-        while hb().custom_mode != OFFBOARD:
-            if time.monotonic() > deadline:
-                raise TimeoutError("PX4 did not enter OFFBOARD")
-            conn.mav.command_long_send(sys_id, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
-            for _ in range(int(0.5 * rate)):
-                send(origin, (0, 0, 0), (0, 0, 0))
-                time.sleep(1 / rate)
-        t0 = time.monotonic()
-        k = 0
-        while (t := time.monotonic() - t0) <= duration + ref.blend:
-            p, vel, a = ref.at(t, origin)
-            send(p, vel, a)
-            log.row(t, v.rec.state.t_boot, *p, *vel, *a)
-            k += 1
-            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+        _enter_offboard(v, conn, lambda: send(origin, (0, 0, 0), (0, 0, 0)), rate)
+        common.stream_reference(v.run_dir / "flight.csv", send, lambda: v.rec.state.t_boot,
+                                ref, origin, duration, rate)
     finally:
-        log.close()
         conn.close()
 
 
@@ -210,39 +215,17 @@ def fly_fxtrack(v: Px4, fxtrack: Path, ref: Reference, duration: float, args: li
 
 
 def excite(v: Px4, signal: str, axis: int, rate: float = 50.0) -> None:
-    """Acceleration-only setpoints in OFFBOARD exciting one axis (see arducopter.excite)."""
-    from .arducopter import excitation
-
-    conn = v.mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + v.opts.instance}", source_system=255, source_component=191)
-    conn.wait_heartbeat(timeout=10)
+    """Acceleration-only setpoints in OFFBOARD exciting one axis (:func:`common.excitation`);
+    logged to ``command.csv``."""
+    conn = _offboard_link(v)
     sys_id = v.opts.instance + 1
-    log = CsvLog(v.run_dir / "command.csv", ["wall", "t_boot", "t", "cmd_x", "cmd_y", "cmd_z"])
 
     def send(a: list[float]) -> None:
         conn.mav.set_position_target_local_ned_send(0, sys_id, 1, 1, 0x0C3F, 0, 0, 0, 0, 0, 0, *a, 0, 0)
 
     try:
-        for _ in range(int(1.5 * rate)):
-            send([0.0, 0.0, 0.0])
-            time.sleep(1 / rate)
-        deadline = time.monotonic() + 10
-        while v.rec.state.heartbeat.custom_mode != OFFBOARD:
-            if time.monotonic() > deadline:
-                raise TimeoutError("PX4 did not enter OFFBOARD")
-            conn.mav.command_long_send(sys_id, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
-            for _ in range(int(0.5 * rate)):
-                send([0.0, 0.0, 0.0])
-                time.sleep(1 / rate)
-        length = 9.0 if signal == "step" else 22.0
-        t0 = time.monotonic()
-        k = 0
-        while (t := time.monotonic() - t0) < length:
-            cmd = [0.0, 0.0, 0.0]
-            cmd[axis] = excitation(signal, t) * (0.5 if axis == 2 else 1.0)
-            send(cmd)
-            log.row(f"{time.time():.4f}", v.rec.state.t_boot, t, *cmd)
-            k += 1
-            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+        _enter_offboard(v, conn, lambda: send([0.0, 0.0, 0.0]), rate)
+        common.stream_excitation(v.run_dir / "command.csv", send, lambda: v.rec.state.t_boot,
+                                 signal, axis, rate)
     finally:
-        log.close()
         conn.close()

@@ -14,7 +14,7 @@ from autopilots import score
 from autopilots.common import Reference
 from autopilots.score import Series, geodetic_to_ned, score_dir, score_run
 from autopilots.traces import write_trace
-from autopilots.arducopter import excitation
+from autopilots.common import excitation
 
 FIXTURES = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "real-sitl"
 
