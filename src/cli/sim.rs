@@ -152,6 +152,18 @@ pub struct RealismArgs {
     /// Wind force per m/s of wind, N (default 0.5).
     #[arg(long, value_name = "D")]
     pub wind_drag: Option<String>,
+    /// The plant's linear drag per axis, 1/s (default: the scenario's 0.01; PX4 SIH's is
+    /// about 1).
+    #[arg(long, value_name = "PI")]
+    pub drag: Option<String>,
+    /// The paper's external force: on (default) or off.
+    #[arg(long, value_name = "ON|OFF")]
+    pub force: Option<String>,
+    /// A recorded estimate error (CSV `t, ex, ey, ez, evx, evy, evz`: a real autopilot's
+    /// estimate minus its simulator's truth, as `sitl/autopilots/esterror.py` writes it) added
+    /// to every estimate.
+    #[arg(long, value_name = "FILE")]
+    pub est_error: Option<std::path::PathBuf>,
 }
 
 impl RealismArgs {
@@ -173,6 +185,8 @@ impl RealismArgs {
             ("wind", &self.wind),
             ("gust", &self.gust),
             ("wind-drag", &self.wind_drag),
+            ("drag", &self.drag),
+            ("force", &self.force),
         ];
         for (key, value) in given {
             if let Some(v) = value {
@@ -244,6 +258,11 @@ pub fn scenario(args: &SimArgs) -> Result<(Settings, SimSpec, Preset), CliError>
     spec.duration = args.duration;
     spec.realism = args.realism.realism()?;
     spec.seed = args.realism.seed;
+    if let Some(path) = &args.realism.est_error {
+        let rec = crate::sim::recorded::EstimateError::read(path)
+            .map_err(|e| CliError::Usage(format!("--est-error {e}")))?;
+        spec.est_error = Some(std::sync::Arc::new(rec));
+    }
     let (trajectory, _) = Trajectory::from_spec(&args.trajectory, &TrajectoryConfig::default())?;
     spec.trajectory = trajectory;
     spec.controller
@@ -283,6 +302,8 @@ fn realism_json(spec: &SimSpec) -> Value {
         "wind": [r.wind.x, r.wind.y, r.wind.z],
         "gust": r.gust,
         "wind_drag": r.wind_drag,
+        "drag": r.drag,
+        "force": r.force,
     })
 }
 

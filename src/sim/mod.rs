@@ -9,6 +9,7 @@ pub mod identify;
 pub mod metrics;
 pub mod plant;
 pub mod realism;
+pub mod recorded;
 pub mod rng;
 
 use std::collections::VecDeque;
@@ -50,6 +51,9 @@ pub struct SimSpec {
     pub blend: Option<f64>,
     /// Window of the true RMS position error, s (inclusive, sampled at every estimate).
     pub true_rms_window: (f64, f64),
+    /// A recorded estimate error added to every estimate ([`recorded`]), on top of the
+    /// realism models.
+    pub est_error: Option<std::sync::Arc<recorded::EstimateError>>,
 }
 
 /// Why a simulation stopped.
@@ -97,6 +101,7 @@ impl SimSpec {
             seed: 1,
             blend: None,
             true_rms_window: (6.0, 20.0),
+            est_error: None,
         }
     }
 
@@ -242,6 +247,8 @@ pub fn run(
     // The true plant: mass mismatch divides external forces by the true mass.
     let plant = Plant {
         mass: spec.plant.mass * r.mass_scale,
+        drag: r.drag.map_or(spec.plant.drag, Vec3::repeat),
+        external_force: spec.plant.external_force && r.force,
         ..spec.plant
     };
     let actuated = r.plant_changed();
@@ -331,6 +338,11 @@ pub fn run(
         };
         if let Some(noise) = &mut noise {
             let (ep, ev) = noise.next(period);
+            est.p += ep;
+            est.v += ev;
+        }
+        if let Some(rec) = &spec.est_error {
+            let (ep, ev) = rec.at(t);
             est.p += ep;
             est.v += ev;
         }

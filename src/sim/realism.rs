@@ -41,6 +41,12 @@ pub struct Realism {
     pub wind_drag: f64,
     /// Estimate rate, Hz (`None`: one estimate per integration step).
     pub rate: Option<f64>,
+    /// The plant's linear drag `Pi` per axis, 1/s (`None`: the scenario's own, 0.01; PX4 SIH
+    /// flies with about 1, measured on its recorded step and chirp responses).
+    pub drag: Option<f64>,
+    /// Whether the paper's external force acts (off: only drag and wind disturb the vehicle,
+    /// as in an autopilot's SITL).
+    pub force: bool,
 }
 
 impl Default for Realism {
@@ -60,6 +66,8 @@ impl Default for Realism {
             gust: 0.0,
             wind_drag: 0.5,
             rate: None,
+            drag: None,
+            force: true,
         }
     }
 }
@@ -77,7 +85,7 @@ pub struct RealismError {
 }
 
 /// The option names [`Realism::set`] knows, in help order.
-pub const KEYS: [&str; 14] = [
+pub const KEYS: [&str; 16] = [
     "pos-noise",
     "vel-noise",
     "pos-gm",
@@ -92,6 +100,8 @@ pub const KEYS: [&str; 14] = [
     "gust",
     "wind-drag",
     "rate",
+    "drag",
+    "force",
 ];
 
 fn numbers(value: &str, n: usize) -> Result<Vec<f64>, String> {
@@ -165,6 +175,14 @@ impl Realism {
             }
             "gust" => self.gust = nonneg(one()?)?,
             "wind-drag" => self.wind_drag = nonneg(one()?)?,
+            "drag" => self.drag = Some(nonneg(one()?)?),
+            "force" => {
+                self.force = match value.trim() {
+                    "on" | "1" | "true" => true,
+                    "off" | "0" | "false" => false,
+                    _ => return Err(err("expected on or off".into())),
+                }
+            }
             "rate" => {
                 let v = one()?;
                 if v <= 0.0 {
@@ -227,7 +245,12 @@ impl Realism {
 
     /// Whether the plant differs from the paper's (lag, mass mismatch, wind, gusts).
     pub fn plant_changed(&self) -> bool {
-        self.lag > 0.0 || self.mass_scale != 1.0 || self.wind != Vec3::zeros() || self.gust > 0.0
+        self.lag > 0.0
+            || self.mass_scale != 1.0
+            || self.wind != Vec3::zeros()
+            || self.gust > 0.0
+            || self.drag.is_some()
+            || !self.force
     }
 }
 
