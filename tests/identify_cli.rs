@@ -73,7 +73,7 @@ fn identify_finds_arducopters_jerk_limit_and_lag_on_the_real_flight() {
     let kj = get(&v, "FXT_LIM_JERK") / 0.8;
     assert!((4.0..=6.0).contains(&kj), "K J = {kj}\n{stdout}");
     let lag = get(&v, "FXT_KF_ACT_LAG");
-    let delay = get(&v, "FXT_KF_DELAY");
+    let delay = get(&v, "FXT_KF_ACT_DELAY");
     assert!((0.05..=0.25).contains(&lag), "lag {lag}\n{stdout}");
     assert!(
         (0.12..=0.25).contains(&(lag + delay)),

@@ -5,8 +5,9 @@
 //!
 //! The parameter file has the format of fxtrack's parameter store (`ID = value` lines,
 //! [`crate::params::store`]): `fly` loads it as the `params_file` of a configuration, and
-//! `fxtrack params --file FILE list` shows it. It sets `FXT_KF_ACT_LAG` and `FXT_KF_DELAY`
-//! (the horizontal fit's lag and delay), `FXT_LIM_JERK` (the horizontal rate limit of the
+//! `fxtrack params --file FILE list` shows it. It sets `FXT_KF_ACT_LAG` and
+//! `FXT_KF_ACT_DELAY` (the horizontal fit's lag and dead time: the command's delay on its way
+//! to the vehicle, so the reference is previewed by it), `FXT_LIM_JERK` (the horizontal rate limit of the
 //! applied acceleration, `K J`, times `--jerk-margin`, left out when no limit was
 //! identified; see [`AxisFit::applied_jerk`] for why the product), `FXT_KF_POS_SD` and
 //! `FXT_KF_VEL_SD` (the estimate noise), each clamped into its parameter's range.
@@ -125,7 +126,7 @@ pub fn parameters(fit: &Fit, jerk_margin: f64) -> (Vec<(&'static str, f64)>, Vec
     let mut notes = Vec::new();
     let h = &fit.horizontal;
     out.push(("FXT_KF_ACT_LAG", h.lag));
-    out.push(("FXT_KF_DELAY", h.delay));
+    out.push(("FXT_KF_ACT_DELAY", h.delay));
     match h.applied_jerk() {
         Some(j) => out.push(("FXT_LIM_JERK", j * jerk_margin)),
         None => notes.push(

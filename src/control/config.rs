@@ -206,6 +206,10 @@ pub struct ObserverGains {
     /// Kalman observer: time constant of the vehicle's response to an acceleration setpoint
     /// (attitude and motor dynamics, first order), s; 0 = instantaneous.
     pub kf_act_lag: f64,
+    /// Kalman observer: dead time between sending a setpoint and the vehicle starting to fly
+    /// it (link, the autopilot's own loop), s. The filter sees it as it sees `kf_delay`, and
+    /// the law previews the reference by it: a command acts this long after it is computed.
+    pub kf_act_delay: f64,
     /// Kalman observer: lead the command by `kf_act_lag` times the rate of its smooth parts
     /// (reference acceleration, disturbance cancellation), so a lagging vehicle flies it on time.
     pub kf_lead: bool,
@@ -218,6 +222,20 @@ pub struct ObserverGains {
     pub kf_vb_sd: f64,
     /// Kalman observer: correlation time of that velocity error, s.
     pub kf_vb_tau: f64,
+    /// Kalman observer: adapt the noise model to the estimate's measured inconsistency
+    /// (its position against its integrated velocity): from the `kf_*` values on a
+    /// consistent estimate to the `kn_*` values on an inconsistent one.
+    pub kf_adapt: bool,
+    /// Noisy-estimate model: `kf_jerk_psd` for an inconsistent estimate, m^2/s^5.
+    pub kn_jerk_psd: f64,
+    /// Noisy-estimate model: `kf_pos_sd`, m.
+    pub kn_pos_sd: f64,
+    /// Noisy-estimate model: `kf_vel_sd`, m/s.
+    pub kn_vel_sd: f64,
+    /// Noisy-estimate model: `kf_vb_sd`, m/s.
+    pub kn_vb_sd: f64,
+    /// Noisy-estimate model: `kf_vb_tau`, s.
+    pub kn_vb_tau: f64,
 }
 
 /// Critic gains (spec "Critic-only ADP").
@@ -391,10 +409,17 @@ impl ControllerConfig {
                 kf_jerk_psd: 30.0,
                 kf_delay: 0.0,
                 kf_act_lag: 0.1,
+                kf_act_delay: 0.0,
                 kf_lead: true,
                 kf_slew: 8.0,
                 kf_vb_sd: 0.05,
                 kf_vb_tau: 1.0,
+                kf_adapt: true,
+                kn_jerk_psd: 0.1,
+                kn_pos_sd: 0.05,
+                kn_vel_sd: 0.1,
+                kn_vb_sd: 0.2,
+                kn_vb_tau: 20.0,
             },
             critic: CriticGains {
                 learner: LearnerKind::Vlr,
@@ -543,6 +568,12 @@ impl ControllerConfig {
             "must be in [0, 0.5] s",
         )?;
         check(
+            "observer.kf_act_delay",
+            o.kf_act_delay,
+            (0.0..=0.5).contains(&o.kf_act_delay),
+            "must be in [0, 0.5] s",
+        )?;
+        check(
             "observer.kf_act_lag",
             o.kf_act_lag,
             (0.0..=2.0).contains(&o.kf_act_lag),
@@ -566,6 +597,40 @@ impl ControllerConfig {
             o.kf_vb_tau > 0.0,
             "must be > 0",
         )?;
+        for (name, value, ok, why) in [
+            (
+                "observer.kn_jerk_psd",
+                o.kn_jerk_psd,
+                o.kn_jerk_psd > 0.0,
+                "must be > 0",
+            ),
+            (
+                "observer.kn_pos_sd",
+                o.kn_pos_sd,
+                o.kn_pos_sd > 0.0,
+                "must be > 0",
+            ),
+            (
+                "observer.kn_vel_sd",
+                o.kn_vel_sd,
+                o.kn_vel_sd > 0.0,
+                "must be > 0",
+            ),
+            (
+                "observer.kn_vb_sd",
+                o.kn_vb_sd,
+                o.kn_vb_sd >= 0.0,
+                "must be >= 0",
+            ),
+            (
+                "observer.kn_vb_tau",
+                o.kn_vb_tau,
+                o.kn_vb_tau > 0.0,
+                "must be > 0",
+            ),
+        ] {
+            check(name, value, ok, why)?;
+        }
         c.q.iter()
             .try_for_each(|&x| check("critic.q", x, x > 0.0, "must be > 0"))?;
         each3("critic.r", &c.r, f64::MIN_POSITIVE, "must be > 0")?;

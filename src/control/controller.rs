@@ -15,7 +15,7 @@ use super::config::{ConfigError, ControllerConfig, LawKind};
 use super::feedforward::{drift, error, feedforward, up};
 use super::learner::{AnyLearner, BuildError, LearnError, PendingUpdate};
 use super::limits::Limiter;
-use super::observer::{DisturbanceObserver, Observer};
+use super::observer::{DisturbanceObserver, Observer, preview};
 use super::pid::Pid;
 use super::types::{Engagement, StateEstimate, StepInput, StepOutput, Vec3, Vec6, Weights};
 
@@ -329,29 +329,34 @@ impl Controller {
             } => {
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
-                let (e, delta_hat, lambda1, lambda2, lead) = match observer {
+                // The Kalman observer predicts its state to when the command will act (the
+                // actuation dead time ahead): the reference is previewed to the same instant.
+                let (e, delta_hat, lambda1, lambda2, lead, r) = match observer {
                     Observer::Kalman(k) => {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
-                        let lead = k.lead(r, &est, dt, &cfg.observer, &cfg.feedforward);
+                        let jerk = k.reference_jerk(&r.a, dt);
+                        let r = preview(r, &jerk, cfg.observer.kf_act_delay);
+                        let lead = k.lead(&r, &jerk, &est, &cfg.observer, &cfg.feedforward);
                         let filtered = StateEstimate { p: est.p, v: est.v };
                         (
-                            error(&filtered, r),
+                            error(&filtered, &r),
                             est.d,
                             Vec6::zeros(),
                             Vec6::zeros(),
                             lead,
+                            r,
                         )
                     }
                     other => {
                         let obs = other.update(&e, dt, input.engagement, &cfg.observer);
                         let d = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
-                        (e, d, obs.lambda1, obs.lambda2, Vec3::zeros())
+                        (e, d, obs.lambda1, obs.lambda2, Vec3::zeros(), *r)
                     }
                 };
                 let learn = learner.propose_into(&e, dt, input.engagement, cfg, pending)?;
                 // `u_f` stays the spec's feedforward; the Kalman observer's lead on a lagging
                 // vehicle is part of its compensation, like the cancellation of Delta^.
-                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
+                let u_f = feedforward(&cfg.feedforward, &f0_v, &r, &e);
                 let u_q = learn.v_q - delta_hat + lead;
                 let sig = Signals {
                     e,

@@ -27,9 +27,11 @@ pub const ARDUPILOT: &[(&str, f64)] = &[
     ("FXT_FF_KV_XY", 2.0),
 ];
 
-/// The defaults for PX4 (OFFBOARD): PX4's response to an acceleration setpoint lags about
-/// 0.15 s (the table's 0.1 s is the idealised stub's).
-pub const PX4: &[(&str, f64)] = &[("FXT_KF_ACT_LAG", 0.15)];
+/// The defaults for PX4 (OFFBOARD): PX4 SIH answers an acceleration setpoint after a dead
+/// time of about 0.12 s and then with a 0.06 s lag (fitted to the recorded step and chirp
+/// responses in tests/fixtures/real-traces/px4). Modelled as a lag alone (0.15 s), the
+/// missing dead time made the loop oscillate at 1.1-1.35 Hz.
+pub const PX4: &[(&str, f64)] = &[("FXT_KF_ACT_LAG", 0.06), ("FXT_KF_ACT_DELAY", 0.12)];
 
 /// The profile of an autopilot family.
 pub fn for_autopilot(kind: AutopilotKind) -> &'static [(&'static str, f64)] {

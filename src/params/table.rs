@@ -587,7 +587,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 84] = [
+pub static PARAMS: [ParamDef; 91] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -847,6 +847,16 @@ pub static PARAMS: [ParamDef; 84] = [
         "Kalman observer: time constant of the vehicle's response to a setpoint (first order)",
         controller.observer.kf_act_lag
     ),
+    real!(
+        "FXT_KF_ACT_DELAY",
+        "observer.kf_act_delay",
+        0.0,
+        0.0,
+        0.5,
+        "s",
+        "Kalman observer: dead time from setpoint to response (link, autopilot loop); the reference is previewed by it",
+        controller.observer.kf_act_delay
+    ),
     boolean!(
         "FXT_KF_LEAD",
         "observer.kf_lead",
@@ -884,6 +894,64 @@ pub static PARAMS: [ParamDef; 84] = [
         "s",
         "Kalman observer: correlation time of that velocity error",
         controller.observer.kf_vb_tau
+    ),
+    boolean!(
+        "FXT_KF_ADAPT",
+        "observer.kf_adapt",
+        true,
+        false,
+        "Kalman observer: adapt the noise model to the estimate's inconsistency (FXT_KN_* when inconsistent)",
+        controller.observer.kf_adapt
+    ),
+    real!(
+        "FXT_KN_JERK_PSD",
+        "observer.kn_jerk_psd",
+        0.1,
+        0.001,
+        1.0e7,
+        "m^2/s^5",
+        "Noisy-estimate model: FXT_KF_JERK_PSD for an inconsistent estimate",
+        controller.observer.kn_jerk_psd
+    ),
+    real!(
+        "FXT_KN_POS_SD",
+        "observer.kn_pos_sd",
+        0.05,
+        0.0001,
+        10.0,
+        "m",
+        "Noisy-estimate model: FXT_KF_POS_SD for an inconsistent estimate",
+        controller.observer.kn_pos_sd
+    ),
+    real!(
+        "FXT_KN_VEL_SD",
+        "observer.kn_vel_sd",
+        0.1,
+        0.0001,
+        10.0,
+        "m/s",
+        "Noisy-estimate model: FXT_KF_VEL_SD for an inconsistent estimate",
+        controller.observer.kn_vel_sd
+    ),
+    real!(
+        "FXT_KN_VB_SD",
+        "observer.kn_vb_sd",
+        0.2,
+        0.0,
+        10.0,
+        "m/s",
+        "Noisy-estimate model: FXT_KF_VB_SD for an inconsistent estimate",
+        controller.observer.kn_vb_sd
+    ),
+    real!(
+        "FXT_KN_VB_TAU",
+        "observer.kn_vb_tau",
+        20.0,
+        0.01,
+        100.0,
+        "s",
+        "Noisy-estimate model: FXT_KF_VB_TAU for an inconsistent estimate",
+        controller.observer.kn_vb_tau
     ),
     // critic
     choice!(

@@ -100,6 +100,167 @@ const FACTORS_DT0: f64 = 0.02;
 /// State size per axis: `[p, v, d, s, b]`.
 const N: usize = 5;
 
+/// Length of the windows over which the estimate's inconsistency is measured, s.
+const CONSISTENCY_WINDOW: f64 = 2.0;
+/// Time over which a measured inconsistency is forgotten, s. A window more inconsistent
+/// than the running figure raises it at once, a calmer one lowers it at this pace: an
+/// estimator's quality is a property of the estimator, and PX4 SIH's bias comes and goes
+/// (windows of 0.02-0.37 m/s in one flight), so the model must not follow every calm window.
+const CONSISTENCY_RELEASE: f64 = 30.0;
+/// Largest drift rate a window counts, m/s (an estimator's reset jump counts this much).
+const DRIFT_MAX: f64 = 1.0;
+/// Inconsistency, m/s RMS, up to which the configured noise model applies unchanged.
+/// ArduCopter SITL's EKF3 output measured 0.016-0.019 m/s; the stub's estimates 0.
+pub const ADAPT_LO: f64 = 0.05;
+/// Inconsistency at and above which the noisy-estimate model (`kn_*`) applies. PX4 SIH's
+/// EKF2 output measured 0.19-0.28 m/s (a velocity that disagrees with the position's own
+/// motion by tenths of a m/s for tens of seconds).
+pub const ADAPT_HI: f64 = 0.15;
+
+/// The estimate's kinematic inconsistency: how far its position moves away from where its
+/// own velocity, integrated, says it went. For a consistent estimate (the true state, the
+/// stub's, a well-behaved EKF's) the position increments are the integral of the velocity
+/// and the drift is only the estimate noise divided by the window; for an estimate whose
+/// velocity carries a slowly wandering bias (PX4 SIH's EKF2) it is that bias. It is the
+/// innovation of the model `p' = v` between the two measured channels, so it needs nothing
+/// of the vehicle's dynamics or the disturbance, which the filter's own innovations mix in.
+///
+/// Horizontal axes only (x and y in either frame): the vertical estimate rides on a
+/// barometer whose own wander is not the horizontal estimator's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Consistency {
+    /// The previous measurement `(p, v)`.
+    last: Option<(Vec3, Vec3)>,
+    /// This window's `sum (dp - dt (v + v_prev) / 2)` per horizontal axis, m.
+    drift: [f64; 2],
+    /// Time in this window, s.
+    elapsed: f64,
+    /// The mean square drift rate of the windows, raised at once and forgotten over
+    /// [`CONSISTENCY_RELEASE`], (m/s)^2 (`None` before the first window).
+    sigma2: Option<f64>,
+}
+
+impl Consistency {
+    fn new() -> Self {
+        Self {
+            last: None,
+            drift: [0.0; 2],
+            elapsed: 0.0,
+            sigma2: None,
+        }
+    }
+
+    fn update(&mut self, p: &Vec3, v: &Vec3, dt: f64) {
+        if let Some((lp, lv)) = self.last {
+            for (i, d) in self.drift.iter_mut().enumerate() {
+                *d += (p[i] - lp[i]) - dt * 0.5 * (v[i] + lv[i]);
+            }
+            self.elapsed += dt;
+            if self.elapsed >= CONSISTENCY_WINDOW {
+                let t = self.elapsed;
+                let m2 = self
+                    .drift
+                    .iter()
+                    .map(|d| (d / t).clamp(-DRIFT_MAX, DRIFT_MAX).powi(2))
+                    .sum::<f64>()
+                    / 2.0;
+                self.sigma2 = Some(match self.sigma2 {
+                    Some(s2) if m2 < s2 => s2 + (m2 - s2) * (t / CONSISTENCY_RELEASE).min(1.0),
+                    _ => m2,
+                });
+                self.drift = [0.0; 2];
+                self.elapsed = 0.0;
+            }
+        }
+        self.last = Some((*p, *v));
+    }
+
+    /// The RMS drift rate, m/s (0 before the first window).
+    fn sigma(&self) -> f64 {
+        self.sigma2.map_or(0.0, f64::sqrt)
+    }
+
+    /// Where the noise model stands between the configured (0) and the noisy-estimate (1).
+    fn blend(&self) -> f64 {
+        ((self.sigma() - ADAPT_LO) / (ADAPT_HI - ADAPT_LO)).clamp(0.0, 1.0)
+    }
+}
+
+/// The noise gains the filter runs with: the configured ones moved towards the
+/// noisy-estimate ones by `s` in [0, 1], geometrically (they span decades: 30 to 0.1 for the
+/// disturbance-rate intensity), linearly where one of them is 0.
+fn blended_gains(g: &ObserverGains, s: f64) -> ObserverGains {
+    if !g.kf_adapt || s <= 0.0 {
+        return *g;
+    }
+    let mix = |c: f64, n: f64| {
+        if s >= 1.0 {
+            n
+        } else if c > 0.0 && n > 0.0 {
+            (c.ln() * (1.0 - s) + n.ln() * s).exp()
+        } else {
+            c + (n - c) * s
+        }
+    };
+    ObserverGains {
+        kf_jerk_psd: mix(g.kf_jerk_psd, g.kn_jerk_psd),
+        kf_pos_sd: mix(g.kf_pos_sd, g.kn_pos_sd),
+        kf_vel_sd: mix(g.kf_vel_sd, g.kn_vel_sd),
+        kf_vb_sd: mix(g.kf_vb_sd, g.kn_vb_sd),
+        kf_vb_tau: mix(g.kf_vb_tau, g.kn_vb_tau),
+        ..*g
+    }
+}
+
+/// The blended gains for the last blend and gains (a cache: the blend changes once per
+/// consistency window, the gains when a parameter is set).
+#[derive(Debug, Clone, Copy)]
+struct NoiseCache {
+    key: [f64; 12],
+    gains: ObserverGains,
+}
+
+impl NoiseCache {
+    fn key(g: &ObserverGains, s: f64) -> [f64; 12] {
+        [
+            s,
+            if g.kf_adapt { 1.0 } else { 0.0 },
+            g.kf_jerk_psd,
+            g.kf_pos_sd,
+            g.kf_vel_sd,
+            g.kf_vb_sd,
+            g.kf_vb_tau,
+            g.kn_jerk_psd,
+            g.kn_pos_sd,
+            g.kn_vel_sd,
+            g.kn_vb_sd,
+            g.kn_vb_tau,
+        ]
+    }
+
+    /// The blended gains for `g` and `s`, from the cache when they are the last ones
+    /// (compared bit for bit; the fields outside the key are taken from `g` as they are).
+    fn gains(&mut self, g: &ObserverGains, s: f64) -> ObserverGains {
+        let key = Self::key(g, s);
+        if !key
+            .iter()
+            .zip(&self.key)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+        {
+            self.key = key;
+            self.gains = blended_gains(g, s);
+        }
+        ObserverGains {
+            kf_jerk_psd: self.gains.kf_jerk_psd,
+            kf_pos_sd: self.gains.kf_pos_sd,
+            kf_vel_sd: self.gains.kf_vel_sd,
+            kf_vb_sd: self.gains.kf_vb_sd,
+            kf_vb_tau: self.gains.kf_vb_tau,
+            ..*g
+        }
+    }
+}
+
 type M4 = [[f64; 4]; 4];
 type M5 = [[f64; N]; N];
 
@@ -416,6 +577,10 @@ pub struct KalmanObserver {
     /// The time update's factors for the last `dt` and gains (a cache: not part of the
     /// state a checkpoint restores, since it only ever holds what they compute to).
     factors: StepFactors,
+    /// The estimate's measured inconsistency, which moves the noise model.
+    consistency: Consistency,
+    /// The noise gains for the current blend (a cache, like `factors`).
+    noise: NoiseCache,
 }
 
 /// The Kalman observer's state before a step, without its command ring: a step writes its new
@@ -430,6 +595,7 @@ pub struct KalmanCheckpoint {
     len: usize,
     last_ref_a: Option<Vec3>,
     d_out: Vec3,
+    consistency: Consistency,
 }
 
 /// What the Kalman observer reports for the current time (delay undone).
@@ -445,6 +611,11 @@ pub struct KalmanEstimate {
     pub d_sd: Vec3,
     /// Rate of the disturbance estimate `d/dt Delta^`, m/s^3.
     pub s: Vec3,
+    /// The estimate's measured inconsistency (RMS drift of its position from its integrated
+    /// velocity), m/s.
+    pub inconsistency: f64,
+    /// Where the noise model stands: 0 the configured `kf_*`, 1 the noisy-estimate `kn_*`.
+    pub noise_blend: f64,
 }
 
 impl KalmanObserver {
@@ -462,6 +633,11 @@ impl KalmanObserver {
             last_ref_a: None,
             d_out: Vec3::repeat(g.dhat0),
             factors: StepFactors::new(FACTORS_DT0, g),
+            consistency: Consistency::new(),
+            noise: NoiseCache {
+                key: NoiseCache::key(g, 0.0),
+                gains: blended_gains(g, 0.0),
+            },
         }
     }
 
@@ -476,6 +652,7 @@ impl KalmanObserver {
             len: self.history.len,
             last_ref_a: self.last_ref_a,
             d_out: self.d_out,
+            consistency: self.consistency,
         }
     }
 
@@ -490,6 +667,7 @@ impl KalmanObserver {
         self.history.len = c.len;
         self.last_ref_a = c.last_ref_a;
         self.d_out = c.d_out;
+        self.consistency = c.consistency;
     }
 
     /// Takes the measured position `p` and velocity `v` of this step, `dt` after the previous
@@ -502,6 +680,16 @@ impl KalmanObserver {
         engagement: Engagement,
         g: &ObserverGains,
     ) -> KalmanEstimate {
+        // The estimate's consistency is measured on every estimate, engaged or not, so the
+        // noise model has settled by the time fxtrack takes control.
+        self.consistency.update(p, v, dt);
+        let blend = if g.kf_adapt {
+            self.consistency.blend()
+        } else {
+            0.0
+        };
+        let gains = self.noise.gains(g, blend);
+        let g = &gains;
         if !self.started || engagement == Engagement::Frozen {
             self.started = true;
             self.filter.anchored(p, v, g);
@@ -525,7 +713,7 @@ impl KalmanObserver {
         );
         self.applied = end;
         self.history.push(mean, dt);
-        let delay = g.kf_delay;
+        let delay = filter_delay(g);
         // The filter's own clock is `delay` behind: over its last step the vehicle flew the
         // input that was applied `delay` ago (the current one when there is no delay).
         let b = if delay > 0.0 {
@@ -555,22 +743,20 @@ impl KalmanObserver {
 
     /// The lead that makes a lagging vehicle fly the acceleration asked of it now:
     /// `tau (a_d' - Delta^')`, the actuation lag times the rate of change of the two smooth
-    /// parts of the command (the reference acceleration, differenced from the previous step,
+    /// parts of the command (the reference acceleration, whose rate is the reference jerk,
     /// and the disturbance cancellation, whose rate the filter estimates). Zero without a lag
     /// model or with the lead off.
+    ///
+    /// `r` is the reference the command is for (previewed by [`preview`]) and `jerk` its
+    /// rate of acceleration ([`KalmanObserver::reference_jerk`]).
     pub fn lead(
-        &mut self,
+        &self,
         r: &Reference,
+        jerk: &Vec3,
         est: &KalmanEstimate,
-        dt: f64,
         g: &ObserverGains,
         ff: &FeedforwardGains,
     ) -> Vec3 {
-        let jerk = match self.last_ref_a {
-            Some(prev) => (r.a - prev) / dt,
-            None => Vec3::zeros(),
-        };
-        self.last_ref_a = Some(r.a);
         if !(g.kf_lead && g.kf_act_lag > 0.0) {
             return Vec3::zeros();
         }
@@ -583,6 +769,17 @@ impl KalmanObserver {
             rate -= ff.kp.component_mul(&e_v);
         }
         rate * g.kf_act_lag
+    }
+
+    /// The reference's jerk, differenced from the previous step's acceleration (zero on the
+    /// first step); remembers this step's.
+    pub fn reference_jerk(&mut self, a: &Vec3, dt: f64) -> Vec3 {
+        let jerk = match self.last_ref_a {
+            Some(prev) => (a - prev) / dt,
+            None => Vec3::zeros(),
+        };
+        self.last_ref_a = Some(*a);
+        jerk
     }
 
     /// Records the known kinematic acceleration `b = f0_v + u_applied` of this step, once the
@@ -612,12 +809,19 @@ impl KalmanObserver {
             d: Vec3::zeros(),
             d_sd: Vec3::zeros(),
             s: Vec3::zeros(),
+            inconsistency: self.consistency.sigma(),
+            noise_blend: if g.kf_adapt {
+                self.consistency.blend()
+            } else {
+                0.0
+            },
         };
         let d_sd = self.filter.p[2][2].max(0.0).sqrt();
+        let delay = filter_delay(g);
         for i in 0..3 {
             let mut x = vehicle(&self.filter.x[i]);
-            if g.kf_delay > 0.0 {
-                x = self.predict_over_delay(i, x, g.kf_delay);
+            if delay > 0.0 {
+                x = self.predict_over_delay(i, x, delay);
             }
             out.p[i] = x[0];
             out.v[i] = x[1];
@@ -660,6 +864,29 @@ impl KalmanObserver {
     }
 }
 
+/// The delay the filter runs behind the present: the estimate's own age and the actuation
+/// dead time. Both put the measurement that far behind the input that caused it (for the
+/// loop they are the same thing); the state is predicted forward over their sum.
+fn filter_delay(g: &ObserverGains) -> f64 {
+    g.kf_delay + g.kf_act_delay
+}
+
+/// The reference `tau` ahead, from its derivatives (Taylor to the jerk): what the vehicle
+/// should be doing when a command computed now starts to act, `tau` = the actuation dead
+/// time. The filter's state is predicted to the same instant, so the law compares the two at
+/// the time its command takes effect. `tau = 0`: `r` itself.
+pub fn preview(r: &Reference, jerk: &Vec3, tau: f64) -> Reference {
+    if tau <= 0.0 {
+        return *r;
+    }
+    let (t2, t3) = (tau * tau / 2.0, tau * tau * tau / 6.0);
+    Reference {
+        p: r.p + r.v * tau + r.a * t2 + jerk * t3,
+        v: r.v + r.a * tau + jerk * t2,
+        a: r.a + jerk * tau,
+    }
+}
+
 /// A first-order actuation lag `a' = (u - a) / tau` over `dt` from `a0` under the command
 /// `u`: the mean of `a` over the step and its value at the end (exact). `tau = 0`: `u`.
 /// `decay` is `exp(-dt / tau)`, computed by the caller.
@@ -683,6 +910,8 @@ mod tests {
         let mut g = crate::params::Settings::flight().controller.observer;
         assert_eq!(g.kind, ObserverKind::Kalman);
         g.kf_act_lag = 0.0;
+        // The fixed noise model; the adaptation has its own tests.
+        g.kf_adapt = false;
         g
     }
 
@@ -910,6 +1139,97 @@ mod tests {
         let est = o.update(&p, &z, 0.02, Engagement::Frozen, &g);
         assert_eq!(est.d, before);
         assert_eq!(est.p, p);
+    }
+
+    /// Feeds `secs` of estimates of a vehicle circling at 1 m/s (radius 2 m), its velocity
+    /// estimate off by `bias` m/s on x (a bias that comes and goes every 8 s, as an EKF's
+    /// wanders) and white noise of `sp` m, `sv` m/s; returns the last estimate.
+    fn feed(g: &ObserverGains, bias: f64, sp: f64, sv: f64, secs: f64) -> KalmanEstimate {
+        let dt = 0.02;
+        let mut o = KalmanObserver::new(g);
+        let mut rng = Normal(11);
+        let mut last = None;
+        for k in 0..(secs / dt) as usize {
+            let t = k as f64 * dt;
+            let (s, c) = (0.5 * t).sin_cos();
+            let p = Vec3::new(2.0 * c + sp * rng.next(), 2.0 * s + sp * rng.next(), -5.0);
+            let b = if (t / 8.0) as usize % 2 == 0 {
+                bias
+            } else {
+                -bias
+            };
+            let v = Vec3::new(-s + b + sv * rng.next(), c + sv * rng.next(), 0.0);
+            last = Some(o.update(&p, &v, dt, Engagement::Engaged, g));
+            o.set_input(&Vec3::new(-0.5 * c, -0.5 * s, 0.0));
+        }
+        last.expect("at least one estimate")
+    }
+
+    #[test]
+    fn a_consistent_estimate_keeps_the_configured_noise_model() {
+        let mut g = gains();
+        g.kf_adapt = true;
+        // Exact, and with the stub's white noise (5 mm, 2 cm/s): the position moves as the
+        // velocity says, up to the noise over a 2 s window.
+        let exact = feed(&g, 0.0, 0.0, 0.0, 30.0);
+        assert!(exact.inconsistency < 1e-3, "{}", exact.inconsistency);
+        assert_eq!(exact.noise_blend, 0.0);
+        let noisy = feed(&g, 0.0, 0.005, 0.02, 30.0);
+        assert!(noisy.inconsistency < 0.02, "{}", noisy.inconsistency);
+        assert_eq!(noisy.noise_blend, 0.0);
+    }
+
+    #[test]
+    fn a_velocity_that_disagrees_with_the_position_moves_to_the_noisy_model() {
+        let mut g = gains();
+        g.kf_adapt = true;
+        // PX4 SIH's EKF2 measured 0.19-0.28 m/s RMS: all the way to the noisy model.
+        let px4 = feed(&g, 0.25, 0.005, 0.02, 30.0);
+        assert!(px4.inconsistency > 0.2, "{}", px4.inconsistency);
+        assert_eq!(px4.noise_blend, 1.0);
+        let gains = blended_gains(&g, px4.noise_blend);
+        assert_eq!(gains.kf_jerk_psd, g.kn_jerk_psd);
+        assert_eq!(gains.kf_pos_sd, g.kn_pos_sd);
+        assert_eq!(gains.kf_vel_sd, g.kn_vel_sd);
+        assert_eq!(gains.kf_vb_sd, g.kn_vb_sd);
+        assert_eq!(gains.kf_vb_tau, g.kn_vb_tau);
+        // Half way between the bounds: half way there, geometrically.
+        let mid = feed(&g, 0.1, 0.0, 0.0, 30.0);
+        assert!(
+            mid.noise_blend > 0.3 && mid.noise_blend < 0.7,
+            "{}",
+            mid.noise_blend
+        );
+        let gains = blended_gains(&g, mid.noise_blend);
+        assert!(gains.kf_jerk_psd < g.kf_jerk_psd && gains.kf_jerk_psd > g.kn_jerk_psd);
+        // Off: the configured model, whatever the estimate does.
+        g.kf_adapt = false;
+        let off = feed(&g, 0.25, 0.005, 0.02, 30.0);
+        assert_eq!(off.noise_blend, 0.0);
+    }
+
+    #[test]
+    fn an_estimator_reset_counts_as_a_bounded_inconsistency() {
+        // A 20 m jump of the position (an EKF reset) without a velocity to match counts as
+        // at most DRIFT_MAX for one window: it does not hold the noisy model for long.
+        let mut c = Consistency::new();
+        let (z, v) = (Vec3::zeros(), Vec3::zeros());
+        for k in 0..600 {
+            let p = if k >= 100 {
+                Vec3::new(20.0, 0.0, 0.0)
+            } else {
+                z
+            };
+            c.update(&p, &v, 0.02);
+        }
+        // Windows of 2 s: one of them saw the jump, clamped to 1 m/s on one axis.
+        assert!(c.sigma() <= DRIFT_MAX, "{}", c.sigma());
+        assert!(c.sigma() > ADAPT_HI, "{}", c.sigma());
+        // Consistent again: forgotten within three minutes.
+        for _ in 0..9000 {
+            c.update(&Vec3::new(20.0, 0.0, 0.0), &v, 0.02);
+        }
+        assert!(c.sigma() < ADAPT_LO, "{}", c.sigma());
     }
 
     #[test]

@@ -13,7 +13,9 @@ mod kalman;
 
 pub use afxdo::Afxdo;
 pub use eso::Eso;
-pub use kalman::{HISTORY as KALMAN_HISTORY, KalmanCheckpoint, KalmanEstimate, KalmanObserver};
+pub use kalman::{
+    HISTORY as KALMAN_HISTORY, KalmanCheckpoint, KalmanEstimate, KalmanObserver, preview,
+};
 
 use super::config::{ObserverGains, ObserverKind};
 use super::types::{Engagement, Vec6};

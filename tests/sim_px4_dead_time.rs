@@ -1,0 +1,90 @@
+//! PX4's actuation dead time in the offline simulator: a vehicle that answers a setpoint
+//! 0.12 s late and then with a 0.06 s lag, with SIH's linear drag (1/s), as fitted to the PX4
+//! SIH step and chirp recordings in tests/fixtures/real-traces/px4. Modelled as a 0.15 s lag
+//! alone (the PX4 default before), the loop oscillates at about 1.3 Hz, as it did on PX4
+//! SIH; with the dead time modelled (the PX4 profile now) it does not, and it tracks.
+
+use fxtrack::control::config::Scheme;
+use fxtrack::params::{Settings, profile};
+use fxtrack::sim::{SimSpec, realism::Realism, run};
+use fxtrack::trajectory::Trajectory;
+use fxtrack::trajectory_config::TrajectoryConfig;
+
+/// The true RMS position error over 6-40 s and the command's step-to-step RMS change (the
+/// simulator's "command smoothness", m/s^2 per step) of the figure-8 on the PX4-like vehicle.
+fn fly(settings: &Settings) -> (f64, f64) {
+    let mut spec = SimSpec::flight(settings.controller);
+    spec.trajectory = Trajectory::from_spec("figure8", &TrajectoryConfig::default())
+        .expect("figure8")
+        .0;
+    spec.dt = 0.002;
+    spec.duration = 40.0;
+    spec.true_rms_window = (6.0, 40.0);
+    let mut r = Realism::default();
+    for (k, v) in [
+        ("rate", "50"),
+        ("lag", "0.06"),
+        // 60 ms each way: the setpoint acts 0.12 s after the state it answers.
+        ("latency-ms", "60"),
+        ("drag", "1"),
+        ("force", "off"),
+    ] {
+        r.set(k, v).expect(k);
+    }
+    spec.realism = r;
+    let cfg = spec.controller.with_scheme(Scheme::KfAdp);
+    let out = run(&spec, &cfg, None).expect("the simulation runs");
+    (out.truth.rms_pos_true, out.truth.du_rms)
+}
+
+#[test]
+fn px4_s_dead_time_modelled_stops_the_oscillation_a_lag_alone_causes() {
+    let flight = Settings::flight();
+    let (px4, changed) = profile::apply(&flight, profile::PX4);
+    assert!(
+        changed.iter().any(|(id, _)| *id == "FXT_KF_ACT_DELAY"),
+        "{changed:?}"
+    );
+    let (rms_px4, du_px4) = fly(&px4);
+
+    // The former PX4 default: the response as a 0.15 s lag, no dead time.
+    let mut lag_only = flight;
+    lag_only.controller.observer.kf_act_lag = 0.15;
+    let (rms_lag, du_lag) = fly(&lag_only);
+    println!(
+        "dead time modelled: {rms_px4:.4} m, du {du_px4:.4}; lag only: {rms_lag:.4} m, du {du_lag:.4}"
+    );
+
+    // Measured: lag only 0.062 m with du 0.51 m/s^2 per step (a 1.3 Hz oscillation of
+    // about 2.5 m/s^2); modelled 0.013 m with du 0.029 (the figure's own command changes).
+    assert!(
+        du_lag > 0.2,
+        "the lag-only model no longer oscillates: {du_lag}"
+    );
+    assert!(
+        du_px4 < 0.05,
+        "oscillating with the dead time modelled: {du_px4}"
+    );
+    assert!(rms_px4 < 0.025, "tracking {rms_px4}");
+    assert!(rms_px4 < 0.5 * rms_lag, "{rms_px4} vs {rms_lag}");
+}
+
+#[test]
+fn the_reference_is_previewed_by_the_dead_time_not_left_behind() {
+    // The same dead time told to the filter as an estimate delay (FXT_KF_DELAY) keeps the
+    // loop calm but compares the state at the time the command acts with the reference of
+    // now: the vehicle trails the figure by the dead time (about v * 0.12 s).
+    let flight = Settings::flight();
+    let (px4, _) = profile::apply(&flight, profile::PX4);
+    let mut as_estimate_delay = px4;
+    as_estimate_delay.controller.observer.kf_delay = px4.controller.observer.kf_act_delay;
+    as_estimate_delay.controller.observer.kf_act_delay = 0.0;
+    let (rms_preview, _) = fly(&px4);
+    let (rms_behind, du) = fly(&as_estimate_delay);
+    println!("previewed {rms_preview:.4} m; as an estimate delay {rms_behind:.4} m");
+    assert!(du < 0.05, "{du}");
+    assert!(
+        rms_preview < 0.4 * rms_behind,
+        "{rms_preview} vs {rms_behind}"
+    );
+}
