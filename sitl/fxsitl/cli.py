@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
       help="airframe model (default pointmass)")
     a("--lag", type=_nonneg, default=0.05, metavar="SECONDS",
       help="pointmass: first-order lag of the applied acceleration (default 0.05)")
+    a("--drag", type=_nonneg, default=None, metavar="PI",
+      help="pointmass: linear drag -PI v, 1/s (default 1.0 px4 = SIH's SIH_KDV on its 1 kg, "
+           "0.01 ardupilot = the paper's)")
     a("--mass", type=_positive, default=None, metavar="KG",
       help="vehicle mass (default 2.0 pointmass = the paper's m, 1.0 rigidbody = SIH)")
     a("--tilt-max", type=_positive, default=45.0, metavar="DEG",
@@ -227,7 +230,7 @@ def parse_config(argv: Sequence[str] | None) -> Any:
     from .vehicle import Config  # deferred: imports pymavlink
 
     return Config(
-        autopilot=ns.autopilot, model=ns.model, lag=ns.lag, mass=ns.mass,
+        autopilot=ns.autopilot, model=ns.model, lag=ns.lag, mass=ns.mass, drag=ns.drag,
         tilt_max_deg=ns.tilt_max, max_thrust=ns.max_thrust, disturbance=ns.disturbance,
         pos_noise=ns.pos_noise, vel_noise=ns.vel_noise, seed=ns.seed, drop=ns.drop,
         latency_ms=ns.latency_ms, jitter_ms=ns.jitter_ms, rate=ns.rate, lockstep=ns.lockstep,

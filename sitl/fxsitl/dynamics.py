@@ -154,6 +154,97 @@ class AttitudeResponse:
                                cmd.yaw_rate)
 
 
+@dataclass
+class ActuationResponse:
+    """Dead time then first-order lag, per NED axis, between the acceleration a flight stack
+    is asked for and the one its airframe produces: a_i(t) follows the command of
+    t - ``delay[i]`` with time constant ``tc[i]`` s (0 = none). PX4's personality on the point
+    mass uses it (``px4.RESPONSE_DELAY`` and friends, fitted to PX4 SIH's recorded traces).
+
+    The command is piecewise constant (one per ``apply``, held for its ``dt``); the delayed
+    lag is integrated exactly across the instants where a delayed command takes over, and the
+    command returned is the *mean* of the response over the next ``dt`` s, so the velocity
+    the point mass gains over the period is the continuous model's whatever the period (the
+    dead time is not rounded to whole periods). Before the first command the input is taken
+    to have been that command (steady state). Pure and deterministic: time is the sum of the
+    ``dt`` passed; the state resets whenever the motors are not flying an acceleration or
+    ``active`` is off.
+    """
+
+    delay: Vec3 = ZERO3
+    tc: Vec3 = ZERO3
+    active: bool = True
+    #: Lag state per axis (the response at ``clock``), None when reset.
+    state: list[float] | None = None
+    #: (time issued, command) of the commands still needed, oldest first.
+    history: list[tuple[float, Vec3]] = field(default_factory=list)
+    clock: float = 0.0
+
+    def reset(self) -> None:
+        """Forget the history (the next command starts in steady state)."""
+        self.state = None
+        self.history.clear()
+
+    def apply(self, cmd: ActuatorCommand, dt: float) -> ActuatorCommand:
+        """The command the airframe flies over the next ``dt`` s (see the class docstring)."""
+        if not self.active or cmd.motors != MOTORS_ACCEL:
+            self.reset()
+            return cmd
+        dt = max(dt, 0.0)
+        t0 = self.clock
+        if self.state is None:
+            self.state = list(cmd.accel)
+            self.history = []
+        self.history.append((t0, cmd.accel))
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            out[i] = self._axis(i, t0, dt)
+        self.clock = t0 + dt
+        # Keep the newest command already in force at clock - max(delay) and all later ones.
+        oldest = self.clock - max(self.delay)
+        h = self.history
+        while len(h) > 1 and h[1][0] <= oldest + _EPS:
+            h.pop(0)
+        return ActuatorCommand(cmd.motors, (out[0], out[1], out[2]), cmd.yaw, cmd.yaw_rate)
+
+    def _axis(self, i: int, t0: float, dt: float) -> float:
+        """Advance axis ``i``'s lag state over [t0, t0 + dt); the mean response over it."""
+        assert self.state is not None
+        d, tc = self.delay[i], self.tc[i]
+        h = self.history
+        j = 0
+        while j + 1 < len(h) and h[j + 1][0] + d <= t0 + _EPS:
+            j += 1
+        s = self.state[i]
+        end = t0 + dt
+        t = t0
+        total = 0.0
+        while t < end - _EPS:
+            nxt = h[j + 1][0] + d if j + 1 < len(h) else math.inf
+            seg_end = min(nxt, end)
+            span = seg_end - t
+            u = h[j][1][i]
+            if tc > 0.0:
+                e = math.exp(-span / tc)
+                total += u * span + (s - u) * tc * (1.0 - e)
+                s = u + (s - u) * e
+            else:
+                total += u * span
+                s = u
+            t = seg_end
+            if nxt <= end + _EPS:
+                j += 1
+        if dt <= _EPS:
+            # No time passes: the response now (the delayed command after the lag state).
+            return s
+        self.state[i] = s
+        return total / dt
+
+
+#: Time tolerance of ``ActuationResponse`` (s): instants closer than this coincide.
+_EPS = 1e-9
+
+
 @dataclass(frozen=True)
 class ThrustLimits:
     """Thrust and tilt limits of PX4's position controller output, normalised thrust units.

@@ -9,8 +9,10 @@ What is modelled (PX4 v1.14-like):
     (4/2) climbs to MIS_TAKEOFF_ALT (parameter, default 2.5 m; latched when the mode is
     entered, NAV_TAKEOFF's param7 is ignored) at 1.5 m/s then switches to Hold; AUTO.LAND (4/6)
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
-    On the point mass the horizontal acceleration of an acceleration-only setpoint lags by
-    ATTITUDE_TC = 0.15 s (the attitude loops; the stub's own modes fly without it).
+    On the point mass an acceleration-only setpoint is answered as PX4 SIH answers it
+    (``RESPONSE_*`` below: horizontal dead time 0.12 s then lag 0.06 s, vertical lag 0.06 s;
+    the stub's own modes fly without it), and the plant has SIH's linear drag (``SIH_DRAG``,
+    chosen with this personality by ``vehicle.build_plant``).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -30,7 +32,7 @@ from .autopilot import (ACCEPTED, DENIED, MODE_FLAG_ARMED, MODE_FLAG_AUTO, MODE_
                         SEV_INFO, SEV_WARNING, STATE_ACTIVE, STATE_STANDBY,
                         TEMPORARILY_REJECTED, TYPE_QUADROTOR, LAND_DETECT_S, Autopilot, Estimate,
                         StartState, Target)
-from .dynamics import ActuatorCommand, AttitudeResponse
+from .dynamics import ActuationResponse, ActuatorCommand
 from .params import BYTEWISE, INT32, REAL32, ParamSpec, ParamTable
 from .poscontrol import Limits, PosVelGains, Targets
 
@@ -49,12 +51,33 @@ TAKEOFF_ALT = 2.5      # MIS_TAKEOFF_ALT, m above the ground
 TAKEOFF_SPEED = 1.5    # MPC_TKO_SPEED, m/s
 TAKEOFF_ACCEPT = 0.15  # m: altitude reached
 LAND_SPEED = 0.7       # MPC_LAND_SPEED, m/s
-#: s: the lag with which the personality answers an acceleration setpoint on the point mass
-#: (PX4's attitude and rate loops), about what PX4 SITL with SIH is measured to (issue 22);
-#: a single first-order lag as ArduPilot's (``vehicle.build_plant`` takes the point mass's
-#: default 0.05 s out of its own lag for both personalities; ``--lag`` beyond it still adds).
-#: The tilt limit is the point mass's MPC_TILTMAX_AIR (``--tilt-max``).
-ATTITUDE_TC = 0.15
+# How the personality answers an acceleration-only setpoint on the point mass, fitted to PX4
+# SITL with SIH (v1.14-like, OFFBOARD, hovering) recorded answering steps and chirps on one
+# axis at a time: tests/fixtures/real-traces/px4/{step,chirp}-{x,y,z}.csv (applied = central
+# difference of SIH's 50 Hz true velocity). A grid search of dead time x lag x drag over the
+# model "applied = command delayed by RESPONSE_DELAY, through a first-order lag, minus
+# SIH_DRAG v" puts the horizontal optimum at 0.12 s / 0.06 s / 1.0 per s (residual 17-18 %
+# of the signal RMS on the steps, 25-29 % on the chirps; 0.11/0.07 and 0.13/0.05 s fit as
+# well, so the delay is known to about +-0.01 s; a single 0.15 s lag with the same drag
+# leaves 20-34 %). Vertically (thrust only, no tilt to build up) the optimum has no dead time
+# (0-0.02 s) and a 0.04-0.06 s lag, same drag: residual 27 % (step) and 38 % (chirp), which
+# is the traces' own noise (their residual to a 9-sample moving average is 27 % and 38 %:
+# the vertical commands are small, 0.3-0.5 m/s^2). The dead time is PX4's attitude and rate
+# loops tilting the airframe, the lags SIH's motor and thrust response.
+# ``tests/test_conformance.py`` replays the traces and holds the stub to them.
+# ``vehicle.build_plant`` takes the point mass's default 0.05 s out of its own lag for both
+# personalities (``--lag`` beyond it still adds). The tilt limit is the point mass's
+# MPC_TILTMAX_AIR (``--tilt-max``).
+#: s: dead time of the horizontal response (the attitude and rate loops).
+RESPONSE_DELAY = 0.12
+#: s: first-order lag of the horizontal response after the dead time.
+RESPONSE_LAG = 0.06
+#: s: first-order lag of the vertical response (no dead time: thrust acts directly).
+RESPONSE_LAG_Z = 0.06
+#: 1/s: the point mass's linear drag Pi (-Pi v) when it flies with this personality: SIH's
+#: SIH_KDV = 1 N/(m/s) on SIH's 1 kg airframe, as fitted above on every axis (0.9-1.1 fit
+#: within a percent). The ArduPilot personality keeps the paper's Pi = 0.01.
+SIH_DRAG = 1.0
 
 OBL_ACTIONS = {0: "POSCTL", 4: "LAND", 5: "HOLD"}
 
@@ -143,32 +166,29 @@ class Px4(Autopilot):
         super().__init__(start, params, gains_from(params), reject_offboard)
         self.takeoff_xy: tuple[float, float] | None = None
         self.takeoff_alt = TAKEOFF_ALT
-        #: The attitude and rate loops' lag, on only where the airframe model has none of its
-        #: own (the point mass: ``build_autopilot`` sets this).
-        self.attitude = AttitudeResponse(0.0)
+        #: The response to an acceleration setpoint (``RESPONSE_*``), on only where the
+        #: airframe model has no attitude loops of its own (the point mass:
+        #: ``build_autopilot`` sets ``attitude_enabled``).
+        self.attitude = ActuationResponse(
+            delay=(RESPONSE_DELAY, RESPONSE_DELAY, 0.0),
+            tc=(RESPONSE_LAG, RESPONSE_LAG, RESPONSE_LAG_Z))
         self.attitude_enabled = False
         #: Whether this control step flies an acceleration-only setpoint (set by ``track``).
         self.accel_path = False
 
-    def attitude_tc(self) -> float:
-        """The attitude response's time constant, s: ``ATTITUDE_TC`` (PX4 SIH answers an
-        acceleration setpoint about 0.15 s late)."""
-        return ATTITUDE_TC
-
     def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
-        """The base command, then the attitude response lag (point mass, while flying an
-        acceleration-only setpoint: the stub's own modes were tuned without it)."""
+        """The base command, then PX4 SIH's response (dead time and lag; point mass, while
+        flying an acceleration-only setpoint: the stub's own modes were tuned without it)."""
         self.accel_path = False
         base = super().control(now, est, dt)
-        on = self.attitude_enabled and self.accel_path
-        self.attitude.tc = self.attitude_tc() if on else 0.0
+        self.attitude.active = self.attitude_enabled and self.accel_path
         cmd = self.attitude.apply(base, dt)
         self.last_cmd = cmd
         return cmd
 
     def track(self, target: Target, est: Estimate, dt: float) -> ActuatorCommand:
         """Follow an external setpoint (see ``Autopilot.track``), noting an acceleration-only
-        one for the attitude response."""
+        one for the response."""
         self.accel_path = target.accel_only
         return super().track(target, est, dt)
 

@@ -38,7 +38,7 @@ from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMass
                        RigidBody, RigidBodyParams, ThrustLimits)
 from .errors import EstimateErrors
 from .link import Link, LinkFaults, mavlink
-from .px4 import Px4
+from .px4 import SIH_DRAG, Px4
 from .geo import DEFAULT_HOME  # noqa: I001  (kept apart: small merge surface)
 from .telemetry import ESTIMATE_STREAMS, STATUS_STREAMS, Telemetry
 from .truth import EventLog, TruthWriter, clean
@@ -75,6 +75,8 @@ class Config:
     model: str = "pointmass"
     lag: float = 0.05
     mass: float | None = None
+    #: Point mass's linear drag Pi, 1/s; None: the personality's airframe (``plant_drag``).
+    drag: float | None = None
     tilt_max_deg: float = 45.0
     max_thrust: float = 2.0
     disturbance: Disturbance = field(default_factory=Disturbance)
@@ -122,6 +124,16 @@ def build_wind(cfg: Config, rng: random.Random) -> Wind | None:
     return Wind(cfg.wind, cfg.gust, -cfg.start.pos[2], rng)
 
 
+def plant_drag(cfg: Config) -> float:
+    """The point mass's linear drag Pi (1/s): ``--drag``, else the airframe the personality
+    is flown on: PX4 SITL's SIH airframe (``px4.SIH_DRAG`` = 1.0, fitted to the recorded
+    PX4 SIH traces) for PX4, the paper's Table 2 Pi = 0.01 for ArduPilot (as before: its
+    personality's conformance with the ArduCopter traces holds with it)."""
+    if cfg.drag is not None:
+        return cfg.drag
+    return SIH_DRAG if cfg.autopilot == "px4" else PointMassParams().drag
+
+
 def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
     """The airframe model selected by ``cfg`` at the start position."""
     airborne = cfg.start.airborne
@@ -132,20 +144,20 @@ def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
                          wind=wind)
     limits = ThrustLimits(hover=1.0 / cfg.max_thrust, max=1.0, min=0.12,
                           tilt_max=math.radians(cfg.tilt_max_deg))
-    # Both personalities answer an acceleration setpoint with a single attitude lag
-    # (ArduCopter's ATC_INPUT_TC, PX4's ATTITUDE_TC: 0.15 s, as measured on their SITL); the
-    # point mass's default lag is part of it, more (``--lag``) still adds. The stub's own
-    # modes fly without the attitude lag, and so without the default 0.05 s.
+    # Both personalities answer an acceleration setpoint with their own response (ArduCopter's
+    # ATC_INPUT_TC lag, PX4 SIH's dead time and lags: px4.RESPONSE_*, as measured on their
+    # SITL); the point mass's default lag is part of it, more (``--lag``) still adds. The
+    # stub's own modes fly without that response, and so without the default 0.05 s.
     lag = max(cfg.lag - PointMassParams().lag, 0.0)
     pp = PointMassParams(mass=cfg.mass if cfg.mass is not None else 2.0, lag=lag,
-                         limits=limits)
+                         drag=plant_drag(cfg), limits=limits)
     return PointMass(pp, cfg.disturbance, cfg.start.pos, on_ground=not airborne, wind=wind,
                      wind_drag=cfg.wind_drag)
 
 
 def build_autopilot(cfg: Config) -> Autopilot:
     """The personality of ``cfg``; on the point mass (no attitude loops of its own) with the
-    personality's attitude response lag switched on."""
+    personality's response to an acceleration setpoint switched on."""
     ap: ArduCopter | Px4
     if cfg.autopilot == "ardupilot":
         ap = ArduCopter(cfg.start, cfg.reject_offboard)

@@ -17,10 +17,16 @@ warm-up, as the RMS of the error over the RMS of the real signal:
   are tiny (RMS 0.004-0.035 m/s^2) and ArduCopter's logged AD is dominated by its
   altitude loop's noise (RMS of TAD - AD about 0.9 of TAD).
 
+* PX4 (SIH, OFFBOARD; no target, PX4 does not shape): the applied acceleration of the
+  excited axis, vertical included, as the central difference of the true velocity on both
+  sides (SIH's linear drag shows in it): the personality's dead time and lags and the plant's
+  SIH drag (``fxsitl.px4.RESPONSE_*``, ``SIH_DRAG``).
+
 A trace is one ``Trace`` line; the lead's step and chirp recordings of tests/fixtures/
 real-traces/ are added the same way. A stub that flies the command without ArduCopter's
 jerk limit (an idealised vehicle) misses the tolerances; ``test_an_idealised_stub_fails``
-proves that the comparison can fail.
+proves that the comparison can fail, ``test_px4_traces_miss_without_sih_dead_time_or_drag``
+the same for PX4.
 """
 
 from __future__ import annotations
@@ -52,7 +58,14 @@ class Trace:
     ``path`` under tests/fixtures; ``autopilot`` the personality (``ardupilot`` or ``px4``);
     ``params`` set on the personality before the replay (as the real flight had them);
     ``target_tol`` / ``applied_tol``: largest RMS error as a fraction of the real signal's
-    RMS; ``warmup`` s of the trace left out of the comparison (the stub starts from rest).
+    RMS; ``warmup`` s of the trace left out of the comparison (the stub starts from rest);
+    ``applied``: what the real applied column is, and so what of the stub's it is compared
+    with: ``plant`` (the autopilot's own achieved acceleration, ArduCopter's PSCN/PSCE
+    ``A*``: the point mass's applied acceleration) or ``velocity`` (the central difference of
+    the simulator's 50 Hz true velocity: the same difference of the point mass's velocity,
+    so drag and disturbance count as they did in the recording); ``applied_axes`` the axes
+    whose applied acceleration is compared, together (the excited ones: on the others the
+    recording holds only the difference's noise).
     """
 
     path: str
@@ -61,6 +74,8 @@ class Trace:
     target_tol: float = 0.05
     applied_tol: float = 0.15
     warmup: float = 3.0
+    applied: str = "plant"
+    applied_axes: str = "xy"
 
 
 #: The recorded traces. Measured on the traces below (the stub at this commit): target
@@ -86,7 +101,25 @@ TRACES = [
         for sig in ("step", "chirp")
         for ax in "xyz"
     ),
+    # The same excitation through PX4 SITL with SIH in OFFBOARD (no target: PX4 does not
+    # shape). The applied column is the central difference of SIH's 50 Hz true velocity
+    # (HIL_STATE_QUATERNION, whose cm/s velocity makes that difference step in 0.25 m/s^2:
+    # most of what the stub does not match is that noise; the residual to a 9-sample moving
+    # average alone is 13 % (step-x), 23 % (chirp-x), 27 % (step-z), 38 % (chirp-z)), so it is
+    # compared with the same difference of the stub's velocity, on the excited axis only.
+    # Measured (px4.RESPONSE_* and SIH_DRAG, this commit): step x 17.5 %, y 18.3 %, z 26.7 %;
+    # chirp x 25.2 %, y 29.1 %, z 38.1 % (the stub before it modelled SIH's dead time and
+    # drag, a single 0.15 s lag and Pi = 0.01: 71-73 % on the steps, 49-53 % on the chirps).
+    *(
+        Trace(f"real-traces/px4/{sig}-{ax}.csv", "px4", applied_tol=tol, warmup=0.5,
+              applied="velocity", applied_axes=ax)
+        for (sig, ax), tol in {
+            ("step", "x"): 0.20, ("step", "y"): 0.21, ("step", "z"): 0.30,
+            ("chirp", "x"): 0.28, ("chirp", "y"): 0.32, ("chirp", "z"): 0.42,
+        }.items()
+    ),
 ]
+PX4_TRACES = [t for t in TRACES if t.autopilot == "px4"]
 
 
 @dataclass
@@ -126,15 +159,37 @@ def read_trace(path: Path) -> list[Row]:
 
 @dataclass
 class Replay:
-    """The stub's response at the end of each estimate period: time, target, applied."""
+    """The stub's response at the end of each estimate period: time, target, applied, true
+    velocity."""
 
     t: list[float]
     target: list[tuple[float, float, float]]
     applied: list[tuple[float, float, float]]
+    vel: list[tuple[float, float, float]] = field(default_factory=list)
+    _velocity: list[tuple[float, float, float]] = field(default_factory=list, repr=False)
+
+    def velocity_accel(self) -> list[tuple[float, float, float]]:
+        """The central difference of ``vel`` (the ends one-sided), as the recordings'
+        applied column is computed from the simulator's true velocity."""
+        t, v, n = self.t, self.vel, len(self.t)
+        out = []
+        for i in range(n):
+            a, b = max(i - 1, 0), min(i + 1, n - 1)
+            dt = t[b] - t[a]
+            out.append((0.0, 0.0, 0.0) if dt <= 0.0 else
+                       ((v[b][0] - v[a][0]) / dt, (v[b][1] - v[a][1]) / dt,
+                        (v[b][2] - v[a][2]) / dt))
+        return out
 
     def at(self, which: str, t: float) -> tuple[float, float, float]:
-        """Linear interpolation of ``target`` or ``applied`` at ``t``."""
-        series = self.target if which == "target" else self.applied
+        """Linear interpolation of ``target``, ``applied`` (the point mass's) or ``velocity``
+        (``velocity_accel``) at ``t``."""
+        if which == "velocity":
+            if len(self._velocity) != len(self.t):
+                self._velocity = self.velocity_accel()
+            series = self._velocity
+        else:
+            series = self.target if which == "target" else self.applied
         import bisect
         i = bisect.bisect_right(self.t, t)
         if i <= 0:
@@ -156,11 +211,13 @@ def _estimate(plant: Plant, ap: Autopilot) -> Estimate:
 
 
 def replay(rows: list[Row], autopilot: str, params: dict[str, float], period: float = 0.02,
-           tweak: Callable[[Autopilot], None] | None = None) -> Replay:
+           tweak: Callable[[Autopilot], None] | None = None,
+           drag: float | None = None) -> Replay:
     """Fly the trace's commands through the stub's ``autopilot`` personality on the point mass
-    (the stub's defaults), one estimate period at a time, the grid aligned to the first
-    command; each period takes the latest command at or before its start."""
-    cfg = Config(autopilot=autopilot, model="pointmass",
+    (the stub's defaults; ``drag`` as ``--drag``), one estimate period at a time, the grid
+    aligned to the first command; each period takes the latest command at or before its
+    start."""
+    cfg = Config(autopilot=autopilot, model="pointmass", drag=drag,
                  start=StartState("airborne", (0.0, 0.0, -10.0)))
     plant = build_plant(cfg)
     ap = build_autopilot(cfg)
@@ -195,6 +252,7 @@ def replay(rows: list[Row], autopilot: str, params: dict[str, float], period: fl
         out.t.append(now + period)
         out.target.append(target)
         out.applied.append(plant.applied_accel(cmd))
+        out.vel.append(plant.state().vel)
     return out
 
 
@@ -204,16 +262,21 @@ class Errors:
 
     target_xy: float
     target_z: float
+    #: The applied acceleration of ``Trace.applied_axes`` (x and y unless stated).
     applied_xy: float
     signal_xy: float
     signal_z: float
 
 
-def compare(rows: list[Row], rep: Replay, warmup: float) -> Errors:
+def compare(rows: list[Row], rep: Replay, warmup: float, applied: str = "plant",
+            axes: str = "xy") -> Errors:
     """The stub's replay against the real autopilot's logged target and applied acceleration
-    on the logged rows after ``warmup`` s."""
+    on the logged rows after ``warmup`` s; ``applied`` and ``axes`` are ``Trace.applied`` and
+    ``Trace.applied_axes``."""
     start = rows[0].t + warmup
     sums = {"txy": [0.0, 0.0], "tz": [0.0, 0.0], "axy": [0.0, 0.0]}
+    idx = ["xyz".index(c) for c in axes]
+    n_applied = 0
     count = 0
     for r in rows:
         if r.t < start or r.t > rep.t[-1]:
@@ -226,21 +289,25 @@ def compare(rows: list[Row], rep: Replay, warmup: float) -> Errors:
             sums["tz"][1] += r.target[2] ** 2
             count += 1
         if r.applied is not None:
-            s = rep.at("applied", r.t)
-            sums["axy"][0] += (s[0] - r.applied[0]) ** 2 + (s[1] - r.applied[1]) ** 2
-            sums["axy"][1] += r.applied[0] ** 2 + r.applied[1] ** 2
-    assert count >= 50, f"only {count} logged samples to compare"
+            s = rep.at(applied, r.t)
+            sums["axy"][0] += sum((s[i] - r.applied[i]) ** 2 for i in idx)
+            sums["axy"][1] += sum(r.applied[i] ** 2 for i in idx)
+            n_applied += 1
+    assert max(count, n_applied) >= 50, f"only {max(count, n_applied)} samples to compare"
 
     def rel(k: str) -> float:
         e, s = sums[k]
         if s == 0.0:
-            # An axis the trace does not excite (a step on x has no vertical target): the
-            # stub must stay within 1 cm/s^2 RMS of that zero.
-            return 0.0 if e / count < 1e-4 else math.inf
+            # An axis the trace does not excite (a step on x has no vertical target; PX4
+            # logs no target at all): the stub must stay within 1 cm/s^2 RMS of that zero.
+            n = n_applied if k.startswith("a") else count
+            return 0.0 if e <= 1e-4 * n else math.inf
         return math.sqrt(e / s)
 
-    return Errors(rel("txy"), rel("tz"), rel("axy"), math.sqrt(sums["txy"][1] / (2 * count)),
-                  math.sqrt(sums["tz"][1] / count))
+    def signal(k: str, axes: int) -> float:
+        return math.sqrt(sums[k][1] / (axes * count)) if count else 0.0
+
+    return Errors(rel("txy"), rel("tz"), rel("axy"), signal("txy", 2), signal("tz", 1))
 
 
 @pytest.mark.parametrize("trace", TRACES, ids=[t.path for t in TRACES])
@@ -248,7 +315,8 @@ def test_stub_matches_the_real_autopilot(trace: Trace) -> None:
     """The recorded commands through the stub: target and applied acceleration within the
     trace's tolerances of the real autopilot's."""
     rows = read_trace(FIXTURES / trace.path)
-    err = compare(rows, replay(rows, trace.autopilot, trace.params), trace.warmup)
+    err = compare(rows, replay(rows, trace.autopilot, trace.params), trace.warmup,
+                  trace.applied, trace.applied_axes)
     print(f"{trace.path}: {err}")
     assert err.target_xy <= trace.target_tol, err
     # A vertical target of a few mm/s^2 is compared absolutely (RMS 1 cm/s^2 or less).
@@ -273,15 +341,46 @@ def test_an_idealised_stub_fails() -> None:
     assert err.applied_xy > trace.applied_tol, err
 
 
-def test_px4_point_mass_answers_about_0_15_s_late() -> None:
-    """PX4 personality on the point mass: a horizontal acceleration step reaches 63 % of its
-    size 0.12-0.2 s later (PX4 SIH measured about 0.15 s), and a step beyond the tilt limit
-    settles at g tan(MPC_TILTMAX_AIR)."""
-    rows = [Row(0.0, (0.0, 0.0, 0.0), None, None), Row(0.5, (1.0, 0.0, 0.0), None, None),
-            Row(3.0, (1.0, 0.0, 0.0), None, None)]
+@pytest.mark.parametrize("trace", PX4_TRACES, ids=[t.path for t in PX4_TRACES])
+def test_px4_traces_miss_without_sih_dead_time_or_drag(trace: Trace) -> None:
+    """The PX4 comparison can fail: the stub as it was before it modelled PX4 SIH (a single
+    0.15 s lag, the paper's drag Pi = 0.01) misses every PX4 trace, without SIH's drag alone it
+    misses every trace too, and without the dead time alone (lags and drag kept) it misses
+    the horizontal ones by half their tolerance (the vertical response has no dead time)."""
+    rows = read_trace(FIXTURES / trace.path)
+
+    def err(tweak: Callable[[Autopilot], None] | None, drag: float | None) -> float:
+        rep = replay(rows, trace.autopilot, trace.params, tweak=tweak, drag=drag)
+        return compare(rows, rep, trace.warmup, trace.applied, trace.applied_axes).applied_xy
+
+    def no_delay(ap: Autopilot) -> None:
+        ap.attitude.delay = (0.0, 0.0, 0.0)  # type: ignore[attr-defined]
+
+    def single_lag(ap: Autopilot) -> None:
+        no_delay(ap)
+        ap.attitude.tc = (0.15, 0.15, 0.0)  # type: ignore[attr-defined]
+
+    assert err(None, None) <= trace.applied_tol
+    assert err(single_lag, 0.01) > trace.applied_tol
+    assert err(None, 0.01) > trace.applied_tol
+    if trace.applied_axes != "z":
+        assert err(no_delay, None) > 1.5 * trace.applied_tol
+
+
+def test_px4_point_mass_answers_after_sih_dead_time_and_lag() -> None:
+    """PX4 personality on the point mass: a horizontal acceleration step does nothing for the
+    dead time (0.12 s) and then reaches 63 % of its size one lag (0.06 s) later, 0.18 s after
+    the step; a vertical step has no dead time and reaches 63 % after 0.06 s; a step beyond
+    the tilt limit settles at g tan(MPC_TILTMAX_AIR). (Applied = the thrust's acceleration,
+    SIH's drag excluded.)"""
+    rows = [Row(0.0, (0.0, 0.0, 0.0), None, None), Row(0.5, (1.0, 0.0, -0.5), None, None),
+            Row(3.0, (1.0, 0.0, -0.5), None, None)]
     rep = replay(rows, "px4", {}, period=0.004)
+    assert abs(rep.at("applied", 0.5 + 0.118)[0]) < 1e-3
     t63 = next(t for t, a in zip(rep.t, rep.applied) if a[0] >= 0.632) - 0.5
-    assert 0.12 <= t63 <= 0.2, t63
+    assert 0.175 <= t63 <= 0.19, t63
+    t63z = next(t for t, a in zip(rep.t, rep.applied) if a[2] <= -0.316) - 0.5
+    assert 0.055 <= t63z <= 0.07, t63z
     rows = [Row(0.0, (0.0, 0.0, 0.0), None, None), Row(0.2, (30.0, 0.0, 0.0), None, None),
             Row(3.0, (30.0, 0.0, 0.0), None, None)]
     rep = replay(rows, "px4", {})

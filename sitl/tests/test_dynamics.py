@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from fxsitl.dynamics import (G, MOTORS_ACCEL, MOTORS_IDLE, MOTORS_OFF, ActuatorCommand,
-                             Disturbance, PointMass, PointMassParams, RigidBody,
+from fxsitl.dynamics import (G, MOTORS_ACCEL, MOTORS_IDLE, MOTORS_OFF, ActuationResponse,
+                             ActuatorCommand, Disturbance, PointMass, PointMassParams, RigidBody,
                              RigidBodyParams, ThrustLimits, accel_to_thrust, limit_accel, px4_accel,
                              paper_force_ned)
 
@@ -239,3 +239,39 @@ def test_takes_off_from_ground_only_when_climbing(model: str) -> None:
     assert plant.on_ground and plant.pos[2] == 0.0
     run(plant, accel((0.0, 0.0, -1.0)), 2.0)
     assert not plant.on_ground and plant.pos[2] < -1.0
+
+
+# -- actuation response (dead time + lag) ----------------------------------------------------
+
+
+@pytest.mark.parametrize("period", [0.02, 0.0075, 0.05])
+def test_actuation_response_is_the_continuous_dead_time_and_lag(period: float) -> None:
+    """A unit step through dead time d and lag tc: the mean held over each period integrates
+    to the continuous response's velocity, t - d - tc (1 - exp(-(t - d)/tc)) after the dead
+    time, whether or not d is a whole number of periods; the z axis has its own (none)."""
+    d, tc = 0.12, 0.06
+    r = ActuationResponse(delay=(d, 0.0, 0.0), tc=(tc, 0.0, 0.0))
+    r.apply(accel((0.0, 0.0, 0.0)), period)  # steady state at rest
+    v, t = 0.0, 0.0
+    for _ in range(int(round(1.0 / period))):
+        out = r.apply(accel((1.0, 0.0, 2.0)), period)
+        assert out.accel[2] == pytest.approx(2.0)
+        v += out.accel[0] * period
+        t += period
+        s = max(t - d, 0.0)
+        want = s - tc * (1.0 - math.exp(-s / tc))
+        assert v == pytest.approx(want, abs=1e-9), t
+    assert len(r.history) <= int(d / period) + 2
+
+
+def test_actuation_response_resets_off_the_acceleration_path() -> None:
+    """Inactive or not flying an acceleration: the command passes and the history is
+    forgotten, so the next acceleration starts in steady state (no delayed leftovers)."""
+    r = ActuationResponse(delay=(0.1, 0.1, 0.0), tc=(0.05, 0.05, 0.05))
+    r.apply(accel((1.0, 1.0, 0.0)), 0.02)
+    idle = ActuatorCommand(MOTORS_IDLE)
+    assert r.apply(idle, 0.02) == idle
+    assert r.state is None and not r.history
+    assert r.apply(accel((-1.0, 0.0, 0.0)), 0.02).accel == (-1.0, 0.0, 0.0)
+    r.active = False
+    assert r.apply(accel((3.0, 0.0, 0.0)), 0.02).accel == (3.0, 0.0, 0.0)
