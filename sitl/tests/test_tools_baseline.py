@@ -184,8 +184,12 @@ def test_flies_fxsitl_through_the_paper_disturbance(tmp_path: Path) -> None:
     late = [r for r in rows if float(r["t"]) >= 6.0]
     worst = max(math.dist((float(r["x"]), float(r["y"]), float(r["z"])), (0.0, 0.0, -10.0))
                 for r in late)
-    # The paper force is up to ~1.5 m/s^2 per axis on the 2 kg point mass.
-    assert worst < 0.15
+    # The paper force is up to ~1.5 m/s^2 per axis on the 2 kg point mass. The PX4
+    # personality answers as PX4 SIH does (0.12 s dead time, 0.06 s lags, drag 1/s), which
+    # the baseline does not model: worst 0.16-0.29 m over six runs (it depends on where in
+    # the stub's lockstep the baseline starts), against 0.038 m on the stub's former single
+    # 0.15 s lag; the bound says it flies, not how well.
+    assert worst < 0.35
 
 
 def test_a_truncated_datagram_does_not_swallow_the_next_estimate() -> None:
