@@ -121,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--lag", type=_nonneg, default=0.05, metavar="SECONDS",
       help="pointmass: first-order lag of the applied acceleration (default 0.05)")
     a("--drag", type=_nonneg, default=None, metavar="PI",
-      help="pointmass: linear drag -PI v, 1/s (default 1.0 px4 = SIH's SIH_KDV on its 1 kg, "
-           "0.01 ardupilot = the paper's)")
+      help="pointmass: linear drag -PI v, 1/s (default 0.01 = the paper's airframe; 1.0 = "
+           "PX4 SIH's airframe, as its recorded traces have it)")
     a("--mass", type=_positive, default=None, metavar="KG",
       help="vehicle mass (default 2.0 pointmass = the paper's m, 1.0 rigidbody = SIH)")
     a("--tilt-max", type=_positive, default=45.0, metavar="DEG",

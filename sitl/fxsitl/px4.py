@@ -11,8 +11,8 @@ What is modelled (PX4 v1.14-like):
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
     On the point mass an acceleration-only setpoint is answered as PX4 SIH answers it
     (``RESPONSE_*`` below: horizontal dead time 0.12 s then lag 0.06 s, vertical lag 0.06 s;
-    the stub's own modes fly without it), and the plant has SIH's linear drag (``SIH_DRAG``,
-    chosen with this personality by ``vehicle.build_plant``).
+    the stub's own modes fly without it). SIH's airframe adds a linear drag (``SIH_DRAG``,
+    ``--drag 1``); the paper's scenarios fly the paper's airframe (Pi = 0.01).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -74,9 +74,9 @@ RESPONSE_DELAY = 0.12
 RESPONSE_LAG = 0.06
 #: s: first-order lag of the vertical response (no dead time: thrust acts directly).
 RESPONSE_LAG_Z = 0.06
-#: 1/s: the point mass's linear drag Pi (-Pi v) when it flies with this personality: SIH's
-#: SIH_KDV = 1 N/(m/s) on SIH's 1 kg airframe, as fitted above on every axis (0.9-1.1 fit
-#: within a percent). The ArduPilot personality keeps the paper's Pi = 0.01.
+#: 1/s: the linear drag Pi (-Pi v) of PX4 SIH's airframe: SIH_KDV = 1 N/(m/s) on SIH's 1 kg,
+#: as fitted above on every axis (0.9-1.1 fit within a percent). A property of the airframe,
+#: not of the autopilot: ``--drag 1`` flies it; the stub's default is the paper's Pi = 0.01.
 SIH_DRAG = 1.0
 
 OBL_ACTIONS = {0: "POSCTL", 4: "LAND", 5: "HOLD"}

@@ -38,7 +38,7 @@ from .dynamics import (ActuatorCommand, Disturbance, Plant, PointMass, PointMass
                        RigidBody, RigidBodyParams, ThrustLimits)
 from .errors import EstimateErrors
 from .link import Link, LinkFaults, mavlink
-from .px4 import SIH_DRAG, Px4
+from .px4 import Px4
 from .geo import DEFAULT_HOME  # noqa: I001  (kept apart: small merge surface)
 from .telemetry import ESTIMATE_STREAMS, STATUS_STREAMS, Telemetry
 from .truth import EventLog, TruthWriter, clean
@@ -75,7 +75,7 @@ class Config:
     model: str = "pointmass"
     lag: float = 0.05
     mass: float | None = None
-    #: Point mass's linear drag Pi, 1/s; None: the personality's airframe (``plant_drag``).
+    #: Point mass's linear drag Pi, 1/s; None: the paper's airframe (``plant_drag``).
     drag: float | None = None
     tilt_max_deg: float = 45.0
     max_thrust: float = 2.0
@@ -125,13 +125,14 @@ def build_wind(cfg: Config, rng: random.Random) -> Wind | None:
 
 
 def plant_drag(cfg: Config) -> float:
-    """The point mass's linear drag Pi (1/s): ``--drag``, else the airframe the personality
-    is flown on: PX4 SITL's SIH airframe (``px4.SIH_DRAG`` = 1.0, fitted to the recorded
-    PX4 SIH traces) for PX4, the paper's Table 2 Pi = 0.01 for ArduPilot (as before: its
-    personality's conformance with the ArduCopter traces holds with it)."""
+    """The point mass's linear drag Pi (1/s): ``--drag``, else the paper's Table 2 airframe
+    (Pi = 0.01) whichever autopilot flies it. Drag belongs to the airframe, not to the
+    autopilot: PX4 SITL's SIH airframe has ``px4.SIH_DRAG`` = 1.0 (fitted to the recorded PX4
+    SIH traces; ``--drag 1`` flies it, and the conformance test replays those traces with it),
+    while the paper's scenarios fly the paper's quadrotor."""
     if cfg.drag is not None:
         return cfg.drag
-    return SIH_DRAG if cfg.autopilot == "px4" else PointMassParams().drag
+    return PointMassParams().drag
 
 
 def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:

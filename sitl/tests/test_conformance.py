@@ -40,6 +40,7 @@ from typing import Callable
 import pytest
 
 from fxsitl.ardupilot import ArduCopter
+from fxsitl.px4 import SIH_DRAG
 from fxsitl.autopilot import Autopilot, Estimate, SetpointMsg, StartState
 from fxsitl.dynamics import G, Plant, limit_accel
 from fxsitl.vehicle import Config, build_autopilot, build_plant
@@ -217,6 +218,9 @@ def replay(rows: list[Row], autopilot: str, params: dict[str, float], period: fl
     (the stub's defaults; ``drag`` as ``--drag``), one estimate period at a time, the grid
     aligned to the first command; each period takes the latest command at or before its
     start."""
+    if drag is None and autopilot == "px4":
+        # The PX4 traces were flown on SIH's airframe.
+        drag = SIH_DRAG
     cfg = Config(autopilot=autopilot, model="pointmass", drag=drag,
                  start=StartState("airborne", (0.0, 0.0, -10.0)))
     plant = build_plant(cfg)
