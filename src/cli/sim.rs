@@ -159,6 +159,10 @@ pub struct RealismArgs {
     /// The paper's external force: on (default) or off.
     #[arg(long, value_name = "ON|OFF")]
     pub force: Option<String>,
+    /// Horizontal actuation dead time, s: x and y of a setpoint act this late, z at once
+    /// (PX4 SIH and the stub's PX4 personality: 0.12).
+    #[arg(long, value_name = "SECONDS")]
+    pub dead_time_xy: Option<String>,
     /// A recorded estimate error (CSV `t, ex, ey, ez, evx, evy, evz`: a real autopilot's
     /// estimate minus its simulator's truth, as `sitl/autopilots/esterror.py` writes it) added
     /// to every estimate.
@@ -187,6 +191,7 @@ impl RealismArgs {
             ("wind-drag", &self.wind_drag),
             ("drag", &self.drag),
             ("force", &self.force),
+            ("dead-time-xy", &self.dead_time_xy),
         ];
         for (key, value) in given {
             if let Some(v) = value {
@@ -304,6 +309,7 @@ fn realism_json(spec: &SimSpec) -> Value {
         "wind_drag": r.wind_drag,
         "drag": r.drag,
         "force": r.force,
+        "dead_time_xy": r.dead_time_xy,
     })
 }
 

@@ -180,6 +180,23 @@ pub fn simulate_config(
     run(spec, cfg, Some(sink)).map(|o| o.metrics)
 }
 
+/// A setpoint `u` reaching the vehicle at step `n`: all of it acts now, or only its vertical
+/// part with the horizontal part queued `xy_steps` later.
+fn arrive(
+    u_plant: &mut Vec3,
+    pending_xy: &mut VecDeque<(u64, f64, f64)>,
+    n: u64,
+    xy_steps: u64,
+    u: Vec3,
+) {
+    if xy_steps == 0 {
+        *u_plant = u;
+    } else {
+        u_plant.z = u.z;
+        pending_xy.push_back((n + xy_steps, u.x, u.y));
+    }
+}
+
 /// Integration steps per estimate at `rate` Hz (1 without a rate); refuses a rate whose
 /// period is not a whole number of steps `dt`.
 pub fn steps_per_estimate(dt: f64, rate: Option<f64>) -> Result<u64, SimError> {
@@ -297,6 +314,11 @@ pub fn run(
     let latency_steps = ((2.0 * r.latency_ms * 1e-3) / dt - 1e-9).ceil().max(0.0) as u64;
     let mut pending: VecDeque<(u64, Vec3)> =
         VecDeque::with_capacity((latency_steps / sub.max(1)) as usize + 2);
+    // The horizontal dead time: x and y of what reaches the vehicle act this many steps
+    // later, z at once (PX4 SIH: attitude first, thrust directly).
+    let xy_steps = (r.dead_time_xy / dt - 1e-9).ceil().max(0.0) as u64;
+    let mut pending_xy: VecDeque<(u64, f64, f64)> =
+        VecDeque::with_capacity((xy_steps / sub.max(1)) as usize + 2);
 
     let mut x = spec.initial;
     // The applied acceleration starts at hover.
@@ -410,7 +432,7 @@ pub fn run(
             if lost_sp {
                 truth.setpoints_lost += 1;
             } else if latency_steps == 0 {
-                u_plant = out.u;
+                arrive(&mut u_plant, &mut pending_xy, n, xy_steps, out.u);
             } else {
                 pending.push_back((n + latency_steps, out.u));
             }
@@ -423,8 +445,16 @@ pub fn run(
                 if at > n {
                     break;
                 }
-                u_plant = u;
+                arrive(&mut u_plant, &mut pending_xy, n, xy_steps, u);
                 pending.pop_front();
+            }
+            while let Some(&(at, ux, uy)) = pending_xy.front() {
+                if at > n {
+                    break;
+                }
+                u_plant.x = ux;
+                u_plant.y = uy;
+                pending_xy.pop_front();
             }
             // The step's end time from the index, like every step's start: the force at
             // the end is the next step's force at its start, evaluated once.

@@ -47,6 +47,9 @@ pub struct Realism {
     /// Whether the paper's external force acts (off: only drag and wind disturb the vehicle,
     /// as in an autopilot's SITL).
     pub force: bool,
+    /// Horizontal actuation dead time, s: the x and y of a setpoint act this long after it
+    /// reaches the vehicle, z at once (PX4 SIH: 0.12 s; the stub's PX4 personality).
+    pub dead_time_xy: f64,
 }
 
 impl Default for Realism {
@@ -68,6 +71,7 @@ impl Default for Realism {
             rate: None,
             drag: None,
             force: true,
+            dead_time_xy: 0.0,
         }
     }
 }
@@ -85,7 +89,7 @@ pub struct RealismError {
 }
 
 /// The option names [`Realism::set`] knows, in help order.
-pub const KEYS: [&str; 16] = [
+pub const KEYS: [&str; 17] = [
     "pos-noise",
     "vel-noise",
     "pos-gm",
@@ -102,6 +106,7 @@ pub const KEYS: [&str; 16] = [
     "rate",
     "drag",
     "force",
+    "dead-time-xy",
 ];
 
 fn numbers(value: &str, n: usize) -> Result<Vec<f64>, String> {
@@ -176,6 +181,7 @@ impl Realism {
             "gust" => self.gust = nonneg(one()?)?,
             "wind-drag" => self.wind_drag = nonneg(one()?)?,
             "drag" => self.drag = Some(nonneg(one()?)?),
+            "dead-time-xy" => self.dead_time_xy = nonneg(one()?)?,
             "force" => {
                 self.force = match value.trim() {
                     "on" | "1" | "true" => true,
@@ -251,6 +257,7 @@ impl Realism {
             || self.gust > 0.0
             || self.drag.is_some()
             || !self.force
+            || self.dead_time_xy > 0.0
     }
 }
 

@@ -115,7 +115,7 @@ impl EstimateError {
                 Vec3::new(x[4], x[5], x[6]),
             ));
         }
-        Self::from_samples(&samples).map_err(|reason| read(reason))
+        Self::from_samples(&samples).map_err(read)
     }
 
     /// The span of the recording, s.
@@ -156,7 +156,7 @@ mod tests {
                 )
             })
             .collect();
-        EstimateError::from_samples(&s).unwrap()
+        EstimateError::from_samples(&s).expect("a valid recording")
     }
 
     #[test]
@@ -174,7 +174,7 @@ mod tests {
         let one = [(0.0, Vec3::zeros(), Vec3::zeros())];
         assert!(
             EstimateError::from_samples(&one)
-                .unwrap_err()
+                .expect_err("refused")
                 .contains("at least 2")
         );
         let back = [
@@ -183,7 +183,7 @@ mod tests {
         ];
         assert!(
             EstimateError::from_samples(&back)
-                .unwrap_err()
+                .expect_err("refused")
                 .contains("increase")
         );
         let nan = [
@@ -192,7 +192,7 @@ mod tests {
         ];
         assert!(
             EstimateError::from_samples(&nan)
-                .unwrap_err()
+                .expect_err("refused")
                 .contains("finite")
         );
     }
