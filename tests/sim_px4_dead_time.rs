@@ -2,10 +2,16 @@
 //! 0.12 s late and then with a 0.06 s lag, with SIH's linear drag (1/s), as fitted to the PX4
 //! SIH step and chirp recordings in tests/fixtures/real-traces/px4. Modelled as a 0.15 s lag
 //! alone (the PX4 default before), the loop oscillates at about 1.3 Hz, as it did on PX4
-//! SIH; with the dead time modelled (the PX4 profile now) it does not, and it tracks.
+//! SIH; with the dead time modelled (the PX4 profile now) it does not, and it tracks. On an
+//! estimate whose velocity carries a wandering bias (as PX4 SIH's EKF2 does), the adaptive
+//! noise model halves the error the fixed one leaves.
 
 use fxtrack::control::config::Scheme;
 use fxtrack::params::{Settings, profile};
+use std::sync::Arc;
+
+use fxtrack::control::types::Vec3;
+use fxtrack::sim::recorded::EstimateError;
 use fxtrack::sim::{SimSpec, realism::Realism, run};
 use fxtrack::trajectory::Trajectory;
 use fxtrack::trajectory_config::TrajectoryConfig;
@@ -13,6 +19,11 @@ use fxtrack::trajectory_config::TrajectoryConfig;
 /// The true RMS position error over 6-40 s and the command's step-to-step RMS change (the
 /// simulator's "command smoothness", m/s^2 per step) of the figure-8 on the PX4-like vehicle.
 fn fly(settings: &Settings) -> (f64, f64) {
+    fly_on(settings, None)
+}
+
+/// [`fly`] with a recorded estimate error added to every estimate.
+fn fly_on(settings: &Settings, est_error: Option<Arc<EstimateError>>) -> (f64, f64) {
     let mut spec = SimSpec::flight(settings.controller);
     spec.trajectory = Trajectory::from_spec("figure8", &TrajectoryConfig::default())
         .expect("figure8")
@@ -24,14 +35,15 @@ fn fly(settings: &Settings) -> (f64, f64) {
     for (k, v) in [
         ("rate", "50"),
         ("lag", "0.06"),
-        // 60 ms each way: the setpoint acts 0.12 s after the state it answers.
-        ("latency-ms", "60"),
+        // The setpoint's horizontal part acts 0.12 s after it arrives.
+        ("dead-time-xy", "0.12"),
         ("drag", "1"),
         ("force", "off"),
     ] {
         r.set(k, v).expect(k);
     }
     spec.realism = r;
+    spec.est_error = est_error;
     let cfg = spec.controller.with_scheme(Scheme::KfAdp);
     let out = run(&spec, &cfg, None).expect("the simulation runs");
     (out.truth.rms_pos_true, out.truth.du_rms)
@@ -55,8 +67,8 @@ fn px4_s_dead_time_modelled_stops_the_oscillation_a_lag_alone_causes() {
         "dead time modelled: {rms_px4:.4} m, du {du_px4:.4}; lag only: {rms_lag:.4} m, du {du_lag:.4}"
     );
 
-    // Measured: lag only 0.062 m with du 0.51 m/s^2 per step (a 1.3 Hz oscillation of
-    // about 2.5 m/s^2); modelled 0.013 m with du 0.029 (the figure's own command changes).
+    // Measured: lag only 0.058 m with du 0.42 m/s^2 per step (a 1.3 Hz oscillation of
+    // about 2.5 m/s^2); modelled 0.013 m with du 0.030 (the figure's own command changes).
     assert!(
         du_lag > 0.2,
         "the lag-only model no longer oscillates: {du_lag}"
@@ -87,4 +99,38 @@ fn the_reference_is_previewed_by_the_dead_time_not_left_behind() {
         rms_preview < 0.4 * rms_behind,
         "{rms_preview} vs {rms_behind}"
     );
+}
+
+#[test]
+fn a_velocity_bias_in_the_estimate_moves_the_noise_model_and_halves_the_error() {
+    // PX4 SIH's EKF2 velocity disagrees with its own position by 0.2-0.3 m/s for tens of
+    // seconds: here 0.25 m/s on x flipping every 8 s, 0.15 m/s on y every 5 s, no position
+    // error at all.
+    let samples: Vec<_> = (0..=2000)
+        .map(|k| {
+            let t = k as f64 * 0.02;
+            let sx = if ((t / 8.0) as u64).is_multiple_of(2) {
+                1.0
+            } else {
+                -1.0
+            };
+            let sy = if ((t / 5.0) as u64).is_multiple_of(2) {
+                1.0
+            } else {
+                -1.0
+            };
+            (t, Vec3::zeros(), Vec3::new(0.25 * sx, 0.15 * sy, 0.0))
+        })
+        .collect();
+    let bias = Arc::new(EstimateError::from_samples(&samples).expect("a recording"));
+    let (px4, _) = profile::apply(&Settings::flight(), profile::PX4);
+    assert!(px4.controller.observer.kf_adapt);
+    let mut fixed = px4;
+    fixed.controller.observer.kf_adapt = false;
+    let (rms_adapt, du_adapt) = fly_on(&px4, Some(bias.clone()));
+    let (rms_fixed, du_fixed) = fly_on(&fixed, Some(bias));
+    println!("adaptive {rms_adapt:.4} m du {du_adapt:.4}; fixed {rms_fixed:.4} m du {du_fixed:.4}");
+    // Measured: adaptive 0.204 m, du 0.049; fixed 0.432 m, du 0.136.
+    assert!(rms_adapt < 0.6 * rms_fixed, "{rms_adapt} vs {rms_fixed}");
+    assert!(du_adapt < 0.5 * du_fixed, "{du_adapt} vs {du_fixed}");
 }

@@ -180,3 +180,38 @@ def test_the_chart_draws_one_bar_per_flight_scaled_to_its_error() -> None:
     assert len(bars) == 3
     h = [float(b.getAttribute("height")) for b in bars]
     assert h[0] / h[1] == pytest.approx(2.0, rel=1e-3)  # 0.08 against 0.04
+
+
+def test_the_estimate_error_is_estimate_minus_truth_at_each_estimate(tmp_path: Path) -> None:
+    """``autopilots.esterror``: the rows ``fxtrack sim --est-error`` replays are the estimate
+    minus the truth interpolated at the estimate's receive time, from its first estimate on;
+    truth without velocities is refused."""
+    from autopilots import esterror
+
+    with (tmp_path / "truth.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["wall", "t_boot", "n", "e", "d", "vn", "ve", "vd"])
+        for k in range(0, 101):
+            t = 100.0 + 0.1 * k
+            w.writerow([t, t, 1.0 * (t - 100.0), 0.0, -5.0, 1.0, 0.0, 0.0])
+    with (tmp_path / "estimate.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["wall", "t_boot", "x", "y", "z", "vx", "vy", "vz"])
+        for k in range(0, 40):
+            t = 100.05 + 0.2 * k
+            # 0.1 m ahead on x, velocity 0.25 m/s too fast.
+            w.writerow([t, t, (t - 100.0) + 0.1, 0.0, -5.0, 1.25, 0.0, 0.0])
+    rows = esterror.estimate_error(tmp_path)
+    assert rows[0][0] == 0.0 and len(rows) == 40
+    for r in rows:
+        assert r[1] == pytest.approx(0.1, abs=1e-9)
+        assert r[4] == pytest.approx(0.25, abs=1e-9)
+        assert r[2] == r[3] == r[5] == r[6] == 0.0
+    out = tmp_path / "err.csv"
+    esterror.write(rows, out)
+    assert out.read_text().splitlines()[0] == ",".join(esterror.COLUMNS)
+    assert esterror.main([str(tmp_path), str(out), "--start", "2", "--end", "4"]) == 0
+    assert len(out.read_text().splitlines()) == 1 + 11  # 2.0, 2.2, ..., 4.0 s
+    with (tmp_path / "truth.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([["wall", "t_boot", "n", "e", "d"], [100.0, 100.0, 0, 0, 0]])
+    assert esterror.main([str(tmp_path), str(out)]) == 2

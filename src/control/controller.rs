@@ -330,33 +330,36 @@ impl Controller {
                 // The Kalman observer filters the state itself: the law then acts on the
                 // filtered error. The others estimate Delta from the measured error.
                 // The Kalman observer predicts its state to when the command will act (the
-                // actuation dead time ahead): the reference is previewed to the same instant.
-                let (e, delta_hat, lambda1, lambda2, lead, r) = match observer {
+                // actuation dead time ahead): the error is taken against the reference
+                // previewed to the same instant, and the previewed part of its acceleration
+                // joins the lead (compensation of the actuation path, like the lead itself),
+                // so `u_f` stays the spec's feedforward of the reference given.
+                let (e, delta_hat, lambda1, lambda2, lead) = match observer {
                     Observer::Kalman(k) => {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
                         let jerk = k.reference_jerk(&r.a, dt);
-                        let r = preview(r, &jerk, cfg.observer.kf_act_delay);
-                        let lead = k.lead(&r, &jerk, &est, &cfg.observer, &cfg.feedforward);
+                        let ahead = preview(r, &jerk, cfg.observer.kf_act_delay);
+                        let lead = k.lead(&ahead, &jerk, &est, &cfg.observer, &cfg.feedforward)
+                            + (ahead.a - r.a);
                         let filtered = StateEstimate { p: est.p, v: est.v };
                         (
-                            error(&filtered, &r),
+                            error(&filtered, &ahead),
                             est.d,
                             Vec6::zeros(),
                             Vec6::zeros(),
                             lead,
-                            r,
                         )
                     }
                     other => {
                         let obs = other.update(&e, dt, input.engagement, &cfg.observer);
                         let d = Vec3::new(obs.delta_hat[3], obs.delta_hat[4], obs.delta_hat[5]);
-                        (e, d, obs.lambda1, obs.lambda2, Vec3::zeros(), *r)
+                        (e, d, obs.lambda1, obs.lambda2, Vec3::zeros())
                     }
                 };
                 let learn = learner.propose_into(&e, dt, input.engagement, cfg, pending)?;
                 // `u_f` stays the spec's feedforward; the Kalman observer's lead on a lagging
                 // vehicle is part of its compensation, like the cancellation of Delta^.
-                let u_f = feedforward(&cfg.feedforward, &f0_v, &r, &e);
+                let u_f = feedforward(&cfg.feedforward, &f0_v, r, &e);
                 let u_q = learn.v_q - delta_hat + lead;
                 let sig = Signals {
                     e,

@@ -107,11 +107,13 @@ fn fifty_ms_latency_with_jitter_keeps_tracking_bounded() {
         o.report.counts.supervisor
     );
     assert!(o.report.succeeded(), "{:?}", o.report.phases);
-    // Bound: the lossless gate plus the dead time. The loop now carries 120-160 ms of dead
-    // time (both ways, rounded up to whole 20 ms periods by the lockstep) on top of the PX4
-    // personality's 0.15 s response lag (measured on PX4 SIH; the stub's idealised 0.05 s
-    // before), about 0.3 s in all; the observer compensates a disturbance that is that old.
-    assert!(rms <= 0.3, "RMS {rms}");
+    // Bound: the lossless gate plus the dead time. The loop now carries 120-160 ms of link
+    // dead time (both ways, rounded up to whole 20 ms periods by the lockstep) on top of the
+    // PX4 personality's response (PX4 SIH's: 0.12 s dead time, then a 0.06 s lag), about
+    // 0.3-0.35 s in all, of which fxtrack's PX4 defaults know the 0.18 s of the vehicle: the
+    // observer compensates a disturbance that is that old. Measured 0.374 m (0.3 m bound
+    // while the personality was a 0.15 s lag alone, before it was held to PX4 SIH's traces).
+    assert!(rms <= 0.45, "RMS {rms}");
     assert_setpoints_within_limits(&o);
 }
 

@@ -89,10 +89,12 @@ fn noisy_against_pid(model: &str) -> (f64, f64) {
 }
 
 #[test]
-fn noisy_estimates_pointmass_default_tracks_within_8_cm() {
-    // Bench figure about 0.04 m (docs/robustness.md); afxdo-adp gives 0.28 m here.
+fn noisy_estimates_pointmass_default_tracks_within_12_cm() {
+    // Measured 0.097 m on the PX4 personality as PX4 SIH answers (0.12 s dead time, then a
+    // 0.06 s lag); 0.04-0.08 m while it was a 0.15 s lag alone (docs/robustness.md's figure
+    // is from then).
     let (default, pid) = noisy_against_pid("pointmass");
-    assert!(default <= 0.08, "default RMS {default}");
+    assert!(default <= 0.12, "default RMS {default}");
     assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
 }
 

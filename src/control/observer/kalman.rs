@@ -1153,7 +1153,7 @@ mod tests {
             let t = k as f64 * dt;
             let (s, c) = (0.5 * t).sin_cos();
             let p = Vec3::new(2.0 * c + sp * rng.next(), 2.0 * s + sp * rng.next(), -5.0);
-            let b = if (t / 8.0) as usize % 2 == 0 {
+            let b = if ((t / 8.0) as usize).is_multiple_of(2) {
                 bias
             } else {
                 -bias
@@ -1185,7 +1185,7 @@ mod tests {
         g.kf_adapt = true;
         // PX4 SIH's EKF2 measured 0.19-0.28 m/s RMS: all the way to the noisy model.
         let px4 = feed(&g, 0.25, 0.005, 0.02, 30.0);
-        assert!(px4.inconsistency > 0.2, "{}", px4.inconsistency);
+        assert!(px4.inconsistency > ADAPT_HI, "{}", px4.inconsistency);
         assert_eq!(px4.noise_blend, 1.0);
         let gains = blended_gains(&g, px4.noise_blend);
         assert_eq!(gains.kf_jerk_psd, g.kn_jerk_psd);
@@ -1193,10 +1193,16 @@ mod tests {
         assert_eq!(gains.kf_vel_sd, g.kn_vel_sd);
         assert_eq!(gains.kf_vb_sd, g.kn_vb_sd);
         assert_eq!(gains.kf_vb_tau, g.kn_vb_tau);
-        // Half way between the bounds: half way there, geometrically.
+        // Between the bounds: part of the way, geometrically.
         let mid = feed(&g, 0.1, 0.0, 0.0, 30.0);
         assert!(
-            mid.noise_blend > 0.3 && mid.noise_blend < 0.7,
+            mid.inconsistency > ADAPT_LO && mid.inconsistency < ADAPT_HI,
+            "{}",
+            mid.inconsistency
+        );
+        let expect = (mid.inconsistency - ADAPT_LO) / (ADAPT_HI - ADAPT_LO);
+        assert!(
+            (mid.noise_blend - expect).abs() < 1e-12,
             "{}",
             mid.noise_blend
         );
