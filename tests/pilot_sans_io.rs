@@ -310,6 +310,40 @@ fn px4_configuration_is_read_before_offboard_and_its_tilt_limit_applies() {
     assert_eq!(p.counts().param_changes, 1, "the parameter itself is set");
 }
 
+#[test]
+fn px4_defaults_apply_except_to_what_the_user_set_even_to_the_default() {
+    // Before tracking, fxtrack meets PX4 and takes its defaults (0.12 s dead time, 0.06 s
+    // lag) for every parameter left at the table's default; a parameter given with --set or
+    // in the parameter file keeps its value, here the table's own 0 s dead time.
+    let run = |chosen: Vec<usize>| {
+        let mut p = fxtrack::pilot::Pilot::new(fxtrack::pilot::PilotConfig {
+            settings: fxtrack::params::Settings::flight(),
+            trajectory: Trajectory::Hover { altitude: 0.0 },
+            duration: None,
+            component_id: 191,
+            system_id: 0,
+            require_signed: false,
+            chosen,
+        })
+        .expect("pilot");
+        let mut v = FakePx4::new();
+        for _ in 0..200 {
+            v.fly(&mut p, 0.02);
+            while p.poll_event().is_some() {}
+            if p.phase() == Phase::Tracking {
+                break;
+            }
+        }
+        assert_eq!(p.phase(), Phase::Tracking);
+        p.controller().config().observer
+    };
+    let px4 = run(Vec::new());
+    assert_eq!((px4.kf_act_delay, px4.kf_act_lag), (0.12, 0.06));
+    let (delay, _) = fxtrack::params::table::by_id("FXT_KF_ACT_DELAY").expect("parameter");
+    let mine = run(vec![delay]);
+    assert_eq!((mine.kf_act_delay, mine.kf_act_lag), (0.0, 0.06));
+}
+
 /// A hovering ArduPilot for the pilot: its heartbeat in `mode`, its estimate at `t_ms`, and
 /// answers to the configuration requests (GUID_OPTIONS 48, ANGLE_MAX 30 deg).
 fn ardupilot_frames(

@@ -52,7 +52,7 @@ fn fly_on(settings: &Settings, est_error: Option<Arc<EstimateError>>) -> (f64, f
 #[test]
 fn px4_s_dead_time_modelled_stops_the_oscillation_a_lag_alone_causes() {
     let flight = Settings::flight();
-    let (px4, changed) = profile::apply(&flight, profile::PX4);
+    let (px4, changed) = profile::apply(&flight, profile::PX4, &[]);
     assert!(
         changed.iter().any(|(id, _)| *id == "FXT_KF_ACT_DELAY"),
         "{changed:?}"
@@ -87,7 +87,7 @@ fn the_reference_is_previewed_by_the_dead_time_not_left_behind() {
     // loop calm but compares the state at the time the command acts with the reference of
     // now: the vehicle trails the figure by the dead time (about v * 0.12 s).
     let flight = Settings::flight();
-    let (px4, _) = profile::apply(&flight, profile::PX4);
+    let (px4, _) = profile::apply(&flight, profile::PX4, &[]);
     let mut as_estimate_delay = px4;
     as_estimate_delay.controller.observer.kf_delay = px4.controller.observer.kf_act_delay;
     as_estimate_delay.controller.observer.kf_act_delay = 0.0;
@@ -123,7 +123,7 @@ fn a_velocity_bias_in_the_estimate_moves_the_noise_model_and_halves_the_error() 
         })
         .collect();
     let bias = Arc::new(EstimateError::from_samples(&samples).expect("a recording"));
-    let (px4, _) = profile::apply(&Settings::flight(), profile::PX4);
+    let (px4, _) = profile::apply(&Settings::flight(), profile::PX4, &[]);
     assert!(px4.controller.observer.kf_adapt);
     let mut fixed = px4;
     fixed.controller.observer.kf_adapt = false;

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use serde_json::json;
 
-use super::{CliError, apply_overrides, sim::settings_json};
+use super::{CliError, apply_overrides, override_indices, sim::settings_json};
 use crate::config::FileConfig;
 use crate::control::config::Scheme;
 use crate::flight_settings::EndAction;
@@ -119,10 +119,13 @@ pub struct DemoArgs {
     pub tlog: Option<PathBuf>,
 }
 
+/// What [`settings`] loads: the configuration file, its settings (the parameter file's
+/// base), the settings to fly, the parameter file's warning, and the table indices of the
+/// parameters set in the parameter file or with `--set` (kept by the autopilot's defaults).
+type Loaded = (FileConfig, Settings, Settings, Option<String>, Vec<usize>);
+
 /// Loads the configuration, the persisted parameters and the overrides.
-fn settings(
-    common: &CommonArgs,
-) -> Result<(FileConfig, Settings, Settings, Option<String>), CliError> {
+fn settings(common: &CommonArgs) -> Result<Loaded, CliError> {
     let file = match &common.config {
         Some(path) => crate::config::load(path)?,
         None => FileConfig::default(),
@@ -138,13 +141,24 @@ fn settings(
     let warning = loaded.warning.map(|w| w.to_string());
     let mut settings = loaded.settings;
     apply_overrides(&mut settings, &common.set)?;
+    // What the user set on purpose: the parameter file (a ground station's changes) and
+    // `--set`. A configuration file's key does not count when it holds the default:
+    // config/default.toml, which users copy, lists every one.
+    let mut chosen: Vec<usize> = loaded
+        .store
+        .overrides()
+        .map(|(i, _)| i)
+        .chain(override_indices(&common.set))
+        .collect();
+    chosen.sort_unstable();
+    chosen.dedup();
     if let Some(name) = &common.scheme {
         let scheme = Scheme::from_name(name)
             .ok_or_else(|| CliError::Usage(format!("unknown scheme {name:?}")))?;
         settings.controller = settings.controller.with_scheme(scheme);
     }
     settings.validate()?;
-    Ok((file, base, settings, warning))
+    Ok((file, base, settings, warning, chosen))
 }
 
 /// Metrics of the tracked part of a flight (from tracking start, in its own time),
@@ -392,7 +406,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
 
 /// Runs `fxtrack fly`.
 pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
-    let (file, base, mut settings, warning) = settings(&args.common)?;
+    let (file, base, mut settings, warning, chosen) = settings(&args.common)?;
     if let Some(w) = &warning {
         tracing::warn!("parameter file: {w}");
     }
@@ -440,6 +454,7 @@ pub fn fly(args: &FlyArgs) -> Result<ExitCode, CliError> {
             component_id: file.link.component_id,
             system_id: file.link.system_id,
             require_signed: signing.is_some(),
+            chosen,
         },
         linger: Duration::from_secs(3),
         params_store: Some((store, base)),
@@ -571,6 +586,7 @@ fn tlog_for(path: &Path, label: &str, flights_before: usize) -> PathBuf {
 async fn demo_flight(
     args: &DemoArgs,
     settings: Settings,
+    chosen: &[usize],
     label: &str,
     python: &Path,
     flights_before: usize,
@@ -592,6 +608,7 @@ async fn demo_flight(
             component_id: 191,
             system_id: 0,
             require_signed: false,
+            chosen: chosen.to_vec(),
         },
         linger: Duration::from_secs(2),
         params_store: None,
@@ -684,7 +701,7 @@ async fn demo_flight(
 
 /// Runs `fxtrack demo`.
 pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
-    let (_, _, mut settings, _) = settings(&args.common)?;
+    let (_, _, mut settings, _, chosen) = settings(&args.common)?;
     if args.autopilot == "ardupilot" {
         settings.flight.arm = true;
         // The stub starts with ArduPilot's own GUID_OPTIONS (0); fxtrack sets 48 for the
@@ -704,7 +721,14 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         .scheme()
         .map_or("custom", |s| s.name())
         .to_string();
-    let main = rt.block_on(demo_flight(args, settings, &main_label, &python, 0))?;
+    let main = rt.block_on(demo_flight(
+        args,
+        settings,
+        &chosen,
+        &main_label,
+        &python,
+        0,
+    ))?;
     progress.set(1.0);
     let mut flights = vec![(main_label.clone(), main)];
     if !args.no_compare && settings.controller.scheme() != Some(Scheme::Pid) {
@@ -717,7 +741,7 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
         // divergence guard would stop it within seconds, so it is off for that flight only.
         pid_settings.flight.divergence_error = 1000.0;
         pid_settings.flight.divergence_floor = 999.0;
-        let pid = rt.block_on(demo_flight(args, pid_settings, "pid", &python, 1))?;
+        let pid = rt.block_on(demo_flight(args, pid_settings, &chosen, "pid", &python, 1))?;
         flights.push(("pid".to_string(), pid));
         progress.set(2.0);
     }

@@ -15,7 +15,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub use flight::flight_exit_code;
-pub use overrides::{OverrideError, apply_overrides, resolve_key};
+pub use overrides::{OverrideError, apply_overrides, override_indices, resolve_key};
 
 /// fxtrack: MAVLink offboard control with an adaptive fixed-time disturbance observer and
 /// critic-only ADP.

@@ -65,6 +65,17 @@ pub fn resolve_key(name: &str) -> Result<(usize, &'static ParamDef), OverrideErr
     }
 }
 
+/// The table indices `KEY=VALUE` overrides name (the ones whose key resolves; the rest are
+/// [`apply_overrides`]'s to refuse).
+pub fn override_indices(overrides: &[String]) -> Vec<usize> {
+    overrides
+        .iter()
+        .filter_map(|item| item.split_once('='))
+        .filter_map(|(key, _)| resolve_key(key.trim()).ok())
+        .map(|(index, _)| index)
+        .collect()
+}
+
 /// Applies `KEY=VALUE` overrides in order, validating the result.
 pub fn apply_overrides(settings: &mut Settings, overrides: &[String]) -> Result<(), OverrideError> {
     for item in overrides {

@@ -12,8 +12,10 @@
 //! - **PX4** flies the setpoint directly but on an estimate that wanders by tenths of a metre
 //!   (SIH's default sensor noise): the observer must not read the wander as a disturbance.
 //!
-//! A parameter the user set (configuration file, parameter file, `--set`, a ground station)
-//! keeps the user's value: only a value still equal to the table's default is replaced. The
+//! A parameter set in the parameter file or with `--set` keeps its value, even when it is the
+//! table's default; of the others (a configuration file's values among them: the documented
+//! `config/default.toml` lists every default), only a value still equal to the table's
+//! default is replaced. The
 //! profile is applied once, when the autopilot is identified, and never persisted.
 
 use super::settings::Settings;
@@ -42,12 +44,14 @@ pub fn for_autopilot(kind: AutopilotKind) -> &'static [(&'static str, f64)] {
     }
 }
 
-/// `settings` with `profile` applied to every parameter still at its table default, and
-/// what was changed (id, new value). A value the settings would refuse is skipped (the
-/// profile is data: its own test checks every entry).
+/// `settings` with `profile` applied to every parameter still at its table default and not
+/// among `chosen` (table indices of the parameters the user set), and what was changed (id,
+/// new value). A value the settings would refuse is skipped (the profile is data: its own
+/// test checks every entry).
 pub fn apply(
     settings: &Settings,
     profile: &[(&'static str, f64)],
+    chosen: &[usize],
 ) -> (Settings, Vec<(&'static str, f64)>) {
     let defaults = Settings::flight();
     let mut out = *settings;
@@ -56,7 +60,10 @@ pub fn apply(
         let Some((index, _)) = by_id(id) else {
             continue;
         };
-        if out.value(index) != defaults.value(index) || out.value(index) == Some(value) {
+        if chosen.contains(&index)
+            || out.value(index) != defaults.value(index)
+            || out.value(index) == Some(value)
+        {
             continue;
         }
         if out.set(index, value).is_ok() {
@@ -87,7 +94,7 @@ mod tests {
     #[test]
     fn the_profile_replaces_defaults_and_keeps_what_the_user_chose() {
         let profile: &[(&str, f64)] = &[("FXT_KF_JERK_PSD", 5.0), ("FXT_FF_KP_XY", 2.0)];
-        let (s, changed) = apply(&Settings::flight(), profile);
+        let (s, changed) = apply(&Settings::flight(), profile, &[]);
         assert_eq!(
             changed,
             vec![("FXT_KF_JERK_PSD", 5.0), ("FXT_FF_KP_XY", 2.0)]
@@ -98,16 +105,21 @@ mod tests {
         let mut mine = Settings::flight();
         let (kp, _) = by_id("FXT_FF_KP_XY").expect("parameter");
         mine.set(kp, 1.5).expect("valid");
-        let (s, changed) = apply(&mine, profile);
+        let (s, changed) = apply(&mine, profile, &[]);
         assert_eq!(changed, vec![("FXT_KF_JERK_PSD", 5.0)]);
         assert_eq!(s.controller.feedforward.kp.x, 1.5);
         // Applying twice changes nothing more.
-        let (again, changed) = apply(&s, profile);
+        let (again, changed) = apply(&s, profile, &[]);
         assert!(changed.is_empty());
         assert_eq!(again, s);
+        // A parameter the user set keeps its value even when it is the table's default.
+        let (psd, _) = by_id("FXT_KF_JERK_PSD").expect("parameter");
+        let (s, changed) = apply(&Settings::flight(), profile, &[psd]);
+        assert_eq!(changed, vec![("FXT_FF_KP_XY", 2.0)]);
+        assert_eq!(s.controller.observer.kf_jerk_psd, 30.0);
         // Unknown ids and refused values are skipped.
         let odd: &[(&str, f64)] = &[("FXT_NO_SUCH", 1.0), ("FXT_KF_JERK_PSD", -1.0)];
-        let (s, changed) = apply(&Settings::flight(), odd);
+        let (s, changed) = apply(&Settings::flight(), odd, &[]);
         assert!(changed.is_empty());
         assert_eq!(s, Settings::flight());
     }

@@ -86,6 +86,9 @@ pub struct PilotConfig {
     /// State-changing messages (PARAM_SET, COMMAND_LONG) must carry a valid MAVLink 2
     /// signature; unsigned ones are dropped and counted.
     pub require_signed: bool,
+    /// Table indices of the parameters the user set in the parameter file or with `--set`:
+    /// the autopilot's defaults ([`crate::params::profile`]) leave them as set.
+    pub chosen: Vec<usize>,
 }
 
 /// What the service must act on.
@@ -203,6 +206,8 @@ pub struct Pilot {
     /// The divergence guard switched to the PID baseline: every configuration adopted from
     /// then on keeps it.
     pid_fallback: bool,
+    /// The parameters the user set, which the autopilot's defaults leave alone.
+    chosen: Vec<usize>,
 }
 
 /// `cfg` as the controller flies it: fitted inside the autopilot's limits (if known) and,
@@ -262,6 +267,7 @@ impl Pilot {
             counts: PilotCounts::default(),
             autopilot_limits: None,
             pid_fallback: false,
+            chosen: cfg.chosen,
         })
     }
 
@@ -688,6 +694,7 @@ impl Pilot {
         let (settings, changed) = crate::params::profile::apply(
             self.params.settings(),
             crate::params::profile::for_autopilot(kind),
+            &self.chosen,
         );
         if changed.is_empty() {
             return;

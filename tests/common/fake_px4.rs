@@ -63,6 +63,7 @@ pub fn pilot_with(
         component_id: 191,
         system_id: 0,
         require_signed,
+        chosen: Vec::new(),
     })
     .expect("pilot")
 }

@@ -327,6 +327,7 @@ pub fn fly_with(mut flight: Flight, tweak: impl FnOnce(&mut ServiceConfig)) -> O
                 component_id: 191,
                 system_id: 0,
                 require_signed: signing.is_some(),
+                chosen: Vec::new(),
             },
             linger: Duration::from_secs(2),
             params_store,

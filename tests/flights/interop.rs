@@ -30,6 +30,7 @@ fn config(vehicle: &str, system_id: u8, duration: f64) -> ServiceConfig {
             component_id: 191,
             system_id,
             require_signed: false,
+            chosen: Vec::new(),
         },
         linger: Duration::from_secs(1),
         params_store: None,

@@ -117,7 +117,7 @@ fn expected(settings: &Settings, index: usize) -> (&'static str, f64) {
 /// `profile` (`fxtrack::params::profile`): the settings with the profile applied over the
 /// parameters still at their table defaults.
 fn assert_full_list(list: &Value, settings: &Settings, profile: &[(&'static str, f64)]) {
-    let (flown, _) = fxtrack::params::profile::apply(settings, profile);
+    let (flown, _) = fxtrack::params::profile::apply(settings, profile, &[]);
     let settings = &flown;
     assert_eq!(list["ok"], true, "{}", list["error"]);
     assert_eq!(list["count"], PARAMS.len(), "param_count");
@@ -493,7 +493,7 @@ fn latency_stays_within_budget_while_lists_are_served() {
     }
     let params = lu["last_params"].as_array().expect("params");
     assert_eq!(params.len(), PARAMS.len());
-    let (settings, _) = fxtrack::params::profile::apply(&settings, PX4_PROFILE);
+    let (settings, _) = fxtrack::params::profile::apply(&settings, PX4_PROFILE, &[]);
     for (i, p) in params.iter().enumerate() {
         assert_eq!(p["id"], PARAMS[i].id);
         assert_eq!(

@@ -57,6 +57,7 @@ fn sim(o: &Outcome, scheme: Scheme, noise: (f64, f64), seed: u64) -> f64 {
     let (settings, _) = fxtrack::params::profile::apply(
         &fxtrack::params::Settings::flight(),
         fxtrack::params::profile::PX4,
+        &[],
     );
     let mut spec = SimSpec::flight(settings.controller.with_scheme(scheme));
     spec.trajectory = Trajectory::Paper;
