@@ -344,6 +344,44 @@ fn px4_defaults_apply_except_to_what_the_user_set_even_to_the_default() {
     assert_eq!((mine.kf_act_delay, mine.kf_act_lag), (0.0, 0.06));
 }
 
+#[test]
+fn an_inconsistent_estimate_is_announced_with_the_noise_model_it_gets() {
+    // A velocity estimate 0.25 m/s off what the position does (PX4 SIH's EKF2 measured
+    // 0.19-0.37 m/s) moves the observer to its noisy-estimate model, and fxtrack says so; a
+    // consistent one never does.
+    let fly = |bias: f64| {
+        let mut p = pilot(Trajectory::Hover { altitude: 0.0 }, None);
+        let mut v = FakePx4::new();
+        v.vel_bias = fxtrack::control::types::Vec3::new(bias, 0.0, 0.0);
+        let mut notices = vec![];
+        for _ in 0..500 {
+            v.fly(&mut p, 0.02);
+            notices.extend(
+                std::iter::from_fn(|| p.poll_event()).filter_map(|e| match e {
+                    fxtrack::pilot::PilotEvent::Notice { text, .. } => Some(text),
+                    _ => None,
+                }),
+            );
+        }
+        (p.controller().estimate_noise().expect("kalman"), notices)
+    };
+    let ((sigma, blend), notices) = fly(0.25);
+    // The RMS over both horizontal axes: 0.25 / sqrt(2).
+    assert!(sigma > 0.17 && blend == 1.0, "{sigma} {blend}");
+    assert!(
+        notices
+            .iter()
+            .any(|t| t.contains("noisy-estimate observer (FXT_KN_*)")),
+        "{notices:?}"
+    );
+    let ((sigma, blend), notices) = fly(0.0);
+    assert!(sigma < 0.01 && blend == 0.0, "{sigma} {blend}");
+    assert!(
+        !notices.iter().any(|t| t.contains("noisy-estimate")),
+        "{notices:?}"
+    );
+}
+
 /// A hovering ArduPilot for the pilot: its heartbeat in `mode`, its estimate at `t_ms`, and
 /// answers to the configuration requests (GUID_OPTIONS 48, ANGLE_MAX 30 deg).
 fn ardupilot_frames(

@@ -167,6 +167,18 @@ impl Controller {
         Ok(())
     }
 
+    /// The Kalman observer's estimate inconsistency (m/s RMS) and noise-model blend (0 the
+    /// configured model, 1 the noisy-estimate one); `None` with another observer.
+    pub fn estimate_noise(&self) -> Option<(f64, f64)> {
+        match &self.state.law {
+            Law::Adp {
+                observer: Observer::Kalman(k),
+                ..
+            } => Some(k.noise_state(&self.cfg.observer)),
+            _ => None,
+        }
+    }
+
     /// Filter magnitudes of the critic.
     pub fn diagnostics(&self) -> Diagnostics {
         match &self.state.law {

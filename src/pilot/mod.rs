@@ -208,6 +208,9 @@ pub struct Pilot {
     pid_fallback: bool,
     /// The parameters the user set, which the autopilot's defaults leave alone.
     chosen: Vec<usize>,
+    /// The noise model's regime last announced: false the configured model, true the
+    /// noisy-estimate one (announced when the blend reaches 1 and when it is back at 0).
+    noisy_estimate: bool,
 }
 
 /// `cfg` as the controller flies it: fitted inside the autopilot's limits (if known) and,
@@ -268,6 +271,7 @@ impl Pilot {
             autopilot_limits: None,
             pid_fallback: false,
             chosen: cfg.chosen,
+            noisy_estimate: false,
         })
     }
 
@@ -682,6 +686,28 @@ impl Pilot {
         self.events.push_back(PilotEvent::AutopilotConfig(config));
     }
 
+    /// Says so when the observer's noise model moves to the noisy-estimate one (the blend
+    /// at 1) or back to the configured one (at 0). The estimate's quality decides how
+    /// fxtrack flies, and a person at the console or a ground station should know it.
+    fn announce_noise_model(&mut self) {
+        let Some((sigma, blend)) = self.controller.estimate_noise() else {
+            return;
+        };
+        let text = if !self.noisy_estimate && blend >= 1.0 {
+            self.noisy_estimate = true;
+            format!(
+                "estimate inconsistent ({sigma:.2} m/s: its velocity disagrees with its \
+                 position's motion): noisy-estimate observer (FXT_KN_*)"
+            )
+        } else if self.noisy_estimate && blend <= 0.0 {
+            self.noisy_estimate = false;
+            format!("estimate consistent again ({sigma:.3} m/s): configured observer (FXT_KF_*)")
+        } else {
+            return;
+        };
+        self.notice(Severity::Info, text);
+    }
+
     /// The identified autopilot's defaults ([`crate::params::profile`]) over every parameter
     /// still at the table's default; said on the console, announced to ground stations,
     /// never persisted.
@@ -840,6 +866,7 @@ impl Pilot {
             }
         };
         self.telemetry.record(out, est.time_us);
+        self.announce_noise_model();
         self.plan.tracked(reference);
         if engaged {
             self.supervisor

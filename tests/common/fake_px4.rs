@@ -75,6 +75,8 @@ pub struct FakePx4 {
     pub p: Vec3,
     /// Velocity, NED, m/s.
     pub v: Vec3,
+    /// Error of the published velocity estimate, m/s (PX4 SIH's EKF2 carries tenths).
+    pub vel_bias: Vec3,
     /// Applied acceleration, NED, m/s^2.
     pub a: Vec3,
     /// custom_mode.
@@ -107,6 +109,7 @@ impl FakePx4 {
         Self {
             p: Vec3::new(0.0, 0.0, -10.0),
             v: Vec3::zeros(),
+            vel_bias: Vec3::zeros(),
             a: Vec3::zeros(),
             mode: HOLD,
             t_ms: 0,
@@ -143,7 +146,7 @@ impl FakePx4 {
         Estimate {
             time_us: self.t_ms * 1000,
             p: self.p,
-            v: self.v,
+            v: self.v + self.vel_bias,
             source: EstimateSource::LocalPositionNed,
         }
     }

@@ -788,6 +788,17 @@ impl KalmanObserver {
         self.input = *b;
     }
 
+    /// The estimate's measured inconsistency (m/s RMS) and where the noise model stands
+    /// (0 configured, 1 noisy-estimate; 0 with the adaptation off).
+    pub fn noise_state(&self, g: &ObserverGains) -> (f64, f64) {
+        let blend = if g.kf_adapt {
+            self.consistency.blend()
+        } else {
+            0.0
+        };
+        (self.consistency.sigma(), blend)
+    }
+
     /// The estimate now, without a new measurement.
     pub fn current(&self, g: &ObserverGains) -> KalmanEstimate {
         self.estimate(g)
