@@ -216,15 +216,16 @@ fn blended_gains(g: &ObserverGains, s: f64) -> ObserverGains {
 /// consistency window, the gains when a parameter is set).
 #[derive(Debug, Clone, Copy)]
 struct NoiseCache {
-    key: [f64; 12],
+    key: [f64; 11],
     gains: ObserverGains,
 }
 
 impl NoiseCache {
-    fn key(g: &ObserverGains, s: f64) -> [f64; 12] {
+    /// The blend and the ten gains it mixes (with the adaptation off the blend is 0, which
+    /// leaves the configured gains whatever `kf_adapt` says).
+    fn key(g: &ObserverGains, s: f64) -> [f64; 11] {
         [
             s,
-            if g.kf_adapt { 1.0 } else { 0.0 },
             g.kf_jerk_psd,
             g.kf_pos_sd,
             g.kf_vel_sd,
@@ -683,11 +684,7 @@ impl KalmanObserver {
         // The estimate's consistency is measured on every estimate, engaged or not, so the
         // noise model has settled by the time fxtrack takes control.
         self.consistency.update(p, v, dt);
-        let blend = if g.kf_adapt {
-            self.consistency.blend()
-        } else {
-            0.0
-        };
+        let blend = self.blend(g);
         let gains = self.noise.gains(g, blend);
         let g = &gains;
         if !self.started || engagement == Engagement::Frozen {
@@ -791,12 +788,16 @@ impl KalmanObserver {
     /// The estimate's measured inconsistency (m/s RMS) and where the noise model stands
     /// (0 configured, 1 noisy-estimate; 0 with the adaptation off).
     pub fn noise_state(&self, g: &ObserverGains) -> (f64, f64) {
-        let blend = if g.kf_adapt {
+        (self.consistency.sigma(), self.blend(g))
+    }
+
+    /// Where the noise model stands: the consistency's blend, 0 with the adaptation off.
+    fn blend(&self, g: &ObserverGains) -> f64 {
+        if g.kf_adapt {
             self.consistency.blend()
         } else {
             0.0
-        };
-        (self.consistency.sigma(), blend)
+        }
     }
 
     /// The estimate now, without a new measurement.
@@ -821,11 +822,7 @@ impl KalmanObserver {
             d_sd: Vec3::zeros(),
             s: Vec3::zeros(),
             inconsistency: self.consistency.sigma(),
-            noise_blend: if g.kf_adapt {
-                self.consistency.blend()
-            } else {
-                0.0
-            },
+            noise_blend: self.blend(g),
         };
         let d_sd = self.filter.p[2][2].max(0.0).sqrt();
         let delay = filter_delay(g);
