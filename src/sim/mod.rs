@@ -426,7 +426,7 @@ pub fn run(
                 rec.state = est;
                 rec.output = *out;
                 rec.delta_true = Some(delta_true);
-                rec.p_true = (noisy || keep > 0).then_some(x.p);
+                rec.p_true = (noisy || keep > 0 || spec.est_error.is_some()).then_some(x.p);
                 sink(rec);
             }
             if lost_sp {
@@ -538,6 +538,39 @@ mod tests {
             let truth_before = recs[k - 1].p_true.expect("truth logged");
             assert!((recs[k].state.p - truth_before).norm() < 1e-12, "step {k}");
         }
+    }
+
+    #[test]
+    fn a_replayed_estimate_error_logs_the_truth_it_hides() {
+        // A constant 0.3 m / 0.1 m/s error: the log must carry the true position beside the
+        // estimate, or a CSV scored on `ptrue` falls back to the estimate and reads the
+        // error the controller sees instead of the vehicle's (it did, before this test).
+        let (ep, ev) = (Vec3::new(0.3, -0.2, 0.0), Vec3::new(0.1, 0.0, 0.0));
+        let rec = recorded::EstimateError::from_samples(&[(0.0, ep, ev), (100.0, ep, ev)])
+            .expect("a valid recording");
+        let spec = SimSpec {
+            est_error: Some(std::sync::Arc::new(rec)),
+            true_rms_window: (1.0, 4.0),
+            ..flight_spec(Realism::default())
+        };
+        let (o, recs) = records(&spec);
+        let (mut sq, mut n) = (0.0, 0);
+        for r in &recs {
+            let truth = r.p_true.expect("truth logged with a replayed error");
+            assert!((r.state.p - truth - ep).norm() < 1e-12, "t {}", r.t);
+            if r.t >= 1.0 && r.t <= 4.0 {
+                sq += (truth - r.reference.p).norm_squared();
+                n += 1;
+            }
+        }
+        // The logged truth scores as the run's own true RMS (every step is logged here).
+        assert_eq!(n, 151);
+        let logged = (sq / n as f64).sqrt();
+        assert!(
+            (logged - o.truth.rms_pos_true).abs() < 1e-9,
+            "{logged} vs {}",
+            o.truth.rms_pos_true
+        );
     }
 
     #[test]
