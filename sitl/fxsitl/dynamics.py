@@ -158,8 +158,10 @@ class AttitudeResponse:
 class ActuationResponse:
     """Dead time then first-order lag, per NED axis, between the acceleration a flight stack
     is asked for and the one its airframe produces: a_i(t) follows the command of
-    t - ``delay[i]`` with time constant ``tc[i]`` s (0 = none). PX4's personality on the point
-    mass uses it (``px4.RESPONSE_DELAY`` and friends, fitted to PX4 SIH's recorded traces).
+    t - ``delay[i]`` with time constant ``tc[i]`` s (0 = none). PX4's personality uses it,
+    fitted to PX4 SIH's recorded traces: on the point mass the whole response
+    (``px4.RESPONSE_DELAY`` and friends), on the rigid body, whose attitude loops make the
+    rest, a dead time alone (``px4.RIGID_RESPONSE_DELAY``).
 
     The command is piecewise constant (one per ``apply``, held for its ``dt``); the delayed
     lag is integrated exactly across the instants where a delayed command takes over, and the

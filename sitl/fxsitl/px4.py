@@ -11,8 +11,11 @@ What is modelled (PX4 v1.14-like):
     descends at 0.7 m/s and disarms on touchdown; OFFBOARD (6/x) follows external setpoints.
     On the point mass an acceleration-only setpoint is answered as PX4 SIH answers it
     (``RESPONSE_*`` below: horizontal dead time 0.12 s then lag 0.06 s, vertical lag 0.06 s;
-    the stub's own modes fly without it). SIH's airframe adds a linear drag (``SIH_DRAG``,
-    ``--drag 1``); the paper's scenarios fly the paper's airframe (Pi = 0.01).
+    the stub's own modes fly without it). The rigid body flies PX4's attitude and rate loops
+    itself, which make most of that response; the personality adds only the rest there, a
+    horizontal dead time of ``RIGID_RESPONSE_DELAY`` (0.025 s). SIH's airframe adds a linear
+    drag (``SIH_DRAG``, ``--drag 1``); the paper's scenarios fly the paper's airframe
+    (Pi = 0.01).
     Other modes are answered DENIED (the stub has no RC and no mission).
   * OFFBOARD entry needs accepted setpoints streamed for >= 1 s (no gap > 0.5 s), else
     TEMPORARILY_REJECTED with a STATUSTEXT; ``reject_offboard`` rejects the first N requests.
@@ -74,6 +77,22 @@ RESPONSE_DELAY = 0.12
 RESPONSE_LAG = 0.06
 #: s: first-order lag of the vertical response (no dead time: thrust acts directly).
 RESPONSE_LAG_Z = 0.06
+# On the rigid body (``--model rigidbody``, SIH's airframe and PX4's default attitude and rate
+# gains, see dynamics.RigidBody) the response above is mostly the body's own: its step
+# response alone fits a 0.08 s dead time then a 0.08 s lag (63 % at 0.172 s; SIH's 0.12 s +
+# 0.06 s reach it at 0.18 s), and it meets the point mass's tolerances on the traces without
+# anything added (horizontal step 17.1/18.5 %, chirp 27.8/31.6 %). Replaying the same traces
+# on it through a horizontal dead time d (no lag), d = 0, 0.01, ... 0.12 s: the optimum is
+# 0.02-0.03 s (step 14.9/16.7 %, chirp 24.8/28.9 % at 0.025 s), 0.06 s is back to 18-35 %,
+# and SIH's whole 0.12 s on top of the loops misses by far (33-60 %). Raising or lowering
+# MC_ROLL_P/MC_PITCH_P (4-12 instead of 6.5) with any d fits no better, so the gains stay
+# PX4's. Vertically the optimum adds nothing (26.6 % / 38.0 %, as on the point mass: the
+# traces' noise). The 0.025 s is the part of PX4's response the body's loops do not make,
+# presumably the setpoint's way to the attitude controller (MAVLink receiver, position
+# controller; not measured apart). With it the body reaches 63 % of a step 0.20 s after it.
+#: s: dead time the personality adds to the horizontal acceleration setpoint on the rigid
+#: body, before its attitude loop.
+RIGID_RESPONSE_DELAY = 0.025
 #: 1/s: the linear drag Pi (-Pi v) of PX4 SIH's airframe: SIH_KDV = 1 N/(m/s) on SIH's 1 kg,
 #: as fitted above on every axis (0.9-1.1 fit within a percent). A property of the airframe,
 #: not of the autopilot: ``--drag 1`` flies it; the stub's default is the paper's Pi = 0.01.
@@ -166,19 +185,33 @@ class Px4(Autopilot):
         super().__init__(start, params, gains_from(params), reject_offboard)
         self.takeoff_xy: tuple[float, float] | None = None
         self.takeoff_alt = TAKEOFF_ALT
-        #: The response to an acceleration setpoint (``RESPONSE_*``), on only where the
-        #: airframe model has no attitude loops of its own (the point mass:
-        #: ``build_autopilot`` sets ``attitude_enabled``).
-        self.attitude = ActuationResponse(
-            delay=(RESPONSE_DELAY, RESPONSE_DELAY, 0.0),
-            tc=(RESPONSE_LAG, RESPONSE_LAG, RESPONSE_LAG_Z))
+        #: The response to an acceleration setpoint, off until ``use_airframe`` picks the
+        #: part of PX4 SIH's response the airframe model does not make itself
+        #: (``build_autopilot`` calls it).
+        self.attitude = ActuationResponse()
         self.attitude_enabled = False
         #: Whether this control step flies an acceleration-only setpoint (set by ``track``).
         self.accel_path = False
 
+    def use_airframe(self, model: str) -> None:
+        """Answer acceleration-only setpoints as PX4 SIH does on the airframe ``model``:
+        ``pointmass`` (no attitude loops of its own) the whole response, ``RESPONSE_*``;
+        ``rigidbody`` (PX4's attitude and rate loops, see ``RIGID_RESPONSE_DELAY``) only the
+        horizontal dead time its loops do not make."""
+        if model == "pointmass":
+            self.attitude = ActuationResponse(
+                delay=(RESPONSE_DELAY, RESPONSE_DELAY, 0.0),
+                tc=(RESPONSE_LAG, RESPONSE_LAG, RESPONSE_LAG_Z))
+        elif model == "rigidbody":
+            self.attitude = ActuationResponse(
+                delay=(RIGID_RESPONSE_DELAY, RIGID_RESPONSE_DELAY, 0.0))
+        else:
+            raise ValueError(f"unknown airframe model {model!r} (pointmass, rigidbody)")
+        self.attitude_enabled = True
+
     def control(self, now: float, est: Estimate, dt: float) -> ActuatorCommand:
-        """The base command, then PX4 SIH's response (dead time and lag; point mass, while
-        flying an acceleration-only setpoint: the stub's own modes were tuned without it)."""
+        """The base command, then PX4 SIH's response (``use_airframe``; while flying an
+        acceleration-only setpoint: the stub's own modes were tuned without it)."""
         self.accel_path = False
         base = super().control(now, est, dt)
         self.attitude.active = self.attitude_enabled and self.accel_path

@@ -157,15 +157,17 @@ def build_plant(cfg: Config, wind: Wind | None = None) -> Plant:
 
 
 def build_autopilot(cfg: Config) -> Autopilot:
-    """The personality of ``cfg``; on the point mass (no attitude loops of its own) with the
-    personality's response to an acceleration setpoint switched on."""
-    ap: ArduCopter | Px4
+    """The personality of ``cfg`` with its response to an acceleration setpoint switched on
+    where the airframe model does not make it: ArduCopter's ATC_INPUT_TC lag on the point
+    mass only (the rigid body's attitude loops are the lag); PX4 SIH's response on both, the
+    rigid body getting only the dead time its loops do not make (``Px4.use_airframe``)."""
     if cfg.autopilot == "ardupilot":
-        ap = ArduCopter(cfg.start, cfg.reject_offboard)
-    else:
-        ap = Px4(cfg.start, cfg.reject_offboard)
-    ap.attitude_enabled = cfg.model == "pointmass"
-    return ap
+        ardu = ArduCopter(cfg.start, cfg.reject_offboard)
+        ardu.attitude_enabled = cfg.model == "pointmass"
+        return ardu
+    px4 = Px4(cfg.start, cfg.reject_offboard)
+    px4.use_airframe(cfg.model)
+    return px4
 
 
 @dataclass

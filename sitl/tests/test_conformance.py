@@ -22,11 +22,16 @@ warm-up, as the RMS of the error over the RMS of the real signal:
   sides (SIH's linear drag shows in it): the personality's dead time and lags and the plant's
   SIH drag (``fxsitl.px4.RESPONSE_*``, ``SIH_DRAG``).
 
+The PX4 traces are replayed on the rigid body too (``--model rigidbody``, SIH's airframe
+flying PX4's attitude and rate loops itself), through the dead time the personality adds
+there (``fxsitl.px4.RIGID_RESPONSE_DELAY``), compared the same way.
+
 A trace is one ``Trace`` line; the lead's step and chirp recordings of tests/fixtures/
 real-traces/ are added the same way. A stub that flies the command without ArduCopter's
 jerk limit (an idealised vehicle) misses the tolerances; ``test_an_idealised_stub_fails``
 proves that the comparison can fail, ``test_px4_traces_miss_without_sih_dead_time_or_drag``
-the same for PX4.
+the same for PX4 and ``test_px4_rigid_body_misses_without_its_dead_time_or_drag`` for PX4 on
+the rigid body.
 """
 
 from __future__ import annotations
@@ -40,9 +45,9 @@ from typing import Callable
 import pytest
 
 from fxsitl.ardupilot import ArduCopter
-from fxsitl.px4 import SIH_DRAG
+from fxsitl.px4 import RESPONSE_DELAY, RIGID_RESPONSE_DELAY, SIH_DRAG
 from fxsitl.autopilot import Autopilot, Estimate, SetpointMsg, StartState
-from fxsitl.dynamics import G, Plant, limit_accel
+from fxsitl.dynamics import G, Plant, RigidBody, limit_accel
 from fxsitl.vehicle import Config, build_autopilot, build_plant
 
 FIXTURES = Path(__file__).resolve().parents[2] / "tests" / "fixtures"
@@ -66,7 +71,8 @@ class Trace:
     the simulator's 50 Hz true velocity: the same difference of the point mass's velocity,
     so drag and disturbance count as they did in the recording); ``applied_axes`` the axes
     whose applied acceleration is compared, together (the excited ones: on the others the
-    recording holds only the difference's noise).
+    recording holds only the difference's noise); ``model`` the airframe model replayed
+    (``pointmass`` or ``rigidbody``).
     """
 
     path: str
@@ -77,6 +83,12 @@ class Trace:
     warmup: float = 3.0
     applied: str = "plant"
     applied_axes: str = "xy"
+    model: str = "pointmass"
+
+    @property
+    def id(self) -> str:
+        """The test id: the path, with the model when it is not the point mass."""
+        return self.path if self.model == "pointmass" else f"{self.path}@{self.model}"
 
 
 #: The recorded traces. Measured on the traces below (the stub at this commit): target
@@ -119,8 +131,26 @@ TRACES = [
             ("chirp", "x"): 0.28, ("chirp", "y"): 0.32, ("chirp", "z"): 0.42,
         }.items()
     ),
+    # The same PX4 traces on the rigid body, through px4.RIGID_RESPONSE_DELAY (0.025 s,
+    # horizontal, before its attitude loop). Measured (this commit): step x 14.9 %, y 16.7 %,
+    # z 26.6 %; chirp x 24.8 %, y 28.9 %, z 38.0 %. Without the added dead time (the body's own
+    # loops alone): step x 17.1 %, y 18.5 %, chirp x 27.8 %, y 31.6 % (vertical unchanged: no
+    # dead time there). The horizontal tolerances sit 1.3-1.7 points above the measurement,
+    # closer than the point mass's 2.5-4 points, so that they tell the two apart (the replay
+    # is deterministic; the miss without the dead time is 0.5-1.4 points): that is all the
+    # dead time buys, the body's loops already make most of SIH's response. The vertical ones
+    # keep the point mass's margin.
+    *(
+        Trace(f"real-traces/px4/{sig}-{ax}.csv", "px4", applied_tol=tol, warmup=0.5,
+              applied="velocity", applied_axes=ax, model="rigidbody")
+        for (sig, ax), tol in {
+            ("step", "x"): 0.165, ("step", "y"): 0.18, ("step", "z"): 0.29,
+            ("chirp", "x"): 0.265, ("chirp", "y"): 0.305, ("chirp", "z"): 0.41,
+        }.items()
+    ),
 ]
-PX4_TRACES = [t for t in TRACES if t.autopilot == "px4"]
+PX4_TRACES = [t for t in TRACES if t.autopilot == "px4" and t.model == "pointmass"]
+RIGID_TRACES = [t for t in TRACES if t.autopilot == "px4" and t.model == "rigidbody"]
 
 
 @dataclass
@@ -213,17 +243,20 @@ def _estimate(plant: Plant, ap: Autopilot) -> Estimate:
 
 def replay(rows: list[Row], autopilot: str, params: dict[str, float], period: float = 0.02,
            tweak: Callable[[Autopilot], None] | None = None,
-           drag: float | None = None) -> Replay:
-    """Fly the trace's commands through the stub's ``autopilot`` personality on the point mass
-    (the stub's defaults; ``drag`` as ``--drag``), one estimate period at a time, the grid
-    aligned to the first command; each period takes the latest command at or before its
-    start."""
+           drag: float | None = None, model: str = "pointmass") -> Replay:
+    """Fly the trace's commands through the stub's ``autopilot`` personality on ``model``
+    (the stub's defaults; ``drag``: the linear drag, 1/s, as ``--drag`` on the point mass,
+    as ``RigidBodyParams.drag`` on the rigid body's 1 kg), one estimate period at a time,
+    the grid aligned to the first command; each period takes the latest command at or before
+    its start."""
     if drag is None and autopilot == "px4":
         # The PX4 traces were flown on SIH's airframe.
         drag = SIH_DRAG
-    cfg = Config(autopilot=autopilot, model="pointmass", drag=drag,
+    cfg = Config(autopilot=autopilot, model=model, drag=drag,
                  start=StartState("airborne", (0.0, 0.0, -10.0)))
     plant = build_plant(cfg)
+    if isinstance(plant, RigidBody) and drag is not None:
+        plant.p.drag = drag * plant.mass
     ap = build_autopilot(cfg)
     for name, value in params.items():
         assert ap.params.set(name, value), f"{autopilot}: parameter {name} refused"
@@ -252,7 +285,9 @@ def replay(rows: list[Row], autopilot: str, params: dict[str, float], period: fl
             assert shaped is not None, "the acceleration-only path is not flying"
             target = shaped
         else:
-            target = limit_accel(ap.last_accel_setpoint(), plant.p.limits)  # type: ignore[attr-defined]
+            limits = (plant.limits if isinstance(plant, RigidBody)
+                      else plant.p.limits)  # type: ignore[attr-defined]
+            target = limit_accel(ap.last_accel_setpoint(), limits)  # type: ignore[attr-defined]
         out.t.append(now + period)
         out.target.append(target)
         out.applied.append(plant.applied_accel(cmd))
@@ -314,14 +349,14 @@ def compare(rows: list[Row], rep: Replay, warmup: float, applied: str = "plant",
     return Errors(rel("txy"), rel("tz"), rel("axy"), signal("txy", 2), signal("tz", 1))
 
 
-@pytest.mark.parametrize("trace", TRACES, ids=[t.path for t in TRACES])
+@pytest.mark.parametrize("trace", TRACES, ids=[t.id for t in TRACES])
 def test_stub_matches_the_real_autopilot(trace: Trace) -> None:
     """The recorded commands through the stub: target and applied acceleration within the
     trace's tolerances of the real autopilot's."""
     rows = read_trace(FIXTURES / trace.path)
-    err = compare(rows, replay(rows, trace.autopilot, trace.params), trace.warmup,
-                  trace.applied, trace.applied_axes)
-    print(f"{trace.path}: {err}")
+    err = compare(rows, replay(rows, trace.autopilot, trace.params, model=trace.model),
+                  trace.warmup, trace.applied, trace.applied_axes)
+    print(f"{trace.id}: {err}")
     assert err.target_xy <= trace.target_tol, err
     # A vertical target of a few mm/s^2 is compared absolutely (RMS 1 cm/s^2 or less).
     assert err.target_z <= trace.target_tol or err.target_z * err.signal_z < 0.01, err
@@ -369,6 +404,84 @@ def test_px4_traces_miss_without_sih_dead_time_or_drag(trace: Trace) -> None:
     assert err(None, 0.01) > trace.applied_tol
     if trace.applied_axes != "z":
         assert err(no_delay, None) > 1.5 * trace.applied_tol
+
+
+@pytest.mark.parametrize("trace", RIGID_TRACES, ids=[t.id for t in RIGID_TRACES])
+def test_px4_rigid_body_misses_without_its_dead_time_or_drag(trace: Trace) -> None:
+    """The comparison on the rigid body can fail: without the dead time the personality adds
+    there (its loops alone) it misses every horizontal trace's tolerance (step x 17.1 % > 16.5,
+    y 18.5 % > 18, chirp x 27.8 % > 26.5, y 31.6 % > 30.5: narrowly, see ``TRACES``); with SIH's
+    whole 0.12 s dead time added on top of the body's own loops (the point mass's response,
+    which the loops already make most of) it misses them by more than half their tolerance
+    (39.6-70.9 %); without SIH's drag (the paper's 0.01 per s) it misses every trace (43-75 %)."""
+    rows = read_trace(FIXTURES / trace.path)
+
+    def err(tweak: Callable[[Autopilot], None] | None, drag: float | None) -> float:
+        rep = replay(rows, trace.autopilot, trace.params, tweak=tweak, drag=drag,
+                     model=trace.model)
+        return compare(rows, rep, trace.warmup, trace.applied, trace.applied_axes).applied_xy
+
+    def delay(d: float) -> Callable[[Autopilot], None]:
+        def set_delay(ap: Autopilot) -> None:
+            ap.attitude.delay = (d, d, 0.0)  # type: ignore[attr-defined]
+        return set_delay
+
+    assert err(None, None) <= trace.applied_tol
+    assert err(None, 0.01) > trace.applied_tol
+    if trace.applied_axes != "z":
+        assert err(delay(0.0), None) > trace.applied_tol
+        assert err(delay(RIGID_RESPONSE_DELAY + RESPONSE_DELAY), None) > 1.5 * trace.applied_tol
+
+
+def test_px4_rigid_body_answers_after_its_dead_time() -> None:
+    """PX4 personality on the rigid body: a horizontal acceleration step starts to tilt the
+    body RIGID_RESPONSE_DELAY (0.025 s) later than the body's loops alone answer it, and
+    reaches 63 % about 0.2 s after the step (SIH: 0.18 s); a vertical step is not delayed.
+    The response is the personality's (applied only to the acceleration-only path): ArduPilot
+    on the rigid body, and PX4 flying a position setpoint, add nothing."""
+    rows = [Row(0.0, (0.0, 0.0, 0.0), None, None), Row(0.5, (1.0, 0.0, 0.0), None, None),
+            Row(2.0, (1.0, 0.0, 0.0), None, None)]
+
+    def t_reach(rep: Replay, axis: int, level: float) -> float:
+        sign = 1.0 if level > 0 else -1.0
+        return next(t for t, a in zip(rep.t, rep.applied) if sign * a[axis] >= sign * level)
+
+    def no_delay(ap: Autopilot) -> None:
+        ap.attitude.delay = (0.0, 0.0, 0.0)  # type: ignore[attr-defined]
+
+    rep = replay(rows, "px4", {}, period=0.004, model="rigidbody")
+    own = replay(rows, "px4", {}, period=0.004, model="rigidbody", tweak=no_delay)
+    t63 = t_reach(rep, 0, 0.632) - 0.5
+    assert 0.18 <= t63 <= 0.22, t63
+    for level in (0.1, 0.3, 0.632, 0.9):
+        shift = t_reach(rep, 0, level) - t_reach(own, 0, level)
+        assert shift == pytest.approx(RIGID_RESPONSE_DELAY, abs=0.0045), (level, shift)
+    rows = [Row(0.0, (0.0, 0.0, 0.0), None, None), Row(0.5, (0.0, 0.0, -0.5), None, None),
+            Row(2.0, (0.0, 0.0, -0.5), None, None)]
+    rep = replay(rows, "px4", {}, period=0.004, model="rigidbody")
+    own = replay(rows, "px4", {}, period=0.004, model="rigidbody", tweak=no_delay)
+    assert t_reach(rep, 2, -0.316) - 0.5 < 0.1
+    assert [a[2] for a in rep.applied] == pytest.approx([a[2] for a in own.applied], abs=1e-9)
+
+    cfg = Config(autopilot="ardupilot", model="rigidbody")
+    assert not build_autopilot(cfg).attitude_enabled  # type: ignore[attr-defined]
+
+    cfg = Config(autopilot="px4", model="rigidbody",
+                 start=StartState("airborne", (0.0, 0.0, -10.0)))
+    plant, ap = build_plant(cfg), build_autopilot(cfg)
+    est = _estimate(plant, ap)
+    ap.set_mode("OFFBOARD", 0.0, est, "command")
+    position_only = 0b110111111000
+    for k in range(20):
+        now = 0.02 * k
+        est = _estimate(plant, ap)
+        msg = SetpointMsg(1, 1, FRAME_LOCAL_NED, position_only, (1.0, 0.0, -10.0),
+                          (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
+        assert ap.handle_setpoint(msg, now, est)[0] == "accepted"
+        ap.tick(now, est)
+        plant.advance(0.02, ap.control(now, est, 0.02))
+        assert not ap.attitude.active  # type: ignore[attr-defined]
+    assert plant.state().vel[0] > 0.0, "the position setpoint is not flying"
 
 
 def test_px4_point_mass_answers_after_sih_dead_time_and_lag() -> None:
