@@ -30,8 +30,8 @@ A trace is one ``Trace`` line; the lead's step and chirp recordings of tests/fix
 real-traces/ are added the same way. A stub that flies the command without ArduCopter's
 jerk limit (an idealised vehicle) misses the tolerances; ``test_an_idealised_stub_fails``
 proves that the comparison can fail, ``test_px4_traces_miss_without_sih_dead_time_or_drag``
-the same for PX4 and ``test_px4_rigid_body_misses_without_its_dead_time_or_drag`` for PX4 on
-the rigid body.
+the same for PX4 and ``test_px4_rigid_body_misses_with_sih_s_whole_dead_time_or_without_drag``
+for PX4 on the rigid body.
 """
 
 from __future__ import annotations
@@ -135,17 +135,16 @@ TRACES = [
     # horizontal, before its attitude loop). Measured (this commit): step x 14.9 %, y 16.7 %,
     # z 26.6 %; chirp x 24.8 %, y 28.9 %, z 38.0 %. Without the added dead time (the body's own
     # loops alone): step x 17.1 %, y 18.5 %, chirp x 27.8 %, y 31.6 % (vertical unchanged: no
-    # dead time there). The horizontal tolerances sit 1.3-1.7 points above the measurement,
-    # closer than the point mass's 2.5-4 points, so that they tell the two apart (the replay
-    # is deterministic; the miss without the dead time is 0.5-1.4 points): that is all the
-    # dead time buys, the body's loops already make most of SIH's response. The vertical ones
-    # keep the point mass's margin.
+    # dead time there), inside these tolerances too: the body's loops already make most of
+    # SIH's response, and the dead time buys 2-3 points (test_px4_rigid_body_answers_after_
+    # its_dead_time holds it itself). The tolerances keep the point mass's margin, 2.5-4
+    # points above the measurement.
     *(
         Trace(f"real-traces/px4/{sig}-{ax}.csv", "px4", applied_tol=tol, warmup=0.5,
               applied="velocity", applied_axes=ax, model="rigidbody")
         for (sig, ax), tol in {
-            ("step", "x"): 0.165, ("step", "y"): 0.18, ("step", "z"): 0.29,
-            ("chirp", "x"): 0.265, ("chirp", "y"): 0.305, ("chirp", "z"): 0.41,
+            ("step", "x"): 0.18, ("step", "y"): 0.20, ("step", "z"): 0.29,
+            ("chirp", "x"): 0.28, ("chirp", "y"): 0.32, ("chirp", "z"): 0.41,
         }.items()
     ),
 ]
@@ -407,13 +406,11 @@ def test_px4_traces_miss_without_sih_dead_time_or_drag(trace: Trace) -> None:
 
 
 @pytest.mark.parametrize("trace", RIGID_TRACES, ids=[t.id for t in RIGID_TRACES])
-def test_px4_rigid_body_misses_without_its_dead_time_or_drag(trace: Trace) -> None:
-    """The comparison on the rigid body can fail: without the dead time the personality adds
-    there (its loops alone) it misses every horizontal trace's tolerance (step x 17.1 % > 16.5,
-    y 18.5 % > 18, chirp x 27.8 % > 26.5, y 31.6 % > 30.5: narrowly, see ``TRACES``); with SIH's
-    whole 0.12 s dead time added on top of the body's own loops (the point mass's response,
-    which the loops already make most of) it misses them by more than half their tolerance
-    (39.6-70.9 %); without SIH's drag (the paper's 0.01 per s) it misses every trace (43-75 %)."""
+def test_px4_rigid_body_misses_with_sih_s_whole_dead_time_or_without_drag(trace: Trace) -> None:
+    """The comparison on the rigid body can fail: with SIH's whole 0.12 s dead time added on
+    top of the body's own loops (the point mass's response, which the loops already make most
+    of) it misses every horizontal trace by more than half its tolerance (39.6-70.9 %);
+    without SIH's drag (the paper's 0.01 per s) it misses every trace (43-75 %)."""
     rows = read_trace(FIXTURES / trace.path)
 
     def err(tweak: Callable[[Autopilot], None] | None, drag: float | None) -> float:
@@ -429,7 +426,6 @@ def test_px4_rigid_body_misses_without_its_dead_time_or_drag(trace: Trace) -> No
     assert err(None, None) <= trace.applied_tol
     assert err(None, 0.01) > trace.applied_tol
     if trace.applied_axes != "z":
-        assert err(delay(0.0), None) > trace.applied_tol
         assert err(delay(RIGID_RESPONSE_DELAY + RESPONSE_DELAY), None) > 1.5 * trace.applied_tol
 
 
