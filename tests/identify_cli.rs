@@ -80,6 +80,9 @@ fn identify_finds_arducopters_jerk_limit_and_lag_on_the_real_flight() {
         "lag + delay {}\n{stdout}",
         lag + delay
     );
+    // ArduCopter holds the height itself: the vertical fit explains too little to say.
+    assert!(!v.iter().any(|(k, _)| k == "FXT_KF_ACT_DLY_Z"), "{text}");
+    assert!(stdout.contains("FXT_KF_ACT_DLY_Z not written"), "{stdout}");
     // EKF output: smooth, well under the defaults (0.02 m, 0.05 m/s).
     assert!(get(&v, "FXT_KF_POS_SD") < 0.01, "{text}");
     assert!(get(&v, "FXT_KF_VEL_SD") < 0.01, "{text}");

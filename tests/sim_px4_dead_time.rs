@@ -134,3 +134,50 @@ fn a_velocity_bias_in_the_estimate_moves_the_noise_model_and_halves_the_error() 
     assert!(rms_adapt < 0.6 * rms_fixed, "{rms_adapt} vs {rms_fixed}");
     assert!(du_adapt < 0.5 * du_fixed, "{du_adapt} vs {du_fixed}");
 }
+
+/// The true RMS error of each axis over 6-20 s of the paper scenario on the stub's PX4
+/// response (0.12 s dead time then 0.06 s lag horizontally, the lag alone vertically).
+fn paper_axes(settings: &Settings) -> Vec3 {
+    let mut spec = SimSpec::flight(settings.controller);
+    spec.duration = 20.0;
+    let mut r = Realism::default();
+    for (k, v) in [("rate", "50"), ("lag", "0.06"), ("dead-time-xy", "0.12")] {
+        r.set(k, v).expect(k);
+    }
+    spec.realism = r;
+    let cfg = spec.controller.with_scheme(Scheme::KfAdp);
+    let (mut sq, mut n) = (Vec3::zeros(), 0);
+    run(
+        &spec,
+        &cfg,
+        Some(&mut |rec: &fxtrack::flightlog::LogRecord| {
+            if (6.0..=20.0).contains(&rec.t) {
+                let e = rec.state.p - rec.reference.p;
+                sq += e.component_mul(&e);
+                n += 1;
+            }
+        }),
+    )
+    .expect("the simulation runs");
+    (sq / n as f64).map(f64::sqrt)
+}
+
+#[test]
+fn thrust_is_not_given_the_horizontal_dead_time() {
+    // PX4 SIH's vertical response has no dead time (thrust needs no tilt first): the PX4
+    // profile leaves FXT_KF_ACT_DLY_Z at 0. Before it had its own parameter, the vertical
+    // axis was predicted over the horizontal 0.12 s and tracked worse.
+    let (px4, _) = profile::apply(&Settings::flight(), profile::PX4, &[]);
+    assert_eq!(px4.controller.observer.kf_act_delay_z, 0.0);
+    let split = paper_axes(&px4);
+    let mut same = px4;
+    same.controller.observer.kf_act_delay_z = same.controller.observer.kf_act_delay;
+    let shared = paper_axes(&same);
+    println!(
+        "vertical error: own dead time {:.4} m, the horizontal one {:.4} m; horizontal {:.4} / {:.4} m",
+        split.z, shared.z, split.x, shared.x
+    );
+    // Measured: 0.0135 against 0.0241 m; x unchanged (0.0499 m).
+    assert!(split.z < 0.7 * shared.z, "{split:?} vs {shared:?}");
+    assert!((split.x - shared.x).abs() < 1e-9, "{split:?} vs {shared:?}");
+}

@@ -7,7 +7,9 @@
 //! [`crate::params::store`]): `fly` loads it as the `params_file` of a configuration, and
 //! `fxtrack params --file FILE list` shows it. It sets `FXT_KF_ACT_LAG` and
 //! `FXT_KF_ACT_DELAY` (the horizontal fit's lag and dead time: the command's delay on its way
-//! to the vehicle, so the reference is previewed by it), `FXT_LIM_JERK` (the horizontal rate limit of the
+//! to the vehicle, so the reference is previewed by it), `FXT_KF_ACT_DLY_Z` (the vertical
+//! fit's dead time, when that fit explains at least half of the vertical acceleration),
+//! `FXT_LIM_JERK` (the horizontal rate limit of the
 //! applied acceleration, `K J`, times `--jerk-margin`, left out when no limit was
 //! identified; see [`AxisFit::applied_jerk`] for why the product), `FXT_KF_POS_SD` and
 //! `FXT_KF_VEL_SD` (the estimate noise), each clamped into its parameter's range.
@@ -120,6 +122,10 @@ fn read(args: &IdentifyArgs) -> Result<Vec<LogRecord>, CliError> {
     Ok(records)
 }
 
+/// The largest residual (RMS error over the signal's RMS) of the vertical fit whose dead time
+/// is written: a fit that explains less than half of the signal does not say what the delay is.
+const Z_FIT_MAX: f64 = 0.5;
+
 /// The parameter values a fit gives, `(id, value)`, clamped into range; and notes.
 pub fn parameters(fit: &Fit, jerk_margin: f64) -> (Vec<(&'static str, f64)>, Vec<String>) {
     let mut out = Vec::new();
@@ -127,6 +133,23 @@ pub fn parameters(fit: &Fit, jerk_margin: f64) -> (Vec<(&'static str, f64)>, Vec
     let h = &fit.horizontal;
     out.push(("FXT_KF_ACT_LAG", h.lag));
     out.push(("FXT_KF_ACT_DELAY", h.delay));
+    let z = &fit.axes[2];
+    let z_residual = if z.signal_rms > 0.0 {
+        z.rms / z.signal_rms
+    } else {
+        f64::INFINITY
+    };
+    if z_residual <= Z_FIT_MAX {
+        out.push(("FXT_KF_ACT_DLY_Z", z.delay));
+    } else {
+        notes.push(format!(
+            "FXT_KF_ACT_DLY_Z not written: the vertical fit leaves {:.0} % of the vertical \
+             acceleration unexplained (at most {:.0} % is used; an autopilot that holds the \
+             height itself, as ArduCopter's GUIDED does, leaves little to fit)",
+            100.0 * z_residual,
+            100.0 * Z_FIT_MAX
+        ));
+    }
     match h.applied_jerk() {
         Some(j) => out.push(("FXT_LIM_JERK", j * jerk_margin)),
         None => notes.push(

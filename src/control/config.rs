@@ -207,9 +207,15 @@ pub struct ObserverGains {
     /// (attitude and motor dynamics, first order), s; 0 = instantaneous.
     pub kf_act_lag: f64,
     /// Kalman observer: dead time between sending a setpoint and the vehicle starting to fly
-    /// it (link, the autopilot's own loop), s. The filter sees it as it sees `kf_delay`, and
-    /// the law previews the reference by it: a command acts this long after it is computed.
+    /// it horizontally (link, the autopilot's attitude and rate loops), s. The filter sees it
+    /// as it sees `kf_delay`, and the law previews the reference by it: a command acts this
+    /// long after it is computed. Horizontal axes (x, y) only; the vertical axis has
+    /// `kf_act_delay_z`.
     pub kf_act_delay: f64,
+    /// Kalman observer: the same dead time on the vertical axis, s. Thrust needs no tilt to
+    /// build up first, so it is usually shorter: PX4 SIH's vertical response has none
+    /// (0.06 s lag alone) where its horizontal one waits 0.12 s.
+    pub kf_act_delay_z: f64,
     /// Kalman observer: lead the command by `kf_act_lag` times the rate of its smooth parts
     /// (reference acceleration, disturbance cancellation), so a lagging vehicle flies it on time.
     pub kf_lead: bool,
@@ -410,6 +416,7 @@ impl ControllerConfig {
                 kf_delay: 0.0,
                 kf_act_lag: 0.1,
                 kf_act_delay: 0.0,
+                kf_act_delay_z: 0.0,
                 kf_lead: true,
                 kf_slew: 8.0,
                 kf_vb_sd: 0.05,
@@ -571,6 +578,12 @@ impl ControllerConfig {
             "observer.kf_act_delay",
             o.kf_act_delay,
             (0.0..=0.5).contains(&o.kf_act_delay),
+            "must be in [0, 0.5] s",
+        )?;
+        check(
+            "observer.kf_act_delay_z",
+            o.kf_act_delay_z,
+            (0.0..=0.5).contains(&o.kf_act_delay_z),
             "must be in [0, 0.5] s",
         )?;
         check(

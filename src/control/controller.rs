@@ -15,7 +15,7 @@ use super::config::{ConfigError, ControllerConfig, LawKind};
 use super::feedforward::{drift, error, feedforward, up};
 use super::learner::{AnyLearner, BuildError, LearnError, PendingUpdate};
 use super::limits::Limiter;
-use super::observer::{DisturbanceObserver, Observer, preview};
+use super::observer::{DisturbanceObserver, Observer, actuation_delays, preview};
 use super::pid::Pid;
 use super::types::{Engagement, StateEstimate, StepInput, StepOutput, Vec3, Vec6, Weights};
 
@@ -350,7 +350,7 @@ impl Controller {
                     Observer::Kalman(k) => {
                         let est = k.update(&x.p, &x.v, dt, input.engagement, &cfg.observer);
                         let jerk = k.reference_jerk(&r.a, dt);
-                        let ahead = preview(r, &jerk, cfg.observer.kf_act_delay);
+                        let ahead = preview(r, &jerk, actuation_delays(&cfg.observer));
                         let lead = k.lead(&ahead, &jerk, &est, &cfg.observer, &cfg.feedforward)
                             + (ahead.a - r.a);
                         let filtered = StateEstimate { p: est.p, v: est.v };

@@ -32,7 +32,8 @@ pub const ARDUPILOT: &[(&str, f64)] = &[
 /// The defaults for PX4 (OFFBOARD): PX4 SIH answers an acceleration setpoint after a dead
 /// time of about 0.12 s and then with a 0.06 s lag (fitted to the recorded step and chirp
 /// responses in tests/fixtures/real-traces/px4). Modelled as a lag alone (0.15 s), the
-/// missing dead time made the loop oscillate at 1.1-1.35 Hz.
+/// missing dead time made the loop oscillate at 1.1-1.35 Hz. The vertical response has the
+/// lag alone, so `FXT_KF_ACT_DLY_Z` keeps its default 0.
 pub const PX4: &[(&str, f64)] = &[("FXT_KF_ACT_LAG", 0.06), ("FXT_KF_ACT_DELAY", 0.12)];
 
 /// The profile of an autopilot family.

@@ -316,6 +316,7 @@ mod tests {
                     kf_delay: nan,
                     kf_act_lag: nan,
                     kf_act_delay: nan,
+                    kf_act_delay_z: nan,
                     kf_lead: false,
                     kf_slew: nan,
                     kf_vb_sd: nan,

@@ -587,7 +587,7 @@ macro_rules! choice {
 
 /// Every parameter, in protocol index order. Append only, never reorder: the index is part of
 /// the protocol and of saved ground-station parameter files.
-pub static PARAMS: [ParamDef; 91] = [
+pub static PARAMS: [ParamDef; 92] = [
     // controller
     choice!(
         "FXT_LAW",
@@ -854,8 +854,18 @@ pub static PARAMS: [ParamDef; 91] = [
         0.0,
         0.5,
         "s",
-        "Kalman observer: dead time from setpoint to response (link, autopilot loop); the reference is previewed by it",
+        "Kalman observer: horizontal dead time from setpoint to response (link, autopilot loops); the reference is previewed by it",
         controller.observer.kf_act_delay
+    ),
+    real!(
+        "FXT_KF_ACT_DLY_Z",
+        "observer.kf_act_delay_z",
+        0.0,
+        0.0,
+        0.5,
+        "s",
+        "Kalman observer: vertical dead time from setpoint to response (FXT_KF_ACT_DELAY's, for thrust)",
+        controller.observer.kf_act_delay_z
     ),
     boolean!(
         "FXT_KF_LEAD",

@@ -1,10 +1,12 @@
 //! `fxtrack identify`'s fit (the pure [`fxtrack::sim::identify`]) on a stub flight whose
 //! actuation is known (issue 22): the PX4 personality on the point mass answers an
-//! acceleration setpoint with a single 0.15 s attitude lag (the stub's control period makes
-//! it about 0.14 s), with gain 1 and no rate limit, inside the tilt limit. The fit
-//! measures the applied acceleration from the stub's truth (true position less the true
-//! disturbance) and must find: delay + lag within 0.12-0.18 s, gain within 5 % of 1, no rate
-//! limit, and a residual under 5 % of the signal; on the estimate's velocity with white noise
+//! acceleration setpoint as PX4 SIH does, horizontally after a 0.12 s dead time then with a
+//! 0.06 s lag, vertically with the lag alone, with gain 1 and no rate limit, inside the tilt
+//! limit. The fit measures the applied acceleration from the stub's truth (true position
+//! less the true disturbance) and must find: delay + lag within 0.12-0.18 s horizontally,
+//! gain within 5 % of 1, no rate limit, and a residual under 5 % of the signal; vertically a
+//! dead time under 0.04 s, from a fit good enough for `identify` to write it
+//! (`FXT_KF_ACT_DLY_Z`: residual at most 50 %); on the estimate's velocity with white noise
 //! of 0.05 m/s, the estimate noise within 30 % of it.
 
 use crate::common::{Flight, fly};
@@ -64,6 +66,10 @@ fn identify_recovers_the_px4_stubs_known_actuation() {
         assert!((g - 1.0).abs() <= 0.05, "{h:?}");
     }
     assert!(h.relative() < 0.05, "{h:?}");
+    let z = fit.axes[2];
+    println!("PX4 stub, truth, vertical: {z:?}");
+    assert!(z.delay < 0.04, "{z:?}");
+    assert!(z.rms <= 0.5 * z.signal_rms, "{z:?}");
     // From the noisy estimate alone: the velocity noise is found.
     let s = Series::resample(&samples(&o, false)).expect("resample");
     let fit = identify::identify(&s, &Options::default()).expect("fit");

@@ -63,7 +63,10 @@
 //! uses the command that was applied `tau` ago (kept in a fixed ring of recent commands), and
 //! its output is then predicted forward over the last `tau` with the commands applied since
 //! and the estimated disturbance. That is the state now, on which the law acts. A `tau` larger
-//! than the ring holds (64 steps) is clamped to the ring's span.
+//! than the ring holds (64 steps) is clamped to the ring's span. The actuation dead time
+//! (`kf_act_delay`) adds to `tau` the same way, per axis: horizontally `kf_act_delay`,
+//! vertically `kf_act_delay_z` (thrust needs no tilt first; PX4 SIH's has no dead time). The
+//! covariance does not depend on the inputs, so the axes still share it.
 //!
 //! # Engagement
 //!
@@ -710,16 +713,29 @@ impl KalmanObserver {
         );
         self.applied = end;
         self.history.push(mean, dt);
-        let delay = filter_delay(g);
-        // The filter's own clock is `delay` behind: over its last step the vehicle flew the
-        // input that was applied `delay` ago (the current one when there is no delay).
-        let b = if delay > 0.0 {
-            self.history
-                .at_age(delay + 0.5 * dt)
-                .unwrap_or_else(|| self.history.get(self.history.len.saturating_sub(1)).0)
-        } else {
-            mean
-        };
+        // The filter's own clock is each axis's delay behind: over its last step the vehicle
+        // flew the input that was applied that long ago (the current one without a delay).
+        // The covariance does not depend on the inputs, so axes with different delays still
+        // share it.
+        let delays = filter_delays(g);
+        let mut b = mean;
+        // The horizontal axes share their delay: one look-up serves both.
+        let mut found: Option<(f64, Vec3)> = None;
+        for (i, &delay) in delays.iter().enumerate() {
+            if delay > 0.0 {
+                let old = match found {
+                    Some((d, old)) if d == delay => old,
+                    _ => {
+                        let old = self.history.at_age(delay + 0.5 * dt).unwrap_or_else(|| {
+                            self.history.get(self.history.len.saturating_sub(1)).0
+                        });
+                        found = Some((delay, old));
+                        old
+                    }
+                };
+                b[i] = old[i];
+            }
+        }
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
         self.filter.predict(&b, dt, factors);
         self.filter.correct(p, v, rp, rv);
@@ -825,8 +841,8 @@ impl KalmanObserver {
             noise_blend: self.blend(g),
         };
         let d_sd = self.filter.p[2][2].max(0.0).sqrt();
-        let delay = filter_delay(g);
-        for i in 0..3 {
+        let delays = filter_delays(g);
+        for (i, &delay) in delays.iter().enumerate() {
             let mut x = vehicle(&self.filter.x[i]);
             if delay > 0.0 {
                 x = self.predict_over_delay(i, x, delay);
@@ -872,27 +888,36 @@ impl KalmanObserver {
     }
 }
 
-/// The delay the filter runs behind the present: the estimate's own age and the actuation
-/// dead time. Both put the measurement that far behind the input that caused it (for the
-/// loop they are the same thing); the state is predicted forward over their sum.
-fn filter_delay(g: &ObserverGains) -> f64 {
-    g.kf_delay + g.kf_act_delay
+/// The delay the filter runs behind the present on each axis: the estimate's own age and the
+/// axis's actuation dead time. Both put the measurement that far behind the input that caused
+/// it (for the loop they are the same thing); the state is predicted forward over their sum.
+fn filter_delays(g: &ObserverGains) -> [f64; 3] {
+    let [x, y, z] = actuation_delays(g);
+    [g.kf_delay + x, g.kf_delay + y, g.kf_delay + z]
 }
 
-/// The reference `tau` ahead, from its derivatives (Taylor to the jerk): what the vehicle
-/// should be doing when a command computed now starts to act, `tau` = the actuation dead
-/// time. The filter's state is predicted to the same instant, so the law compares the two at
-/// the time its command takes effect. `tau = 0`: `r` itself.
-pub fn preview(r: &Reference, jerk: &Vec3, tau: f64) -> Reference {
-    if tau <= 0.0 {
-        return *r;
+/// The actuation dead time of each axis: `kf_act_delay` horizontally, `kf_act_delay_z`
+/// vertically (axis 2 in either frame).
+pub fn actuation_delays(g: &ObserverGains) -> [f64; 3] {
+    [g.kf_act_delay, g.kf_act_delay, g.kf_act_delay_z]
+}
+
+/// The reference `tau` ahead on each axis, from its derivatives (Taylor to the jerk): what
+/// the vehicle should be doing when a command computed now starts to act, `tau` = the axis's
+/// actuation dead time ([`actuation_delays`]). The filter's state is predicted to the same
+/// instant, so the law compares the two at the time its command takes effect. `tau = 0`:
+/// that axis of `r` itself.
+pub fn preview(r: &Reference, jerk: &Vec3, tau: [f64; 3]) -> Reference {
+    let mut out = *r;
+    for (i, &tau) in tau.iter().enumerate() {
+        if tau > 0.0 {
+            let (t2, t3) = (tau * tau / 2.0, tau * tau * tau / 6.0);
+            out.p[i] = r.p[i] + r.v[i] * tau + r.a[i] * t2 + jerk[i] * t3;
+            out.v[i] = r.v[i] + r.a[i] * tau + jerk[i] * t2;
+            out.a[i] = r.a[i] + jerk[i] * tau;
+        }
     }
-    let (t2, t3) = (tau * tau / 2.0, tau * tau * tau / 6.0);
-    Reference {
-        p: r.p + r.v * tau + r.a * t2 + jerk * t3,
-        v: r.v + r.a * tau + jerk * t2,
-        a: r.a + jerk * tau,
-    }
+    out
 }
 
 /// A first-order actuation lag `a' = (u - a) / tau` over `dt` from `a0` under the command

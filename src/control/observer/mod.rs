@@ -14,7 +14,8 @@ mod kalman;
 pub use afxdo::Afxdo;
 pub use eso::Eso;
 pub use kalman::{
-    HISTORY as KALMAN_HISTORY, KalmanCheckpoint, KalmanEstimate, KalmanObserver, preview,
+    HISTORY as KALMAN_HISTORY, KalmanCheckpoint, KalmanEstimate, KalmanObserver, actuation_delays,
+    preview,
 };
 
 use super::config::{ObserverGains, ObserverKind};
