@@ -901,6 +901,10 @@ impl Pilot {
         match self.plan.milestone(self.vehicle.phase(), &x, est.time_us) {
             Some(Milestone::TrajectoryDone) => self.vehicle.trajectory_done(now),
             Some(Milestone::TakeoffComplete) => self.vehicle.takeoff_complete(now),
+            Some(Milestone::TakeoffTimedOut) => {
+                let why = self.plan.takeoff_shortfall(&x, est.time_us);
+                self.vehicle.failsafe(now, &why);
+            }
             None => {}
         }
     }

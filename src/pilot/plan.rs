@@ -18,8 +18,16 @@ use crate::flight_settings::FlightSettings;
 use crate::trajectory::Trajectory;
 use crate::vehicle::Phase;
 
-/// Distance and speed within which the takeoff target counts as reached, m and m/s.
+/// Height error and vertical speed within which the takeoff altitude counts as reached, m and
+/// m/s.
 const TAKEOFF_REACHED: f64 = 0.3;
+/// Horizontal speed below which tracking may start after the climb, m/s (the trajectory is
+/// blended in from rest wherever the vehicle is, so its horizontal offset from the takeoff
+/// point does not count: ArduCopter holds its own, and in a disturbance it sways about it).
+const TAKEOFF_DRIFT: f64 = 0.5;
+/// Shortest time the climb is given before the takeoff counts as failed, s; longer climbs get
+/// four times their duration at [`CLIMB_RATE`].
+const TAKEOFF_TIMEOUT_MIN: f64 = 20.0;
 /// PX4's climb rate of the blended takeoff target, m/s (the climb takes at least 2 s).
 const CLIMB_RATE: f64 = 0.8;
 
@@ -41,8 +49,12 @@ struct Climb {
 /// A point of the plan the vehicle machine must hear about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Milestone {
-    /// The takeoff target is reached (position and speed).
+    /// The takeoff altitude is reached and the vehicle is steady (height, vertical and
+    /// horizontal speed).
     TakeoffComplete,
+    /// The takeoff altitude was not reached in the time the climb is given
+    /// ([`FlightPlan::takeoff_timeout`]).
+    TakeoffTimedOut,
     /// The trajectory's duration has been flown.
     TrajectoryDone,
 }
@@ -182,11 +194,45 @@ impl FlightPlan {
             }
             Phase::Takeoff => {
                 let c = self.climb?;
-                ((x.p - c.to).norm() < TAKEOFF_REACHED && x.v.norm() < TAKEOFF_REACHED)
-                    .then_some(Milestone::TakeoffComplete)
+                let horizontal = x.v.xy().norm();
+                if (x.p.z - c.to.z).abs() < TAKEOFF_REACHED
+                    && x.v.z.abs() < TAKEOFF_REACHED
+                    && horizontal < TAKEOFF_DRIFT
+                {
+                    Some(Milestone::TakeoffComplete)
+                } else if seconds_since(c.start_us, time_us) > Self::takeoff_timeout(&c) {
+                    Some(Milestone::TakeoffTimedOut)
+                } else {
+                    None
+                }
             }
             _ => None,
         }
+    }
+}
+
+impl FlightPlan {
+    /// The time the climb `c` is given: four times its duration at [`CLIMB_RATE`], at least
+    /// [`TAKEOFF_TIMEOUT_MIN`], s.
+    fn takeoff_timeout(c: &Climb) -> f64 {
+        (4.0 * (c.to.z - c.from.z).abs() / CLIMB_RATE).max(TAKEOFF_TIMEOUT_MIN)
+    }
+
+    /// Why the takeoff counts as failed at `x`, vehicle time `time_us` (for the failsafe's
+    /// message): how long it climbed, and how far from done it is.
+    pub fn takeoff_shortfall(&self, x: &StateEstimate, time_us: u64) -> String {
+        let Some(c) = self.climb else {
+            return "takeoff not started".into();
+        };
+        format!(
+            "takeoff not complete after {:.0} s: {:.2} m from the takeoff altitude (within \
+             {TAKEOFF_REACHED} m needed), vertical speed {:.2} m/s (below {TAKEOFF_REACHED}), \
+             horizontal speed {:.2} m/s (below {TAKEOFF_DRIFT})",
+            seconds_since(c.start_us, time_us),
+            (x.p.z - c.to.z).abs(),
+            x.v.z.abs(),
+            x.v.xy().norm()
+        )
     }
 }
 
@@ -337,6 +383,59 @@ mod tests {
             ..near
         };
         assert_eq!(ardupilot.milestone(Phase::Takeoff, &moving, 1), None);
+    }
+
+    #[test]
+    fn the_takeoff_is_done_at_altitude_wherever_the_vehicle_sways_and_fails_if_never() {
+        // The stub's rigid body under ArduPilot in the paper disturbance: at altitude, 0.45 m
+        // beside the takeoff point and swaying at 0.3 m/s. It never came within 0.3 m of the
+        // point in 3-D, so fxtrack waited in Takeoff until the vehicle went away.
+        let f = crate::params::Settings::flight().flight;
+        let top = Vec3::new(0.0, 0.0, -f.takeoff_altitude);
+        let mut plan = FlightPlan::new(hover(), None);
+        plan.reference(Phase::Takeoff, false, &at(Vec3::zeros()), 0, &f);
+        let swaying = StateEstimate {
+            p: top + Vec3::new(0.18, -0.41, 0.12),
+            v: Vec3::new(-0.21, 0.22, 0.04),
+        };
+        assert_eq!(
+            plan.milestone(Phase::Takeoff, &swaying, 1),
+            Some(Milestone::TakeoffComplete)
+        );
+        // Still blown along: tracking would start from rest while the vehicle is not.
+        let blown = StateEstimate {
+            v: Vec3::new(0.6, 0.0, 0.0),
+            ..swaying
+        };
+        assert_eq!(plan.milestone(Phase::Takeoff, &blown, 1), None);
+        // Short of the altitude for the time a climb is given: the takeoff has failed.
+        let low = at(top + Vec3::new(0.0, 0.0, 0.5));
+        let limit_us = (TAKEOFF_TIMEOUT_MIN * 1e6) as u64;
+        assert_eq!(plan.milestone(Phase::Takeoff, &low, limit_us), None);
+        assert_eq!(
+            plan.milestone(Phase::Takeoff, &low, limit_us + 1),
+            Some(Milestone::TakeoffTimedOut)
+        );
+        let why = plan.takeoff_shortfall(&low, limit_us + 1);
+        assert!(
+            why.contains("after 20 s") && why.contains("0.50 m"),
+            "{why}"
+        );
+        // A higher takeoff is given four times its climb at 0.8 m/s.
+        let mut high = FlightPlan::new(hover(), None);
+        let f10 = crate::flight_settings::FlightSettings {
+            takeoff_altitude: 10.0,
+            ..f
+        };
+        high.reference(Phase::Takeoff, false, &at(Vec3::zeros()), 0, &f10);
+        assert_eq!(
+            high.milestone(Phase::Takeoff, &at(Vec3::zeros()), 49_000_000),
+            None
+        );
+        assert_eq!(
+            high.milestone(Phase::Takeoff, &at(Vec3::zeros()), 50_000_001),
+            Some(Milestone::TakeoffTimedOut)
+        );
     }
 
     #[test]

@@ -107,6 +107,45 @@ fn noisy_estimates_rigidbody_default_tracks_within_30_cm() {
 }
 
 #[test]
+fn ardupilot_takeoff_completes_while_the_rigid_body_sways_in_the_disturbance() {
+    // ArduPilot's GUIDED takeoff on the rigid body under the paper disturbance: the vehicle
+    // reaches the altitude but sways 0.4-0.5 m beside the takeoff point, where a 3-D
+    // "within 0.3 m of the point" never held: fxtrack waited in Takeoff until the stub ended
+    // (`fxtrack demo --model rigidbody --autopilot ardupilot`, the README's example, failed
+    // with "vehicle heartbeat lost"). Flown with pid: the default's own trouble with
+    // ArduCopter's jerk limit under this disturbance is another matter (docs/robustness.md).
+    let mut f = Flight::new(
+        "ardupilot-rigid-takeoff",
+        Trajectory::Hover { altitude: 0.0 },
+        Some(5.0),
+        30.0,
+    )
+    .stub(&[
+        "--autopilot",
+        "ardupilot",
+        "--start",
+        "landed:0,0",
+        "--model",
+        "rigidbody",
+        "--disturbance",
+        "paper",
+    ]);
+    f.settings.flight.arm = true;
+    f.settings.flight.configure_autopilot = true;
+    f.settings.controller = f.settings.controller.with_scheme(Scheme::Pid);
+    let o = fly(f);
+    let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.name()).collect();
+    println!("phases: {:?}", o.report.phases);
+    let tracking = phases.iter().position(|p| *p == "tracking");
+    let takeoff = phases.iter().position(|p| *p == "takeoff");
+    assert!(
+        takeoff.is_some() && tracking > takeoff,
+        "takeoff then tracking: {phases:?}"
+    );
+    assert!(o.report.succeeded(), "{:?}", o.report.phases);
+}
+
+#[test]
 fn ardupilot_guided_takeoff_and_track() {
     let mut f = Flight::new(
         "ardupilot",
