@@ -710,8 +710,27 @@ pub fn demo(args: &DemoArgs) -> Result<ExitCode, CliError> {
     }
     let python = ensure_python(&project_root())?;
     let rt = runtime()?;
+    let flavour = if args.autopilot == "ardupilot" {
+        "ArduPilot"
+    } else {
+        "PX4"
+    };
+    // The stub takes the last of repeated options: a `--stub-arg=--disturbance=...` replaces
+    // the demo's paper disturbance.
+    let sa = &args.stub_args;
+    let disturbance = (0..sa.len())
+        .rev()
+        .find_map(|i| match sa[i].strip_prefix("--disturbance") {
+            Some(d) if d.starts_with('=') => Some(d[1..].to_string()),
+            Some("") => sa.get(i + 1).cloned(),
+            _ => None,
+        })
+        .map_or_else(
+            || "paper disturbance".to_string(),
+            |d| format!("disturbance {d}"),
+        );
     println!(
-        "fxtrack demo: PX4-flavour SITL stub ({}), lockstep, paper disturbance, paper trajectory for 20 s",
+        "fxtrack demo: {flavour}-flavour SITL stub ({}), lockstep, {disturbance}, paper trajectory for 20 s",
         args.model
     );
     let mut progress =
