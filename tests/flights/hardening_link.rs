@@ -111,8 +111,10 @@ fn fifty_ms_latency_with_jitter_keeps_tracking_bounded() {
     // dead time (both ways, rounded up to whole 20 ms periods by the lockstep) on top of the
     // PX4 personality's response (PX4 SIH's: 0.12 s dead time, then a 0.06 s lag), about
     // 0.3-0.35 s in all, of which fxtrack's PX4 defaults know the 0.18 s of the vehicle: the
-    // observer compensates a disturbance that is that old. Measured 0.374 m (0.3 m bound
-    // while the personality was a 0.15 s lag alone, before it was held to PX4 SIH's traces).
+    // observer compensates a disturbance that is that old. Measured 0.398 m; 0.374 m while
+    // the vertical axis was given the horizontal 0.12 s as well (FXT_KF_ACT_DLY_Z), which
+    // covered part of the link's dead time there (0.3 m bound while the personality was a
+    // 0.15 s lag alone, before it was held to PX4 SIH's traces).
     assert!(rms <= 0.45, "RMS {rms}");
     assert_setpoints_within_limits(&o);
 }
