@@ -52,8 +52,8 @@ pub enum Milestone {
     /// The takeoff altitude is reached and the vehicle is steady (height, vertical and
     /// horizontal speed).
     TakeoffComplete,
-    /// The takeoff altitude was not reached in the time the climb is given
-    /// ([`FlightPlan::takeoff_timeout`]).
+    /// The takeoff altitude was not reached in the time the climb is given: four times its
+    /// duration at PX4's climb rate (0.8 m/s), at least 20 s.
     TakeoffTimedOut,
     /// The trajectory's duration has been flown.
     TrajectoryDone,
