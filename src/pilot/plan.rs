@@ -209,9 +209,7 @@ impl FlightPlan {
             _ => None,
         }
     }
-}
 
-impl FlightPlan {
     /// The time the climb `c` is given: four times its duration at [`CLIMB_RATE`], at least
     /// [`TAKEOFF_TIMEOUT_MIN`], s.
     fn takeoff_timeout(c: &Climb) -> f64 {

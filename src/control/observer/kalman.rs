@@ -717,25 +717,24 @@ impl KalmanObserver {
         // flew the input that was applied that long ago (the current one without a delay).
         // The covariance does not depend on the inputs, so axes with different delays still
         // share it.
-        let delays = filter_delays(g);
-        let mut b = mean;
-        // The horizontal axes share their delay: one look-up serves both.
-        let mut found: Option<(f64, Vec3)> = None;
-        for (i, &delay) in delays.iter().enumerate() {
+        let [horizontal, _, vertical] = filter_delays(g);
+        let flown = |delay: f64| {
             if delay > 0.0 {
-                let old = match found {
-                    Some((d, old)) if d == delay => old,
-                    _ => {
-                        let old = self.history.at_age(delay + 0.5 * dt).unwrap_or_else(|| {
-                            self.history.get(self.history.len.saturating_sub(1)).0
-                        });
-                        found = Some((delay, old));
-                        old
-                    }
-                };
-                b[i] = old[i];
+                self.history
+                    .at_age(delay + 0.5 * dt)
+                    .unwrap_or_else(|| self.history.get(self.history.len.saturating_sub(1)).0)
+            } else {
+                mean
             }
-        }
+        };
+        // x and y share their delay: one look-up serves both.
+        let b_h = flown(horizontal);
+        let b_v = if vertical == horizontal {
+            b_h
+        } else {
+            flown(vertical)
+        };
+        let b = Vec3::new(b_h[0], b_h[1], b_v[2]);
         let (rp, rv) = (g.kf_pos_sd * g.kf_pos_sd, g.kf_vel_sd * g.kf_vel_sd);
         self.filter.predict(&b, dt, factors);
         self.filter.correct(p, v, rp, rv);
