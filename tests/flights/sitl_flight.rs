@@ -106,6 +106,23 @@ fn noisy_estimates_rigidbody_default_tracks_within_30_cm() {
     assert!(default <= 0.5 * pid, "default {default} vs pid {pid}");
 }
 
+/// A flight of `seconds` (within 30 s) on the stub's ArduPilot personality from the ground:
+/// fxtrack arms, takes off in GUIDED and sets GUID_OPTIONS 48 for the flight (the stub starts
+/// with ArduPilot's default, 0). `stub` adds the airframe and the rest.
+fn guided_from_the_ground(
+    name: &str,
+    trajectory: Trajectory,
+    seconds: f64,
+    stub: &[&str],
+) -> Flight {
+    let mut args = vec!["--autopilot", "ardupilot", "--start", "landed:0,0"];
+    args.extend_from_slice(stub);
+    let mut f = Flight::new(name, trajectory, Some(seconds), 30.0).stub(&args);
+    f.settings.flight.arm = true;
+    f.settings.flight.configure_autopilot = true;
+    f
+}
+
 #[test]
 fn ardupilot_takeoff_completes_while_the_rigid_body_sways_in_the_disturbance() {
     // ArduPilot's GUIDED takeoff on the rigid body under the paper disturbance: the vehicle
@@ -114,24 +131,12 @@ fn ardupilot_takeoff_completes_while_the_rigid_body_sways_in_the_disturbance() {
     // (`fxtrack demo --model rigidbody --autopilot ardupilot`, the README's example, failed
     // with "vehicle heartbeat lost"). Flown with pid: the default's own trouble with
     // ArduCopter's jerk limit under this disturbance is another matter (docs/robustness.md).
-    let mut f = Flight::new(
+    let mut f = guided_from_the_ground(
         "ardupilot-rigid-takeoff",
         Trajectory::Hover { altitude: 0.0 },
-        Some(5.0),
-        30.0,
-    )
-    .stub(&[
-        "--autopilot",
-        "ardupilot",
-        "--start",
-        "landed:0,0",
-        "--model",
-        "rigidbody",
-        "--disturbance",
-        "paper",
-    ]);
-    f.settings.flight.arm = true;
-    f.settings.flight.configure_autopilot = true;
+        5.0,
+        &["--model", "rigidbody", "--disturbance", "paper"],
+    );
     f.settings.controller = f.settings.controller.with_scheme(Scheme::Pid);
     let o = fly(f);
     let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.name()).collect();
@@ -147,27 +152,16 @@ fn ardupilot_takeoff_completes_while_the_rigid_body_sways_in_the_disturbance() {
 
 #[test]
 fn ardupilot_guided_takeoff_and_track() {
-    let mut f = Flight::new(
+    let f = guided_from_the_ground(
         "ardupilot",
         Trajectory::Circle {
             radius: 2.0,
             period: 15.0,
             altitude: 0.0,
         },
-        Some(15.0),
-        30.0,
-    )
-    .stub(&[
-        "--autopilot",
-        "ardupilot",
-        "--start",
-        "landed:0,0",
-        "--model",
-        "pointmass",
-    ]);
-    f.settings.flight.arm = true;
-    // The stub starts with ArduPilot's default GUID_OPTIONS, 0: fxtrack sets 48 for the flight.
-    f.settings.flight.configure_autopilot = true;
+        15.0,
+        &["--model", "pointmass"],
+    );
     let o = fly(f);
     let phases: Vec<&str> = o.report.phases.iter().map(|(_, p, _)| p.name()).collect();
     println!("ArduPilot phases: {phases:?}");
